@@ -1,0 +1,3 @@
+from bcpo_cli.cli import main
+
+main()

@@ -1,0 +1,125 @@
+"""The interface between the training loop and an algorithm, and the pieces several algorithms share.
+
+An ``Agent`` chooses each training episode's context, acts, and updates itself from the replay buffer;
+it returns detached statistics and never touches the store (the training loop records them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from ..buffer import ReplayBuffer, Window
+from ..config import RunConfig
+from ..envs import TEST_RANGE, TRAIN_RANGE, TaskSpec
+from ..sac import SAC, SACBatch
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """A finished training episode, as the training loop saw it."""
+
+    kappa: float
+    episode_return: float
+    length: int
+    step: int
+    """Environment steps done when it ended."""
+    first_obs: np.ndarray
+
+
+@dataclass(frozen=True)
+class ContextSet:
+    """A set of kappa values: continuous ``[low, high]`` or a discrete tuple."""
+
+    low: float
+    high: float
+    values: tuple[float, ...] = ()
+
+    @property
+    def discrete(self) -> bool:
+        return bool(self.values)
+
+    def stratified(self, n: int) -> np.ndarray:
+        """n evaluation contexts: strata midpoints of the range, or the discrete values cycled."""
+        if self.discrete:
+            return np.resize(np.asarray(self.values, dtype=float), n)
+        edges = np.linspace(self.low, self.high, n + 1)
+        return 0.5 * (edges[:-1] + edges[1:])
+
+
+TRAIN_CONTINUOUS = ContextSet(*TRAIN_RANGE)
+TEST_SET = ContextSet(*TEST_RANGE)
+
+
+def discrete_train_set(task: TaskSpec) -> ContextSet:
+    vals = task.discrete_train
+    return ContextSet(min(vals), max(vals), vals)
+
+
+class Agent(Protocol):
+    window: int
+    """Window length k the agent needs to act (0 = none)."""
+    train_set: ContextSet
+
+    def next_context(self, rng: np.random.Generator) -> float: ...
+
+    def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor: ...
+
+    def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
+        """One environment step's worth of learning; returns detached stats."""
+        ...
+
+    def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
+        """Per-episode hook (curricula, inner loops); returns metrics to record."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+class SACAgent:
+    """SAC on the observation alone; subclasses change only how contexts are chosen (``next_context``).
+
+    This is the whole of DR, and the backbone of RR, SPaCE and SPDRL (paper Sec. 7.1: "All baselines
+    inherit the same SAC backbone, optimizer, and hyperparameters").
+    """
+
+    window = 0
+
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet):
+        self.cfg, self.task, self.device, self.train_set = cfg, task, device, train_set
+        hidden = cfg.sac.hidden or task.hidden
+        self.sac = SAC(task.obs_dim, task.act_dim, hidden, cfg.sac, device)
+
+    def next_context(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.train_set.low, self.train_set.high))
+
+    def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
+        return self.sac.actor.act(obs, deterministic)
+
+    def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
+        b = buffer.sample(self.cfg.sac.batch_size)
+        s = self.sac.update(SACBatch(b.obs, b.act, b.rew, b.next_obs, b.terminated))
+        return {
+            "loss/critic": s.critic_loss,
+            "loss/actor": s.actor_loss,
+            "train/q_mean": s.q_mean,
+            "train/entropy": s.entropy,
+        }
+
+    def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"sac": self.sac.state_dict(), "optim": self.sac.optim_state(),
+                "n_updates": self.sac.n_updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.sac.load_state_dict(state["sac"])
+        self.sac.load_optim_state(state["optim"])
+        self.sac.n_updates = state["n_updates"]

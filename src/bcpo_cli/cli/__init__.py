@@ -1,0 +1,22 @@
+"""The ``bcpo`` command: a thin shell over the library, one module per command group."""
+
+from __future__ import annotations
+
+import typer
+
+from . import runs, sweep, train
+
+app = typer.Typer(
+    name="bcpo",
+    help="Train, store and report contextual-RL experiments (BCPO and its baselines).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("train")(train.train)
+app.add_typer(runs.app, name="runs")
+app.add_typer(sweep.app, name="sweep")
+
+
+def main() -> None:
+    app()

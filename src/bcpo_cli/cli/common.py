@@ -1,0 +1,93 @@
+"""Shared CLI pieces: the ``--db`` option, input errors (exit 2), and the progress display."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, NoReturn
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from ..store import ResultStore, StoreURLError, validate_url
+
+DEFAULT_DB = "sqlite:///results.db"
+console = Console(stderr=True)
+out = Console()
+
+DBOption = typer.Option(
+    None, "--db",
+    help="SQLAlchemy database URL (or a path to a SQLite file). "
+    "Default: $BCPO_DB, else sqlite:///results.db in the current directory.",
+)
+
+
+def bad_input(msg: str) -> NoReturn:
+    """Report invalid input and exit with code 2 (nothing has been written)."""
+    console.print(f"[bold red]Error:[/] {msg}", highlight=False)
+    raise typer.Exit(2)
+
+
+def resolve_db(db: str | None) -> str:
+    url = db or os.environ.get("BCPO_DB") or DEFAULT_DB
+    try:
+        return validate_url(url)
+    except StoreURLError as e:
+        bad_input(str(e))
+
+
+def open_store(db: str | None) -> ResultStore:
+    url = resolve_db(db)
+    try:
+        return ResultStore(url)
+    except StoreURLError as e:
+        bad_input(str(e))
+
+
+class RunProgress:
+    """One rich progress bar per run: steps, steps/s and the last evaluation returns."""
+
+    def __init__(self, labels: dict[int, str], totals: dict[int, int]) -> None:
+        self.progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[sps]:>7} sps"),
+            TextColumn("{task.fields[ev]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            refresh_per_second=4,
+        )
+        self.tasks: dict[int, TaskID] = {
+            rid: self.progress.add_task(labels[rid], total=totals[rid], sps="-", ev="")
+            for rid in labels
+        }
+
+    def __enter__(self) -> RunProgress:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.progress.__exit__(*exc)
+
+    def update(self, info: dict[str, Any]) -> None:
+        tid = self.tasks.get(info.get("run_id", -1))
+        if tid is None:
+            return
+        ev = " ".join(
+            f"{k.removesuffix('_return')}={v:.1f}" for k, v in info.items() if k.endswith("_return")
+        )
+        sps = info.get("sps")
+        self.progress.update(
+            tid, completed=info["step"], sps=f"{sps:.0f}" if sps else "-",
+            ev=f"eval {ev}" if ev else "",
+        )

@@ -1,0 +1,97 @@
+"""``bcpo runs``: list and inspect stored runs."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+from rich.table import Table
+
+from .common import DBOption, bad_input, open_store, out
+
+app = typer.Typer(help="List and inspect stored runs.", no_args_is_help=True)
+
+STATUSES = ("QUEUED", "RUNNING", "COMPLETED", "FAILED", "KILLED")
+
+
+@app.command("list")
+def list_runs(
+    db: str | None = DBOption,
+    algo: str | None = typer.Option(None, "--algo", help="Only this algorithm."),
+    env: str | None = typer.Option(None, "--env", help="Only this task."),
+    status: str | None = typer.Option(None, "--status", help=f"Only this status: {STATUSES}."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+) -> None:
+    """List runs with their status, progress and last test return."""
+    if status and status.upper() not in STATUSES:
+        bad_input(f"invalid --status {status!r}; valid: {', '.join(STATUSES)}")
+    store = open_store(db)
+    recs = store.list_runs(algo=algo, env=env, status=status)
+    rows = []
+    for r in recs:
+        last = store.latest_metrics(r.id)
+        test = last.get("eval/test_return", (None, None))[1]
+        train = last.get("eval/train_return", (None, None))[1]
+        rows.append({"id": r.id, "config_hash": r.config_hash, "algo": r.algo, "env": r.env,
+                     "seed": r.seed, "status": r.status, "steps_done": r.steps_done,
+                     "steps": r.steps, "eval_train_return": train, "eval_test_return": test,
+                     "created_at": r.created_at.isoformat(timespec="seconds")})
+    if as_json:
+        out.print_json(json.dumps(rows))
+        return
+    t = Table(title=f"{len(rows)} runs")
+    for c in ("id", "algo", "env", "seed", "status", "steps", "train ret", "test ret", "hash"):
+        t.add_column(c)
+    for r in rows:
+        t.add_row(
+            str(r["id"]), r["algo"], r["env"], str(r["seed"]), r["status"],
+            f"{r['steps_done']}/{r['steps']}", _fmt(r["eval_train_return"]),
+            _fmt(r["eval_test_return"]), r["config_hash"],
+        )
+    out.print(t)
+
+
+@app.command("show")
+def show_run(
+    run: str = typer.Argument(..., help="Run id or a unique prefix of its config hash."),
+    db: str | None = DBOption,
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+) -> None:
+    """Show one run: provenance, params, latest metrics and evaluation summary."""
+    store = open_store(db)
+    rec = store.get_run(run)
+    if rec is None:
+        bad_input(f"no run {run!r}; see `bcpo runs list` for ids and hashes")
+    detail = rec.to_json()
+    detail["params"] = store.params(rec.id)
+    detail["latest_metrics"] = {k: {"step": s, "value": v}
+                                for k, (s, v) in store.latest_metrics(rec.id).items()}
+    detail["evaluations"] = store.evaluation_summary(rec.id)
+    ck = store.artifact(rec.id, "checkpoint")
+    detail["checkpoint"] = {"path": ck[0], "step": ck[1]} if ck else None
+    if as_json:
+        out.print_json(json.dumps(detail, default=str))
+        return
+    head = Table(show_header=False, title=f"run {rec.id}")
+    for k in ("config_hash", "algo", "env", "seed", "status", "steps_done", "steps", "created_at",
+              "started_at", "ended_at", "git_commit", "git_dirty", "host", "device",
+              "failure_reason"):
+        head.add_row(k, str(detail.get(k)))
+    out.print(head)
+    m = Table(title="latest metrics")
+    for c in ("key", "step", "value"):
+        m.add_column(c)
+    for k, v in detail["latest_metrics"].items():
+        m.add_row(k, str(v["step"]), _fmt(v["value"]))
+    out.print(m)
+    e = Table(title="evaluations")
+    for c in ("step", "split", "mean", "min", "max", "n"):
+        e.add_column(c)
+    for r in detail["evaluations"]:
+        e.add_row(str(r["step"]), r["split"], _fmt(r["mean_return"]), _fmt(r["min_return"]),
+                  _fmt(r["max_return"]), str(r["episodes"]))
+    out.print(e)
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.4g}"

@@ -1,0 +1,224 @@
+"""Frozen, documented configuration dataclasses with the paper's defaults, and a strict loader.
+
+Every run is described by one ``RunConfig``.  Its canonical JSON (sorted keys, defaults resolved per task)
+is hashed into ``config_hash``, which identifies the run in the store: re-running the same config skips a
+COMPLETED run and resumes an interrupted one.  Loading a mapping (a TOML file) with an unknown section or
+key raises ``ConfigError`` naming the valid keys; nothing is silently accepted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value, key or file is invalid; the message says what is valid."""
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Soft Actor-Critic hyperparameters, paper Table 4 (shared by every algorithm)."""
+
+    gamma: float = 0.99
+    """Discount factor."""
+    lr: float = 3e-4
+    """Adam learning rate of actor and critics."""
+    buffer_size: int = 500_000
+    """Replay capacity (transitions)."""
+    batch_size: int = 256
+    tau: float = 0.005
+    """Polyak coefficient of the target critics."""
+    alpha: float = 0.1
+    """Fixed entropy coefficient."""
+    target_update_interval: int = 1
+    updates_per_step: int = 1
+    """Gradient steps per environment step."""
+    warmup_steps: int = 3000
+    """Uniform-random-action steps before learning starts (no updates before)."""
+    hidden: tuple[int, ...] = ()
+    """Hidden layers of actor and critics; empty = the task's default (Table 3)."""
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check(0 < self.gamma <= 1, "sac.gamma must be in (0, 1]")
+        _check(self.lr > 0, "sac.lr must be > 0")
+        _check(self.buffer_size > 0 and self.batch_size > 0, "sac buffer/batch sizes must be > 0")
+        _check(0 < self.tau <= 1, "sac.tau must be in (0, 1]")
+        _check(self.alpha >= 0, "sac.alpha must be >= 0")
+        _check(self.target_update_interval >= 1, "sac.target_update_interval must be >= 1")
+        _check(self.updates_per_step >= 1, "sac.updates_per_step must be >= 1")
+        _check(self.warmup_steps >= 0, "sac.warmup_steps must be >= 0")
+        _check(all(h > 0 for h in self.hidden), "sac.hidden sizes must be > 0")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation protocol, paper Table 4: every 5,000 steps and at the end, 50 deterministic rollouts."""
+
+    interval: int = 5000
+    """Environment steps between evaluations."""
+    episodes: int = 50
+    """Rollouts per split (contexts are a stratified sample of the split, see ``contexts``)."""
+    splits: tuple[str, ...] = ("train", "test")
+    """``train`` = the algorithm's training contexts, ``test`` = kappa in [0.5, 2.5]."""
+
+    def __post_init__(self) -> None:
+        _check(self.interval > 0, "eval.interval must be > 0")
+        _check(self.episodes > 0, "eval.episodes must be > 0")
+        bad = [s for s in self.splits if s not in ("train", "test", "stress")]
+        _check(not bad, f"eval.splits {bad} invalid; valid: train, test, stress")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Per-task environment options."""
+
+    max_episode_steps: int = 500
+    """Episode cap (Table 4); 0 = the task's default."""
+    scaled_bodies: tuple[str, ...] = ()
+    """MuJoCo bodies whose mass and inertia kappa scales; empty = the task default (the torso)."""
+
+    def __post_init__(self) -> None:
+        _check(self.max_episode_steps >= 0, "env.max_episode_steps must be >= 0")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines one training run (its content hash identifies it)."""
+
+    algo: str
+    env: str
+    seed: int = 0
+    steps: int = 500_000
+    sac: SACConfig = field(default_factory=SACConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    task: EnvConfig = field(default_factory=EnvConfig)
+    algo_params: Any = None
+    """The algorithm's own frozen config dataclass (see ``bcpo_cli.algos``)."""
+
+    def __post_init__(self) -> None:
+        _check(self.steps > 0, "steps must be > 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(dataclasses.asdict(self))
+
+    def canonical_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    def config_hash(self) -> str:
+        """SHA-256 of the canonical JSON (first 16 hex digits)."""
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()[:16]
+
+
+def _check(ok: bool, msg: str) -> None:
+    if not ok:
+        raise ConfigError(msg)
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"sac": {"lr": 3e-4}}`` -> ``{"sac.lr": 3e-4}`` (the ``params`` table's keys)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def build(cls: type[T], data: Mapping[str, Any] | None, where: str) -> T:
+    """Construct dataclass ``cls`` from ``data`` strictly: unknown keys and wrong types are errors."""
+    data = dict(data or {})
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"unknown key(s) {unknown} in [{where}]; valid: {', '.join(sorted(fields))}"
+        )
+    kwargs = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"[{where}]: {e}") from None
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        (elem, *_rest) = typing.get_args(hint) or (Any,)
+        return tuple(_coerce(v, elem, where) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(value, args[0], where)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    return value
+
+
+OVERRIDE_SECTIONS = ("sac", "eval", "env", "algo")
+
+
+def load_overrides(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a TOML config file of sections ``[sac] [eval] [env] [algo]`` (all optional)."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(p)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config file {str(p)!r} is not valid TOML: {e}") from None
+    return check_sections(raw, str(p))
+
+
+def check_sections(raw: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
+    unknown = sorted(set(raw) - set(OVERRIDE_SECTIONS))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown section(s) {unknown}; valid: {', '.join(OVERRIDE_SECTIONS)}"
+        )
+    out: dict[str, dict[str, Any]] = {}
+    for k, v in raw.items():
+        if not isinstance(v, Mapping):
+            raise ConfigError(f"{where}: [{k}] must be a table of keys")
+        out[k] = dict(v)
+    return out

@@ -1,0 +1,99 @@
+"""Batched evaluation rollouts (paper Table 4: 50 deterministic rollouts every 5,000 steps).
+
+All rollouts of one evaluation step together: one policy forward per time step for every live episode,
+then each env steps; finished episodes drop out.  Contexts are a stratified sample of the split (strata
+midpoints of the continuous range, or the discrete set cycled), the same at every evaluation, and each
+rollout's env seed depends only on (run seed, split, rollout index), so curves compare like with like.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from .algos.base import Agent
+from .buffer import WindowTracker
+from .envs import make_env
+from .seeding import derive_seed
+
+SPLIT_CODES = {"train": 1, "test": 2, "stress": 3}
+
+
+class Rollout(NamedTuple):
+    kappa: float
+    context: np.ndarray
+    episode_return: float
+    length: int
+
+
+class ActionScaler:
+    """Map policy actions in [-1, 1] to the env's box."""
+
+    def __init__(self, space: gym.spaces.Box) -> None:
+        self.low = space.low.astype(np.float64)
+        self.half = (space.high.astype(np.float64) - self.low) / 2.0
+
+    def __call__(self, a: np.ndarray) -> np.ndarray:
+        return self.low + (a + 1.0) * self.half
+
+
+class EvalEnvs:
+    """A pool of evaluation envs for one task, built once and reused across evaluations."""
+
+    def __init__(self, task: str, bodies: tuple[str, ...] | None, horizon: int) -> None:
+        self.task, self.bodies, self.horizon = task, bodies, horizon
+        self.envs: list[gym.Env] = []
+
+    def take(self, n: int) -> list[gym.Env]:
+        while len(self.envs) < n:
+            self.envs.append(make_env(self.task, bodies=self.bodies, max_episode_steps=self.horizon))
+        return self.envs[:n]
+
+
+@torch.no_grad()
+def evaluate(
+    agent: Agent, pool: EvalEnvs, kappas: np.ndarray, seed: int, split: str,
+    device: torch.device,
+) -> list[Rollout]:
+    envs = pool.take(len(kappas))
+    scale = ActionScaler(envs[0].action_space)
+    n = len(kappas)
+    obs = []
+    for i, (env, k) in enumerate(zip(envs, kappas, strict=True)):
+        env.set_kappa(float(k))
+        o, _ = env.reset(seed=derive_seed(seed, SPLIT_CODES[split], i))
+        obs.append(o)
+    obs_np = np.stack(obs).astype(np.float32)
+    returns = np.zeros(n)
+    lengths = np.zeros(n, dtype=np.int64)
+    live = np.ones(n, dtype=bool)
+    act_dim = envs[0].action_space.shape[0]
+    tracker = WindowTracker(n, agent.window, obs_np.shape[1] + act_dim + 1, device)
+    while live.any():
+        idx = np.flatnonzero(live)
+        rows = torch.as_tensor(idx, device=device)
+        o = torch.as_tensor(obs_np[idx], device=device)
+        window = tracker.get(rows) if agent.window else None
+        a = agent.act(o, window, True).cpu().numpy().astype(np.float64)
+        rew = np.zeros(len(idx), dtype=np.float32)
+        for j, i in enumerate(idx):
+            nxt, r, term, trunc, _ = envs[i].step(scale(a[j]))
+            returns[i] += r
+            lengths[i] += 1
+            rew[j] = r
+            obs_np[i] = nxt
+            if term or trunc:
+                live[i] = False
+        if agent.window:
+            sar = torch.cat(
+                [o, torch.as_tensor(a, dtype=torch.float32, device=device),
+                 torch.as_tensor(rew, device=device).unsqueeze(1)], 1
+            )
+            tracker.push(sar, rows)
+    return [
+        Rollout(float(k), np.asarray(env.context), float(ret), int(ln))
+        for k, env, ret, ln in zip(kappas, envs, returns, lengths, strict=True)
+    ]

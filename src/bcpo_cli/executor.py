@@ -1,0 +1,174 @@
+"""Running many runs: inline, in local worker processes, or on a Ray cluster.  Executors see runs as
+configs and results only; every run writes its own rows to the store.
+
+Local parallelism is one process per core with ``torch.set_num_threads(cores // workers)``: on this
+2-core box independent processes scale about 1.9x while vector envs and extra threads oversubscribe
+(shared/research/perf-anchors.md).  Processes are spawned (never forked) so torch and MuJoCo start clean.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any
+
+from .config import RunConfig
+from .store import ResultStore
+from .training import Progress, RunResult, run
+
+ResultCallback = Callable[[RunResult], None]
+
+
+def default_workers(n_runs: int) -> int:
+    return max(1, min(n_runs, os.cpu_count() or 1))
+
+
+def run_inline(
+    cfgs: Sequence[RunConfig], url: str, device: str, progress: Progress | None,
+    on_result: ResultCallback | None = None,
+) -> list[RunResult]:
+    out = []
+    for cfg in cfgs:
+        r = run(cfg, url, device=device, progress=progress)
+        out.append(r)
+        if on_result:
+            on_result(r)
+        if r.status == "KILLED":
+            break
+    return out
+
+
+_QUEUE: Any = None
+
+
+def _init_worker(q: Any) -> None:
+    global _QUEUE
+    _QUEUE = q
+
+
+def _put(info: dict[str, Any]) -> None:
+    try:
+        _QUEUE.put_nowait(info)
+    except Exception:  # a full or closed queue must never stop training
+        pass
+
+
+def _work(cfg: RunConfig, url: str, device: str, threads: int) -> RunResult:
+    return run(cfg, url, device=device, progress=_put, threads=threads)
+
+
+def run_local(
+    cfgs: Sequence[RunConfig], url: str, device: str, workers: int, progress: Progress | None,
+    on_result: ResultCallback | None = None,
+) -> list[RunResult]:
+    """Run ``cfgs`` on ``workers`` spawned processes; Ctrl-C / SIGTERM stop (and mark KILLED) them all."""
+    if workers <= 1:
+        return run_inline(cfgs, url, device, progress, on_result)
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue(maxsize=10_000)
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    stop = threading.Event()
+
+    def drain() -> None:
+        while not stop.is_set():
+            try:
+                info = q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            except (EOFError, OSError):
+                return
+            if progress:
+                progress(info)
+
+    pump = threading.Thread(target=drain, daemon=True)
+    pump.start()
+    results: list[RunResult] = []
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(q,))
+    old = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt("SIGTERM")
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_term)
+    futures: dict[Future, RunConfig] = {}
+    try:
+        futures = {pool.submit(_work, c, url, device, threads): c for c in cfgs}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for f in done:
+                r = f.result()
+                results.append(r)
+                if on_result:
+                    on_result(r)
+    except KeyboardInterrupt:
+        # Workers in the foreground process group got SIGINT themselves; on SIGTERM forward it.
+        for p in list(getattr(pool, "_processes", {}).values()):
+            try:
+                os.kill(p.pid, signal.SIGTERM)
+            except (ProcessLookupError, OSError):
+                pass
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, old)
+        pool.shutdown(wait=True, cancel_futures=True)
+        stop.set()
+        pump.join(timeout=2)
+    return results
+
+
+def run_ray(
+    cfgs: Sequence[RunConfig], url: str, device: str, progress: Progress | None,
+    on_result: ResultCallback | None = None, address: str | None = None,
+) -> list[RunResult]:
+    """Fan runs out on Ray (``ray.init(address)``; ``RAY_ADDRESS`` or a local cluster).
+
+    Each run is one task asking for 1 CPU (and 1 GPU with ``--device cuda``).  Workers write to ``url``
+    themselves, so on a multi-machine cluster it must be a server database (PostgreSQL), not a SQLite
+    file.  Progress is read back from the store's ``steps_done`` column.
+    """
+    try:
+        import ray
+    except ImportError:  # pragma: no cover - depends on the optional extra
+        raise RuntimeError("the ray executor needs Ray: pip install 'bcpo-cli[ray]'") from None
+    ray.init(address=address or os.environ.get("RAY_ADDRESS"), ignore_reinit_error=True,
+             log_to_driver=False)
+    task = ray.remote(num_cpus=1, num_gpus=1 if device.startswith("cuda") else 0)(_ray_work)
+    refs = {task.remote(c, url, device): c for c in cfgs}
+    store = ResultStore(url)
+    hashes = {c.config_hash(): c for c in cfgs}
+    results: list[RunResult] = []
+    try:
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, timeout=1.0, num_returns=len(pending))
+            for ref in done:
+                r = ray.get(ref)
+                results.append(r)
+                if on_result:
+                    on_result(r)
+            if progress:
+                for rec in store.list_runs():
+                    if rec.config_hash in hashes and rec.status == "RUNNING":
+                        progress({"run_id": rec.id, "step": rec.steps_done, "total": rec.steps})
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        for ref in refs:
+            ray.cancel(ref)  # Ray sends KeyboardInterrupt to the task: it marks its run KILLED
+        raise
+    finally:
+        store.close()
+    return results
+
+
+def _ray_work(cfg: RunConfig, url: str, device: str) -> RunResult:
+    return run(cfg, url, device=device, threads=1)

@@ -1,0 +1,125 @@
+"""Turning user input (CLI flags, a ``--config`` TOML file, a sweep file) into validated ``RunConfig``s.
+
+Defaults that depend on the task (hidden layers, episode cap, scaled bodies) are resolved here, before
+hashing, so an explicit value equal to the default names the same run as leaving it out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .algos import ALGOS
+from .config import (
+    ConfigError,
+    EnvConfig,
+    EvalConfig,
+    RunConfig,
+    SACConfig,
+    build,
+    check_sections,
+    load_overrides,
+)
+from .envs import TASKS, make_env
+
+
+def check_algo(algo: str) -> str:
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
+    return algo
+
+
+def check_env(env: str) -> str:
+    if env not in TASKS:
+        raise ConfigError(f"unknown environment {env!r}; valid: {', '.join(TASKS)}")
+    return env
+
+
+def make_run_config(
+    algo: str, env: str, seed: int, steps: int,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> RunConfig:
+    """A fully resolved, validated ``RunConfig`` (raises ``ConfigError`` with what is valid)."""
+    check_algo(algo)
+    check_env(env)
+    if steps <= 0:
+        raise ConfigError(f"steps must be a positive integer, got {steps}")
+    ov = dict(overrides or {})
+    task = TASKS[env]
+    sac = build(SACConfig, ov.get("sac"), "sac")
+    if not sac.hidden:
+        sac = dataclasses.replace(sac, hidden=task.hidden)
+    ev = build(EvalConfig, ov.get("eval"), "eval")
+    ec = build(EnvConfig, ov.get("env"), "env")
+    if not ec.max_episode_steps:
+        ec = dataclasses.replace(ec, max_episode_steps=task.max_episode_steps)
+    if ec.scaled_bodies and not task.default_bodies:
+        raise ConfigError(f"env.scaled_bodies applies to MuJoCo tasks only, not {env}")
+    if ec.scaled_bodies:
+        try:
+            make_env(env, bodies=ec.scaled_bodies).close()
+        except ValueError as e:
+            raise ConfigError(f"env.scaled_bodies: {e}") from None
+    elif task.default_bodies:
+        ec = dataclasses.replace(ec, scaled_bodies=task.default_bodies)
+    params = build(ALGOS[algo].config_cls, ov.get("algo"), "algo")
+    return RunConfig(algo=algo, env=env, seed=seed, steps=steps, sac=sac, eval=ev, task=ec,
+                     algo_params=params)
+
+
+def load_config_file(path: str | Path | None) -> dict[str, dict[str, Any]]:
+    return load_overrides(path) if path else {}
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A declarative grid: every algo x env x seed, sharing steps and section overrides."""
+
+    algos: tuple[str, ...]
+    envs: tuple[str, ...]
+    seeds: tuple[int, ...]
+    steps: int
+    overrides: Mapping[str, Mapping[str, Any]]
+
+    def configs(self) -> list[RunConfig]:
+        return [
+            make_run_config(a, e, s, self.steps, self.overrides)
+            for a in self.algos for e in self.envs for s in self.seeds
+        ]
+
+
+_SWEEP_KEYS = ("algos", "envs", "seeds", "steps")
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read a sweep TOML: top-level ``algos envs seeds steps`` and optional ``[sac] [eval] [env] [algo]``."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"sweep file {str(p)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"sweep file {str(p)!r} is not valid TOML: {e}") from None
+    top = {k: v for k, v in raw.items() if not isinstance(v, Mapping)}
+    sections = {k: v for k, v in raw.items() if isinstance(v, Mapping)}
+    unknown = sorted(set(top) - set(_SWEEP_KEYS))
+    if unknown:
+        raise ConfigError(f"{p}: unknown key(s) {unknown}; valid: {', '.join(_SWEEP_KEYS)}")
+    missing = [k for k in ("algos", "envs") if k not in top]
+    if missing:
+        raise ConfigError(f"{p}: missing key(s) {missing}")
+    seeds = top.get("seeds", 1)
+    seed_list = tuple(range(seeds)) if isinstance(seeds, int) else tuple(int(s) for s in seeds)
+    sweep = Sweep(
+        algos=tuple(check_algo(a) for a in top["algos"]),
+        envs=tuple(check_env(e) for e in top["envs"]),
+        seeds=seed_list,
+        steps=int(top.get("steps", 500_000)),
+        overrides=check_sections(sections, str(p)),
+    )
+    sweep.configs()  # validate every cell now, before anything runs
+    return sweep

@@ -1,0 +1,354 @@
+"""``ResultStore``: the one class that reads and writes the result database.
+
+SQLite is opened in WAL mode with a busy timeout (readers never block the writer) and every write is one
+``BEGIN IMMEDIATE`` transaction, taking the write lock up front so concurrent seed processes queue instead
+of failing with "database is locked" mid-transaction (sqlite.org/wal.html; MLflow PR #6490).  Writers batch
+rows (the training loop flushes metrics at evaluations and every few seconds), never one row per commit.
+Any other SQLAlchemy URL (PostgreSQL for clusters, where SQLite must not sit on NFS) works unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Connection, Engine, create_engine, delete, event, func, insert, select, update
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, NoSuchModuleError
+
+from . import migrations
+from .models import Artifact, Evaluation, Metric, Param, Run
+
+STALE_AFTER = timedelta(seconds=120)
+"""A RUNNING run whose heartbeat is older than this is considered dead (resumable)."""
+
+
+class StoreURLError(ValueError):
+    """The database URL is malformed or names an unavailable driver."""
+
+
+def utcnow() -> datetime:
+    return datetime.now(timezone.utc).replace(tzinfo=None)
+
+
+def validate_url(url: str) -> str:
+    """Parse ``url`` (SQLAlchemy URL or a bare path, taken as SQLite); raise ``StoreURLError``."""
+    if "://" not in url:
+        url = f"sqlite:///{url}"
+    try:
+        u = make_url(url)
+        u.get_dialect()
+    except (ArgumentError, NoSuchModuleError, ValueError) as e:
+        raise StoreURLError(
+            f"invalid database URL {url!r} ({e}); expected a SQLAlchemy URL such as "
+            "sqlite:///results.db or postgresql+psycopg://user@host/db"
+        ) from None
+    if u.get_backend_name() == "sqlite" and u.database not in (None, "", ":memory:"):
+        parent = Path(u.database).expanduser().resolve().parent
+        if not parent.is_dir():
+            raise StoreURLError(f"directory {str(parent)!r} of the SQLite database does not exist")
+    return url
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    id: int
+    config_hash: str
+    algo: str
+    env: str
+    seed: int
+    status: str
+    steps: int
+    steps_done: int
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+    heartbeat_at: datetime | None
+    failure_reason: str | None
+    git_commit: str | None
+    git_dirty: bool | None
+    host: str | None
+    device: str | None
+    versions: str | None
+    config_json: str
+
+    @property
+    def stale(self) -> bool:
+        return self.status == "RUNNING" and (
+            self.heartbeat_at is None or utcnow() - self.heartbeat_at > STALE_AFTER
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        for k, v in d.items():
+            if isinstance(v, datetime):
+                d[k] = v.isoformat()
+        d["config"] = json.loads(d.pop("config_json"))
+        d["versions"] = json.loads(self.versions) if self.versions else None
+        return d
+
+
+@dataclass(frozen=True)
+class MetricRow:
+    key: str
+    step: int
+    value: float
+    wall_time: float
+
+
+@dataclass(frozen=True)
+class EvalRow:
+    step: int
+    split: str
+    episode: int
+    kappa: float
+    context: Sequence[float]
+    episode_return: float
+    length: int
+
+
+class ResultStore:
+    """Intention-revealing access to runs, params, metrics, evaluations and artifacts."""
+
+    def __init__(self, url: str, *, migrate: bool = True) -> None:
+        self.url = validate_url(url)
+        self.engine: Engine = _make_engine(self.url)
+        if migrate:
+            with self._write() as conn:
+                migrations.migrate(conn)
+
+    @property
+    def sqlite_path(self) -> Path | None:
+        u = make_url(self.url)
+        if u.get_backend_name() == "sqlite" and u.database not in (None, "", ":memory:"):
+            return Path(u.database).expanduser().resolve()
+        return None
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    @contextmanager
+    def _write(self) -> Iterator[Connection]:
+        with self.engine.connect().execution_options(bcpo_write=True) as conn, conn.begin():
+            yield conn
+
+    @contextmanager
+    def _read(self) -> Iterator[Connection]:
+        with self.engine.connect() as conn, conn.begin():
+            yield conn
+
+    # -- run lifecycle -----------------------------------------------------------------------------------
+    def find_run(self, config_hash: str) -> RunRecord | None:
+        with self._read() as c:
+            row = c.execute(select(Run).where(Run.config_hash == config_hash)).first()
+        return _record(row) if row else None
+
+    def create_run(
+        self, *, config_hash: str, algo: str, env: str, seed: int, steps: int, config: dict,
+        params: dict[str, Any], provenance: dict[str, Any],
+    ) -> int:
+        """Insert a QUEUED run with its flattened params; returns the run id."""
+        with self._write() as c:
+            rid = c.execute(
+                insert(Run).values(
+                    config_hash=config_hash, algo=algo, env=env, seed=seed, status="QUEUED",
+                    steps=steps, steps_done=0, config_json=json.dumps(config, sort_keys=True),
+                    created_at=utcnow(), **provenance,
+                )
+            ).inserted_primary_key[0]
+            c.execute(
+                insert(Param),
+                [{"run_id": rid, "key": k, "value": json.dumps(v)} for k, v in params.items()],
+            )
+        return int(rid)
+
+    def start_run(self, run_id: int, provenance: dict[str, Any] | None = None) -> None:
+        now = utcnow()
+        with self._write() as c:
+            c.execute(
+                update(Run).where(Run.id == run_id).values(
+                    status="RUNNING", started_at=now, heartbeat_at=now, ended_at=None,
+                    failure_reason=None, **(provenance or {}),
+                )
+            )
+
+    def heartbeat(self, run_id: int, steps_done: int) -> None:
+        with self._write() as c:
+            c.execute(
+                update(Run).where(Run.id == run_id).values(heartbeat_at=utcnow(),
+                                                           steps_done=steps_done)
+            )
+
+    def finish_run(self, run_id: int, status: str, reason: str | None = None) -> None:
+        if status not in ("COMPLETED", "FAILED", "KILLED"):
+            raise ValueError(f"not a final status: {status}")
+        with self._write() as c:
+            c.execute(
+                update(Run).where(Run.id == run_id).values(
+                    status=status, ended_at=utcnow(), heartbeat_at=utcnow(), failure_reason=reason
+                )
+            )
+
+    def rewind(self, run_id: int, step: int) -> None:
+        """Forget metrics and evaluations after ``step`` (resuming from a checkpoint taken there)."""
+        with self._write() as c:
+            c.execute(delete(Metric).where(Metric.run_id == run_id, Metric.step > step))
+            c.execute(delete(Evaluation).where(Evaluation.run_id == run_id, Evaluation.step > step))
+            c.execute(update(Run).where(Run.id == run_id).values(steps_done=step))
+
+    # -- results -----------------------------------------------------------------------------------------
+    def record(
+        self, run_id: int, metrics: Iterable[MetricRow] = (), evals: Iterable[EvalRow] = (),
+        steps_done: int | None = None,
+    ) -> None:
+        """Write a batch of metrics and evaluation rollouts in one transaction (plus a heartbeat)."""
+        m = [
+            {"run_id": run_id, "key": r.key, "step": r.step,
+             "value": r.value if math.isfinite(r.value) else None, "wall_time": r.wall_time}
+            for r in metrics
+        ]
+        e = [
+            {"run_id": run_id, "step": r.step, "split": r.split, "episode": r.episode,
+             "kappa": r.kappa, "context": json.dumps([round(float(x), 6) for x in r.context]),
+             "episode_return": r.episode_return, "length": r.length}
+            for r in evals
+        ]
+        with self._write() as c:
+            if m:
+                c.execute(insert(Metric), m)
+            if e:
+                c.execute(insert(Evaluation), e)
+            values: dict[str, Any] = {"heartbeat_at": utcnow()}
+            if steps_done is not None:
+                values["steps_done"] = steps_done
+            c.execute(update(Run).where(Run.id == run_id).values(**values))
+
+    def set_artifact(self, run_id: int, kind: str, path: str, step: int) -> None:
+        """Record the latest artifact of ``kind`` (replacing the previous record of that kind)."""
+        with self._write() as c:
+            c.execute(delete(Artifact).where(Artifact.run_id == run_id, Artifact.kind == kind))
+            c.execute(insert(Artifact).values(run_id=run_id, kind=kind, path=path, step=step,
+                                              created_at=utcnow()))
+
+    def artifact(self, run_id: int, kind: str) -> tuple[str, int] | None:
+        with self._read() as c:
+            row = c.execute(
+                select(Artifact.path, Artifact.step).where(Artifact.run_id == run_id,
+                                                           Artifact.kind == kind)
+            ).first()
+        return (row[0], int(row[1])) if row else None
+
+    # -- queries -----------------------------------------------------------------------------------------
+    def list_runs(
+        self, *, algo: str | None = None, env: str | None = None, status: str | None = None,
+        ids: Sequence[int] | None = None,
+    ) -> list[RunRecord]:
+        q = select(Run).order_by(Run.id)
+        if algo:
+            q = q.where(Run.algo == algo)
+        if env:
+            q = q.where(Run.env == env)
+        if status:
+            q = q.where(Run.status == status.upper())
+        if ids is not None:
+            q = q.where(Run.id.in_(list(ids)))
+        with self._read() as c:
+            return [_record(r) for r in c.execute(q)]
+
+    def get_run(self, ref: str) -> RunRecord | None:
+        """A run by numeric id or by (a unique prefix of) its config hash."""
+        with self._read() as c:
+            if ref.isdigit():
+                row = c.execute(select(Run).where(Run.id == int(ref))).first()
+                if row:
+                    return _record(row)
+            rows = c.execute(select(Run).where(Run.config_hash.startswith(ref))).all()
+        return _record(rows[0]) if len(rows) == 1 else None
+
+    def params(self, run_id: int) -> dict[str, Any]:
+        with self._read() as c:
+            rows = c.execute(select(Param.key, Param.value).where(Param.run_id == run_id))
+            return {k: json.loads(v) for k, v in rows}
+
+    def latest_metrics(self, run_id: int) -> dict[str, tuple[int, float | None]]:
+        """Each metric key's value at its last step."""
+        last = (
+            select(Metric.key, func.max(Metric.step).label("s"))
+            .where(Metric.run_id == run_id).group_by(Metric.key).subquery()
+        )
+        q = select(Metric.key, Metric.step, Metric.value).join(
+            last, (Metric.key == last.c.key) & (Metric.step == last.c.s)
+        ).where(Metric.run_id == run_id).order_by(Metric.key)
+        with self._read() as c:
+            return {k: (int(s), v) for k, s, v in c.execute(q)}
+
+    def metric_series(self, run_id: int, key: str) -> list[tuple[int, float | None]]:
+        with self._read() as c:
+            q = select(Metric.step, Metric.value).where(Metric.run_id == run_id, Metric.key == key)
+            return [(int(s), v) for s, v in c.execute(q.order_by(Metric.step))]
+
+    def evaluation_summary(self, run_id: int) -> list[dict[str, Any]]:
+        """Mean/min/max return and count per (step, split)."""
+        q = (
+            select(Evaluation.step, Evaluation.split, func.avg(Evaluation.episode_return),
+                   func.min(Evaluation.episode_return), func.max(Evaluation.episode_return),
+                   func.count())
+            .where(Evaluation.run_id == run_id)
+            .group_by(Evaluation.step, Evaluation.split)
+            .order_by(Evaluation.step, Evaluation.split)
+        )
+        with self._read() as c:
+            return [
+                {"step": s, "split": sp, "mean_return": m, "min_return": lo, "max_return": hi,
+                 "episodes": n}
+                for s, sp, m, lo, hi, n in c.execute(q)
+            ]
+
+    def evaluations(self, run_id: int) -> list[dict[str, Any]]:
+        """Every stored evaluation rollout of a run, in order."""
+        q = (
+            select(Evaluation.step, Evaluation.split, Evaluation.episode, Evaluation.kappa,
+                   Evaluation.context, Evaluation.episode_return, Evaluation.length)
+            .where(Evaluation.run_id == run_id).order_by(Evaluation.id)
+        )
+        with self._read() as c:
+            return [
+                {"step": s, "split": sp, "episode": ep, "kappa": k, "context": json.loads(ctx),
+                 "episode_return": ret, "length": ln}
+                for s, sp, ep, k, ctx, ret, ln in c.execute(q)
+            ]
+
+
+def _record(row: Any) -> RunRecord:
+    m = row._mapping
+    return RunRecord(**{k: m[k] for k in RunRecord.__dataclass_fields__})
+
+
+def _make_engine(url: str) -> Engine:
+    if make_url(url).get_backend_name() != "sqlite":
+        return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(url, connect_args={"timeout": 60})
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        dbapi_conn.isolation_level = None  # let the "begin" hook below emit BEGIN itself
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA busy_timeout=60000")
+        if make_url(url).database not in (None, "", ":memory:"):
+            cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Connection) -> None:
+        mode = "IMMEDIATE" if conn.get_execution_options().get("bcpo_write") else "DEFERRED"
+        conn.exec_driver_sql(f"BEGIN {mode}")
+
+    return engine

@@ -1,0 +1,349 @@
+"""The training loop: one run, from its config to a COMPLETED (or FAILED / KILLED) row in the store.
+
+Per environment step: act (uniform random during the Table 4 warm-up), step, store the transition, then
+``agent.update`` (one SAC step per env step once warm-up is over).  Per episode: record the return and
+``agent.on_episode_end``'s metrics, choose the next context.  Every ``eval.interval`` steps and at the end:
+batched evaluation on each split.  Statistics stay tensors until a log step (no host sync in the update);
+a non-finite loss then fails the run with a clear reason.
+
+Checkpoints (exact resume): at the first episode boundary after each evaluation we flush the metrics and
+save the agent, optimizers, NumPy/torch RNG states and the replay rows added since the last checkpoint.
+Env resets are seeded per episode index, so a resumed run continues exactly as the uninterrupted run
+would; metrics after the checkpoint step are deleted on resume.  Ctrl-C / SIGTERM mark the run KILLED,
+an exception marks it FAILED with its reason.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .algos import ALGOS
+from .algos.base import TEST_SET, Agent, ContextSet, EpisodeInfo
+from .buffer import ReplayBuffer, WindowTracker
+from .config import RunConfig, flatten
+from .envs import STRESS_RANGE, TASKS, make_env
+from .evaluation import ActionScaler, EvalEnvs, evaluate
+from .provenance import provenance
+from .seeding import derive_seed, seed_everything
+from .store import EvalRow, MetricRow, ResultStore
+
+LOG_INTERVAL = 1000
+"""Env steps between loss/throughput log rows."""
+FLUSH_SECONDS = 5.0
+"""Longest time metrics wait in memory before being written (also the heartbeat period)."""
+
+Progress = Callable[[dict[str, Any]], None]
+
+
+class RunKilled(BaseException):
+    """Raised in the training thread on SIGTERM (a BaseException, like KeyboardInterrupt)."""
+
+
+class NonFiniteLoss(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class RunResult:
+    run_id: int
+    config_hash: str
+    algo: str
+    env: str
+    seed: int
+    status: str
+    """COMPLETED, FAILED, KILLED, or SKIPPED (already completed / running elsewhere)."""
+    steps_done: int
+    detail: str = ""
+
+
+def artifacts_root(store: ResultStore) -> Path:
+    """Where checkpoints live: ``$BCPO_ARTIFACTS``, else ``<db>.artifacts/`` beside a SQLite file."""
+    env = os.environ.get("BCPO_ARTIFACTS")
+    if env:
+        return Path(env)
+    p = store.sqlite_path
+    return p.with_suffix(".artifacts") if p is not None else Path("bcpo-artifacts")
+
+
+def register(cfg: RunConfig, store: ResultStore, device: str) -> tuple[int, str | None]:
+    """Find or create (QUEUED) the run of ``cfg``; return its id and why it would be skipped, if so."""
+    rec = store.find_run(cfg.config_hash())
+    if rec is None:
+        rid = store.create_run(
+            config_hash=cfg.config_hash(), algo=cfg.algo, env=cfg.env, seed=cfg.seed,
+            steps=cfg.steps, config=cfg.to_dict(), params=flatten(cfg.to_dict()),
+            provenance=provenance(device),
+        )
+        return rid, None
+    if rec.status == "COMPLETED":
+        return rec.id, "already completed"
+    if rec.status == "RUNNING" and not rec.stale:
+        return rec.id, "running in another process"
+    return rec.id, None
+
+
+def run(
+    cfg: RunConfig, url: str, *, device: str = "cpu", progress: Progress | None = None,
+    threads: int | None = None,
+) -> RunResult:
+    """Train ``cfg`` into the store at ``url``: skip if COMPLETED, resume if interrupted."""
+    if threads:
+        torch.set_num_threads(threads)
+    store = ResultStore(url)
+    try:
+        h = cfg.config_hash()
+        run_id, skip = register(cfg, store, device)
+        if skip:
+            done = store.get_run(str(run_id))
+            return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",
+                             done.steps_done if done else 0, skip)
+        trainer = Trainer(cfg, store, run_id, artifacts_root(store) / h, torch.device(device),
+                          progress)
+        with _sigterm_raises():
+            status, detail = trainer.train()
+        return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
+    finally:
+        store.close()
+
+
+class _sigterm_raises:
+    """Turn SIGTERM into ``RunKilled`` in the main thread while training."""
+
+    def __enter__(self) -> None:
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGTERM, self._raise)
+
+    @staticmethod
+    def _raise(signum: int, frame: Any) -> None:
+        raise RunKilled("SIGTERM")
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+
+
+class Trainer:
+    def __init__(
+        self, cfg: RunConfig, store: ResultStore, run_id: int, ckpt_dir: Path,
+        device: torch.device, progress: Progress | None,
+    ) -> None:
+        self.cfg, self.store, self.run_id, self.ckpt_dir = cfg, store, run_id, ckpt_dir
+        self.device, self.progress = device, progress
+        self.task = TASKS[cfg.env]
+        self.horizon = cfg.task.max_episode_steps or self.task.max_episode_steps
+        self.bodies = cfg.task.scaled_bodies or None
+        seed_everything(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.agent: Agent = ALGOS[cfg.algo].build(cfg, self.task, device)
+        self.buffer = ReplayBuffer(
+            min(cfg.sac.buffer_size, cfg.steps), self.task.obs_dim, self.task.act_dim,
+            self.task.context_dim, device,
+        )
+        self.env = make_env(cfg.env, bodies=self.bodies, max_episode_steps=self.horizon)
+        self.scale = ActionScaler(self.env.action_space)
+        self.eval_envs = EvalEnvs(cfg.env, self.bodies, self.horizon)
+        self.step = 0
+        self.episode = 0
+        self.saved_rows = 0
+        self.pending_metrics: list[MetricRow] = []
+        self.pending_evals: list[EvalRow] = []
+        self.last_eval: dict[str, float] = {}
+
+    # -- bookkeeping -------------------------------------------------------------------------------------
+    def _metric(self, key: str, value: float, step: int | None = None) -> None:
+        self.pending_metrics.append(
+            MetricRow(key, self.step if step is None else step, float(value), time.time())
+        )
+
+    def _flush(self) -> None:
+        self.store.record(self.run_id, self.pending_metrics, self.pending_evals, self.step)
+        self.pending_metrics, self.pending_evals = [], []
+        self._last_flush = time.monotonic()
+
+    def _report(self, sps: float) -> None:
+        if self.progress is not None:
+            self.progress({"run_id": self.run_id, "step": self.step, "total": self.cfg.steps,
+                           "sps": sps, **self.last_eval})
+
+    # -- checkpoints -------------------------------------------------------------------------------------
+    def _save_checkpoint(self) -> None:
+        self._flush()
+        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        chunk = self.buffer.export_rows(self.saved_rows)
+        if chunk["data"].shape[0]:  # type: ignore[union-attr]
+            torch.save(chunk, self.ckpt_dir / f"buffer-{int(chunk['start']):09d}.pt")
+        state = {
+            "step": self.step, "episode": self.episode, "buffer_t": self.buffer.t,
+            "agent": self.agent.state_dict(), "np_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
+        }
+        tmp = self.ckpt_dir / "state.pt.tmp"
+        torch.save(state, tmp)
+        os.replace(tmp, self.ckpt_dir / "state.pt")  # atomic: a crash leaves the old checkpoint
+        self.saved_rows = self.buffer.t
+        self.store.set_artifact(self.run_id, "checkpoint", str(self.ckpt_dir), self.step)
+        # Rows older than the ring capacity are overwritten: their chunks are no longer needed.
+        for f in sorted(self.ckpt_dir.glob("buffer-*.pt")):
+            start = int(f.stem.split("-")[1])
+            if start + self.buffer.capacity <= self.buffer.t - self.buffer.capacity:
+                f.unlink()
+
+    def _load_checkpoint(self) -> bool:
+        path = self.ckpt_dir / "state.pt"
+        if not path.exists():
+            return False
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        chunks = sorted(self.ckpt_dir.glob("buffer-*.pt"))
+        for f in chunks:
+            chunk = torch.load(f, map_location="cpu", weights_only=False)
+            end = int(chunk["start"]) + chunk["data"].shape[0]
+            if end > state["buffer_t"]:  # a chunk written after the state file: not part of it
+                continue
+            if self.buffer.t < int(chunk["start"]):
+                self.buffer.t = int(chunk["start"])
+            self.buffer.import_rows(chunk)
+        assert self.buffer.t == state["buffer_t"], "replay chunks do not match the checkpoint"
+        self.agent.load_state_dict(state["agent"])
+        self.rng.bit_generator.state = state["np_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        if state["cuda_rng"] is not None and self.device.type == "cuda":
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        self.step, self.episode, self.saved_rows = state["step"], state["episode"], self.buffer.t
+        self.store.rewind(self.run_id, self.step)
+        return True
+
+    # -- evaluation --------------------------------------------------------------------------------------
+    def _split_set(self, split: str) -> ContextSet:
+        return {"train": self.agent.train_set, "test": TEST_SET,
+                "stress": ContextSet(*STRESS_RANGE)}[split]
+
+    def _evaluate(self) -> None:
+        for split in self.cfg.eval.splits:
+            kappas = self._split_set(split).stratified(self.cfg.eval.episodes)
+            rolls = evaluate(self.agent, self.eval_envs, kappas, self.cfg.seed, split, self.device)
+            rets = np.array([r.episode_return for r in rolls])
+            self.pending_evals += [
+                EvalRow(self.step, split, i, r.kappa, r.context.tolist(), r.episode_return, r.length)
+                for i, r in enumerate(rolls)
+            ]
+            self._metric(f"eval/{split}_return", rets.mean())
+            self._metric(f"eval/{split}_return_std", rets.std())
+            self.last_eval[f"{split}_return"] = float(rets.mean())
+        self._flush()
+
+    # -- the loop ----------------------------------------------------------------------------------------
+    def train(self) -> tuple[str, str]:
+        self._load_checkpoint()
+        self.store.start_run(self.run_id)
+        try:
+            self._loop()
+        except (KeyboardInterrupt, RunKilled) as e:
+            self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
+            return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
+        except Exception as e:
+            reason = f"{type(e).__name__}: {e}"
+            if not isinstance(e, NonFiniteLoss):
+                reason += "\n" + traceback.format_exc(limit=8)
+            self._finish_safely("FAILED", reason)
+            return "FAILED", f"{type(e).__name__}: {e}"
+        self._flush()
+        self.store.finish_run(self.run_id, "COMPLETED")
+        return "COMPLETED", ""
+
+    def _finish_safely(self, status: str, reason: str) -> None:
+        try:
+            self._flush()
+        finally:
+            self.store.finish_run(self.run_id, status, reason)
+
+    def _begin_episode(self) -> tuple[np.ndarray, float]:
+        kappa = self.agent.next_context(self.rng)
+        self.env.set_kappa(kappa)
+        obs, _ = self.env.reset(seed=derive_seed(self.cfg.seed, 0, self.episode))
+        return obs, kappa
+
+    def _loop(self) -> None:
+        cfg, dev, buf, agent = self.cfg, self.device, self.buffer, self.agent
+        act_dim = self.task.act_dim
+        stats_sum: dict[str, torch.Tensor] = {}
+        n_stats = 0
+        tracker = WindowTracker(1, agent.window, buf.sar_dim, dev)
+        obs, kappa = self._begin_episode()
+        first_obs, ep_start, ep_ret, ep_len = obs, buf.t, 0.0, 0
+        ckpt_due = False
+        t_log, s_log = time.perf_counter(), self.step
+        self._last_flush = time.monotonic()
+        sps = 0.0
+        while self.step < cfg.steps:
+            if self.step < cfg.sac.warmup_steps:
+                a = self.rng.uniform(-1.0, 1.0, act_dim)
+            else:
+                o = torch.as_tensor(obs, dtype=torch.float32, device=dev).unsqueeze(0)
+                w = tracker.get() if agent.window else None
+                a = agent.act(o, w, False)[0].cpu().numpy().astype(np.float64)
+            nxt, r, term, trunc, _ = self.env.step(self.scale(a))
+            buf.add(obs, a, r, nxt, term, self.env.context, ep_start)
+            if agent.window:
+                sar = np.concatenate([obs, a, [r]]).astype(np.float32)
+                tracker.push(torch.as_tensor(sar, device=dev).unsqueeze(0))
+            obs, ep_ret, ep_len = nxt, ep_ret + r, ep_len + 1
+            self.step += 1
+
+            if self.step > cfg.sac.warmup_steps:
+                for _ in range(cfg.sac.updates_per_step):
+                    for k, v in agent.update(buf, self.step).items():
+                        stats_sum[k] = stats_sum[k] + v if k in stats_sum else v
+                    n_stats += 1
+
+            if term or trunc:
+                info = EpisodeInfo(kappa, ep_ret, ep_len, self.step, first_obs)
+                self._metric("train/episode_return", ep_ret)
+                self._metric("train/episode_length", ep_len)
+                self._metric("train/kappa", kappa)
+                for k, v in agent.on_episode_end(info, buf).items():
+                    self._metric(k, float(v))
+                self.episode += 1
+                if ckpt_due:
+                    self._save_checkpoint()
+                    ckpt_due = False
+                obs, kappa = self._begin_episode()
+                first_obs, ep_start, ep_ret, ep_len = obs, buf.t, 0.0, 0
+                tracker.reset()
+                if time.monotonic() - self._last_flush > FLUSH_SECONDS:
+                    self._flush()
+
+            if self.step % LOG_INTERVAL == 0 or self.step == cfg.steps:
+                now = time.perf_counter()
+                sps = (self.step - s_log) / max(now - t_log, 1e-9)
+                self._metric("time/sps", sps)
+                if n_stats:
+                    names = list(stats_sum)
+                    # One host sync per log interval, never inside the update.
+                    means = (torch.stack([stats_sum[k] for k in names]) / n_stats).tolist()
+                    for k, v in zip(names, means, strict=True):
+                        if not np.isfinite(v):
+                            raise NonFiniteLoss(f"{k} became {v} by step {self.step}")
+                        self._metric(k, v)
+                    stats_sum, n_stats = {}, 0
+                self._report(sps)
+                if time.monotonic() - self._last_flush > FLUSH_SECONDS:
+                    self._flush()
+                t_log, s_log = time.perf_counter(), self.step
+
+            if self.step % cfg.eval.interval == 0 or self.step == cfg.steps:
+                self._evaluate()
+                self._report(sps)
+                ckpt_due = self.step < cfg.steps
