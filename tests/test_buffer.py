@@ -1,0 +1,80 @@
+"""Replay buffer: packed rows, windows masked at episode starts, ring wrap, export/import."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from bcpo_cli.buffer import ReplayBuffer, WindowTracker
+
+
+def _fill(buf: ReplayBuffer, episodes: list[int]) -> None:
+    """Episodes of the given lengths; obs of step t is [t], action [t/10], reward t."""
+    t = 0
+    for length in episodes:
+        start = t
+        for i in range(length):
+            buf.add(np.array([t], float), np.array([t / 10]), float(t), np.array([t + 1], float),
+                    i == length - 1, np.array([1.5]), start)
+            t += 1
+
+
+def test_get_returns_fields():
+    buf = ReplayBuffer(100, 1, 1, 1, "cpu")
+    _fill(buf, [5])
+    b = buf.get(torch.tensor([2, 4]))
+    assert b.obs.squeeze(-1).tolist() == [2, 4] and b.next_obs.squeeze(-1).tolist() == [3, 5]
+    assert b.rew.tolist() == [2, 4] and b.terminated.tolist() == [0, 1]
+    assert b.context.squeeze(-1).tolist() == [1.5, 1.5]
+
+
+def test_windows_stop_at_episode_start():
+    buf = ReplayBuffer(100, 1, 1, 1, "cpu")
+    _fill(buf, [4, 6])  # episode 2 covers absolute steps 4..9
+    b = buf.get(torch.tensor([6]), window=3)
+    # o_6 = steps 3,4,5 but 3 belongs to episode 1 -> masked
+    assert b.window.mask.tolist() == [[False, True, True]]
+    assert b.window.sar[0, :, 0].tolist() == [0, 4, 5]  # obs column (masked row zeroed)
+    assert b.window.sar[0, :, 2].tolist() == [0, 4, 5]  # reward column
+    # o'_6 = steps 4,5,6, all in episode 2
+    assert b.next_window.mask.tolist() == [[True, True, True]]
+    assert b.next_window.sar[0, :, 0].tolist() == [4, 5, 6]
+    first = buf.get(torch.tensor([4]), window=3)
+    assert not first.window.mask.any() and first.next_window.mask.tolist() == [[False, False, True]]
+
+
+def test_ring_wrap_masks_overwritten_steps_and_keeps_newest():
+    buf = ReplayBuffer(5, 1, 1, 1, "cpu")
+    _fill(buf, [8])
+    assert len(buf) == 5 and buf.t == 8
+    idx = buf.sample_index(200)
+    assert idx.min() >= 3 and idx.max() <= 7
+    w = buf.get(torch.tensor([4]), window=3).window
+    assert w.mask.tolist() == [[False, False, True]]  # steps 1, 2 were overwritten
+    newest = buf.sample_index(100, newest=2)
+    assert set(newest.tolist()) <= {6, 7}
+
+
+def test_export_import_roundtrip():
+    buf = ReplayBuffer(50, 1, 1, 1, "cpu")
+    _fill(buf, [7, 5])
+    a, b = buf.export_rows(0), None
+    other = ReplayBuffer(50, 1, 1, 1, "cpu")
+    other.import_rows(a)
+    _fill(buf, [3])
+    b = buf.export_rows(other.t)
+    other.import_rows(b)
+    assert other.t == buf.t and torch.equal(other.data, buf.data)
+    assert torch.equal(other.ep_start, buf.ep_start)
+
+
+def test_window_tracker_rolls_and_resets():
+    tr = WindowTracker(2, 3, 1, "cpu")
+    for v in (1.0, 2.0, 3.0, 4.0):
+        tr.push(torch.tensor([[v], [10 * v]]))
+    assert tr.get().sar[:, :, 0].tolist() == [[2, 3, 4], [20, 30, 40]]
+    tr.reset(0)
+    tr.push(torch.tensor([[5.0]]), torch.tensor([0]))
+    w = tr.get()
+    assert w.mask[0].tolist() == [False, False, True] and w.sar[0, 2, 0] == 5
+    assert w.mask[1].all()

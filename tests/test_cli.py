@@ -1,0 +1,121 @@
+"""The CLI through Typer's CliRunner: help everywhere, bad input exits 2 writing nothing, real runs."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bcpo_cli.cli import app
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _invoke(*args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+@pytest.mark.parametrize("cmd", [[], ["train"], ["runs"], ["runs", "list"], ["runs", "show"],
+                                 ["sweep"], ["sweep", "run"], ["sweep", "show"]])
+def test_every_command_has_help(cmd):
+    r = _invoke(*cmd, "--help")
+    assert r.exit_code == 0 and "Usage" in r.output and len(r.output) > 100
+
+
+def _tiny_config(tmp_path: Path) -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text('[sac]\nwarmup_steps = 100\nbatch_size = 32\nhidden = [32, 32]\n'
+                 '[eval]\ninterval = 100\nepisodes = 2\n[env]\nmax_episode_steps = 100\n')
+    return p
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--algo", "nope", "--env", "hopper"], "valid: dr"),
+        (["--algo", "dr", "--env", "mars"], "valid: cartpole, hopper"),
+        (["--algo", "dr", "--env", "hopper", "--steps", "0"], "positive"),
+        (["--algo", "dr", "--env", "hopper", "--steps", "-5"], "positive"),
+        (["--algo", "dr", "--env", "hopper", "--seeds", "0"], "--seeds"),
+        (["--algo", "dr", "--env", "hopper", "--db", "bogus://x"], "SQLAlchemy URL"),
+        (["--algo", "dr", "--env", "hopper", "--db", "sqlite:///no/dir/r.db"], "does not exist"),
+        (["--algo", "dr", "--env", "hopper", "--device", "tpu"], "valid: cpu"),
+        (["--algo", "dr", "--env", "hopper", "--executor", "slurm"], "valid: local, ray"),
+        (["--algo", "dr", "--env", "hopper", "--config", "missing.toml"], "does not exist"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, monkeypatch, args, needle):
+    monkeypatch.chdir(tmp_path)
+    r = _invoke("train", *args)
+    assert r.exit_code == 2, r.output
+    assert needle in r.output.replace("\n", " ")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unparsable_and_unknown_key_config_exit_2(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.toml").write_text("[sac\n")
+    (tmp_path / "typo.toml").write_text("[sac]\nlearning_rate = 1e-3\n")
+    for f, needle in (("bad.toml", "not valid TOML"), ("typo.toml", "learning_rate")):
+        r = _invoke("train", "--algo", "dr", "--env", "cartpole", "--config", f)
+        assert r.exit_code == 2 and needle in r.output
+    assert not (tmp_path / "results.db").exists()
+
+
+def test_train_then_list_and_show(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = _tiny_config(tmp_path)
+    r = _invoke("train", "--algo", "dr", "--env", "cartpole", "--seeds", "2", "--steps", "200",
+                "--config", str(cfg), "--workers", "1")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "results.db").exists()
+    runs = json.loads(_invoke("runs", "list", "--json").output)
+    assert [(x["seed"], x["status"]) for x in runs] == [(0, "COMPLETED"), (1, "COMPLETED")]
+    assert runs[0]["eval_test_return"] is not None
+    shown = json.loads(_invoke("runs", "show", str(runs[0]["id"]), "--json").output)
+    assert shown["params"]["sac.warmup_steps"] == 100 and shown["config"]["algo"] == "dr"
+    assert "loss/critic" in shown["latest_metrics"]
+    assert {e["split"] for e in shown["evaluations"]} == {"train", "test"}
+    assert _invoke("runs", "show", "999").exit_code == 2
+    # plain sqlite3 reads it
+    con = sqlite3.connect(tmp_path / "results.db")
+    assert con.execute("select count(*) from evaluations").fetchone()[0] == 2 * 2 * 2 * 2
+    # re-running skips completed seeds
+    again = _invoke("train", "--algo", "dr", "--env", "cartpole", "--seeds", "2", "--steps", "200",
+                    "--config", str(cfg))
+    assert again.exit_code == 0 and "already completed" in again.output
+    assert "COMPLETED" in _invoke("runs", "list").output
+
+
+def test_parallel_seeds_in_worker_processes(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = _invoke("train", "--algo", "dr", "--env", "cartpole", "--seeds", "2", "--steps", "200",
+                "--config", str(_tiny_config(tmp_path)), "--workers", "2")
+    assert r.exit_code == 0, r.output
+    runs = json.loads(_invoke("runs", "list", "--json").output)
+    assert sorted(x["status"] for x in runs) == ["COMPLETED", "COMPLETED"]
+
+
+def test_sweep_show_and_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('algos = ["dr"]\nenvs = ["cartpole"]\nseeds = 1\nsteps = 150\n'
+                     '[sac]\nwarmup_steps = 50\nbatch_size = 16\nhidden = [16]\n'
+                     '[eval]\ninterval = 150\nepisodes = 1\n')
+    before = json.loads(_invoke("sweep", "show", str(sweep), "--json").output)
+    assert [c["status"] for c in before] == ["PENDING"]
+    assert _invoke("sweep", "run", str(sweep), "--workers", "1").exit_code == 0
+    after = json.loads(_invoke("sweep", "show", str(sweep), "--json").output)
+    assert [c["status"] for c in after] == ["COMPLETED"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('algos = ["dr"]\nenvs = ["cartpole"]\nseedz = 1\n')
+    assert _invoke("sweep", "run", str(bad)).exit_code == 2
+
+
+def test_repo_smoke_sweep_is_valid():
+    r = _invoke("sweep", "show", str(ROOT / "sweeps" / "smoke.toml"), "--db", "sqlite://")
+    assert r.exit_code == 0

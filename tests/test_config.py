@@ -1,0 +1,80 @@
+"""Configs: strict loading, paper defaults, baselines files equal the defaults, content hash."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bcpo_cli.algos import ALGOS
+from bcpo_cli.config import ConfigError, EvalConfig, SACConfig, build, load_overrides
+from bcpo_cli.experiment import load_sweep, make_run_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_sac_defaults_are_table4():
+    c = SACConfig()
+    assert (c.gamma, c.lr, c.buffer_size, c.batch_size, c.tau, c.alpha) == (
+        0.99, 3e-4, 500_000, 256, 0.005, 0.1)
+    assert (c.target_update_interval, c.updates_per_step, c.warmup_steps) == (1, 1, 3000)
+    assert (EvalConfig().interval, EvalConfig().episodes) == (5000, 50)
+
+
+def test_unknown_key_is_an_error_naming_valid_keys():
+    with pytest.raises(ConfigError, match=r"unknown key.*'lrate'.*valid:.*\blr\b"):
+        build(SACConfig, {"lrate": 1e-3}, "sac")
+
+
+def test_wrong_types_are_errors():
+    with pytest.raises(ConfigError, match="integer"):
+        build(SACConfig, {"batch_size": 2.5}, "sac")
+    with pytest.raises(ConfigError, match="number"):
+        build(SACConfig, {"lr": "fast"}, "sac")
+    with pytest.raises(ConfigError, match="gamma"):
+        build(SACConfig, {"gamma": 1.5}, "sac")
+
+
+def test_bad_toml_and_unknown_section(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("[sac\nlr = 1")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_overrides(p)
+    p.write_text("[optimizer]\nlr = 1e-3\n")
+    with pytest.raises(ConfigError, match="unknown section"):
+        load_overrides(p)
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_baselines_file_equals_builtin_defaults(algo):
+    """baselines/<algo>.toml documents the defaults; loading it must not change the run."""
+    path = ROOT / "baselines" / f"{algo}.toml"
+    assert path.exists(), f"every algorithm needs a baselines/{algo}.toml"
+    sac = load_overrides(ROOT / "baselines" / "sac.toml")
+    own = load_overrides(path)
+    for env in ("cartpole", "hopper"):
+        default = make_run_config(algo, env, 0, 1000)
+        loaded = make_run_config(algo, env, 0, 1000, {**sac, **own})
+        assert loaded == default
+        assert loaded.config_hash() == default.config_hash()
+
+
+def test_hash_is_stable_and_sensitive():
+    a = make_run_config("dr", "hopper", 0, 1000)
+    assert a.config_hash() == make_run_config("dr", "hopper", 0, 1000).config_hash()
+    assert a.config_hash() != make_run_config("dr", "hopper", 1, 1000).config_hash()
+    assert a.config_hash() != make_run_config("dr", "hopper", 0, 1000,
+                                              {"sac": {"lr": 1e-3}}).config_hash()
+    # An explicit value equal to the resolved default names the same run.
+    same = make_run_config("dr", "hopper", 0, 1000, {"sac": {"hidden": [256, 256]}})
+    assert same.config_hash() == a.config_hash()
+    assert make_run_config("dr", "ant", 0, 1000).sac.hidden == (256, 256, 256)
+
+
+def test_smoke_sweep_loads_and_strict(tmp_path):
+    sweep = load_sweep(ROOT / "sweeps" / "smoke.toml")
+    assert len(sweep.configs()) == len(sweep.algos) * len(sweep.envs) * len(sweep.seeds)
+    bad = tmp_path / "s.toml"
+    bad.write_text('algos = ["dr"]\nenvs = ["hopper"]\nsteeps = 10\n')
+    with pytest.raises(ConfigError, match="steeps"):
+        load_sweep(bad)

@@ -1,0 +1,100 @@
+"""The contextual environments: kappa really changes the simulation, nominal masses restore exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bcpo_cli.envs import PAPER_TASKS, TASKS, make_env
+from bcpo_cli.envs.cartpole import ContextualCartPole
+
+
+def _rollout(env, kappa: float, n: int = 40, seed: int = 3) -> np.ndarray:
+    env.set_kappa(kappa)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(0)
+    traj = [obs]
+    for _ in range(n):
+        obs, _, term, trunc, _ = env.step(rng.uniform(env.action_space.low, env.action_space.high))
+        traj.append(obs)
+        if term or trunc:
+            break
+    return np.array(traj)
+
+
+@pytest.mark.parametrize("task", PAPER_TASKS)
+def test_kappa_changes_dynamics_and_nominal_restores(task):
+    env = make_env(task)
+    nominal = _rollout(env, 1.0)
+    heavy = _rollout(env, 1.8)
+    n = min(len(nominal), len(heavy))
+    assert not np.allclose(nominal[:n], heavy[:n]), "same actions, different kappa: must differ"
+    again = _rollout(env, 1.0)
+    assert np.array_equal(nominal, again), "back to kappa=1 must reproduce the nominal trajectory"
+    fresh = _rollout(make_env(task), 1.0)
+    assert np.array_equal(nominal, fresh)
+
+
+@pytest.mark.parametrize("task", [t for t in PAPER_TASKS if t != "cartpole"])
+def test_mass_scaling_sets_model_and_restores(task):
+    env = make_env(task)
+    model = env.unwrapped.model
+    m0, i0 = model.body_mass.copy(), model.body_inertia.copy()
+    ids = env._ids
+    env.set_kappa(2.0)
+    env.reset(seed=0)
+    assert np.allclose(model.body_mass[ids], 2.0 * m0[ids])
+    assert np.allclose(model.body_inertia[ids], 2.0 * i0[ids])
+    others = np.setdiff1d(np.arange(model.nbody), ids)
+    assert np.array_equal(model.body_mass[others], m0[others])
+    # mj_setConst ran: the subtree mass of the world body reflects the new total.
+    assert np.isclose(env.unwrapped.data.model.body_subtreemass[0], m0.sum() + m0[ids].sum())
+    env.set_kappa(1.0)
+    env.reset(seed=0)
+    assert np.array_equal(model.body_mass, m0) and np.array_equal(model.body_inertia, i0)
+
+
+@pytest.mark.parametrize("task", PAPER_TASKS)
+def test_observation_and_action_sizes_match_table3(task):
+    env = make_env(task)
+    obs, _ = env.reset(seed=0)
+    spec = TASKS[task]
+    assert obs.shape == (spec.obs_dim,) and env.action_space.shape == (spec.act_dim,)
+    assert env.context.shape == (spec.context_dim,)
+
+
+def test_unknown_body_is_an_error():
+    with pytest.raises(ValueError, match="unknown bodies"):
+        make_env("hopper", bodies=("wing",))
+
+
+def test_cartpole_context_reward_and_episode_cap():
+    env = ContextualCartPole(kappa=2.0, max_episode_steps=50)
+    assert np.allclose(env.context, [0.46, 1.28, 1.88])
+    env.reset(seed=0)
+    rewards, trunc, term = [], False, False
+    for _ in range(50):
+        _, r, term, trunc, _ = env.step(np.zeros(1))
+        rewards.append(r)
+        if term or trunc:
+            break
+    assert all(0.0 <= r <= 1.0 for r in rewards)
+    assert trunc and not term and len(rewards) == 50
+
+
+def test_cartpole_leaving_track_terminates():
+    env = ContextualCartPole()
+    env.reset(seed=0)
+    for _ in range(500):
+        _, _, term, trunc, _ = env.step(np.ones(1))
+        if term or trunc:
+            break
+    assert term and not trunc and abs(env._state[0]) > env.x_threshold
+
+
+def test_cartpole_upright_at_rest_is_an_equilibrium_with_reward_one():
+    env = ContextualCartPole()
+    env.reset(seed=0)
+    env._state = np.zeros(4)
+    obs, r, *_ = env.step(np.zeros(1))
+    assert np.allclose(obs, [0, 0, 0, 1, 0]) and r == pytest.approx(1.0)

@@ -1,0 +1,81 @@
+"""Known-answer tests of the SAC math: TD target, tanh log-prob, Polyak, critic loss on a tiny batch."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.distributions import Normal, TransformedDistribution
+from torch.distributions.transforms import TanhTransform
+
+from bcpo_cli.config import SACConfig
+from bcpo_cli.nets import EnsembleLinear, TwinQ, tanh_gaussian_log_prob
+from bcpo_cli.sac import SAC, SACBatch, critic_loss, polyak_, td_target
+
+
+def test_td_target_terminated_cuts_truncated_bootstraps():
+    rew = torch.tensor([1.0, 1.0, 1.0])
+    terminated = torch.tensor([0.0, 1.0, 0.0])  # row 2 is a time-limit truncation: terminated = 0
+    next_q = torch.tensor([10.0, 10.0, 10.0])
+    next_logp = torch.tensor([-2.0, -2.0, -2.0])
+    y = td_target(rew, terminated, next_q, next_logp, gamma=0.99, alpha=0.1)
+    soft_v = 10.0 - 0.1 * -2.0  # 10.2
+    assert torch.allclose(y, torch.tensor([1 + 0.99 * soft_v, 1.0, 1 + 0.99 * soft_v]))
+
+
+def test_tanh_log_prob_matches_torch_distributions():
+    # float64 and |u| < 3 so that torch's atanh-based reference is itself accurate.
+    torch.manual_seed(0)
+    mean = torch.randn(64, 3, dtype=torch.float64)
+    log_std = torch.randn(64, 3, dtype=torch.float64).clamp(-2, 0)
+    u = (mean + log_std.exp() * torch.randn(64, 3, dtype=torch.float64)).clamp(-3, 3)
+    ref = TransformedDistribution(Normal(mean, log_std.exp()), [TanhTransform()])
+    expected = ref.log_prob(torch.tanh(u)).sum(-1)
+    got = tanh_gaussian_log_prob(u, mean, log_std)
+    assert torch.allclose(got, expected, atol=1e-8)
+    naive = (Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - torch.tanh(u) ** 2)).sum(-1)
+    assert torch.allclose(got, naive, atol=1e-8)
+
+
+def test_tanh_log_prob_1d_known_value():
+    # u = 0, mean 0, std 1: log N(0) = -0.5 log(2 pi); tanh'(0) = 1 so no correction.
+    got = tanh_gaussian_log_prob(torch.zeros(1, 1), torch.zeros(1, 1), torch.zeros(1, 1))
+    assert math.isclose(got.item(), -0.5 * math.log(2 * math.pi), rel_tol=1e-6)
+
+
+def test_polyak_update_known_answer():
+    t, s = [torch.tensor([0.0, 10.0])], [torch.tensor([1.0, 0.0])]
+    polyak_(t, s, 0.25)
+    assert torch.allclose(t[0], torch.tensor([0.25, 7.5]))
+
+
+def test_ensemble_linear_matches_two_linears():
+    layer = EnsembleLinear(2, 4, 3)
+    x = torch.randn(5, 4)
+    out = layer(x)
+    for i in range(2):
+        assert torch.allclose(out[i], x @ layer.weight[i] + layer.bias[i], atol=1e-6)
+    assert torch.allclose(layer(torch.stack([x, 2 * x])), torch.stack([out[0], layer(2 * x)[1]]),
+                          atol=1e-5)
+
+
+def test_critic_loss_uses_min_of_targets_and_masks_termination():
+    torch.manual_seed(0)
+    sac = SAC(3, 1, (8,), SACConfig(), torch.device("cpu"))
+    b = SACBatch(torch.randn(3, 3), torch.rand(3, 1) * 2 - 1, torch.tensor([1.0, 2.0, 3.0]),
+                 torch.randn(3, 3), torch.tensor([0.0, 1.0, 0.0]))
+    torch.manual_seed(1)
+    out = critic_loss(sac.critic, sac.critic_target, sac.actor, b, 0.99, 0.1)
+    torch.manual_seed(1)
+    nxt = sac.actor(b.next_obs)
+    q_next = sac.critic_target(b.next_obs, nxt.action).min(0).values
+    y = b.rew + 0.99 * (1 - b.terminated) * (q_next - 0.1 * nxt.log_prob)
+    assert torch.allclose(out.target, y.detach())
+    assert out.target[1] == b.rew[1]  # terminated: no bootstrap
+    q = sac.critic(b.obs, b.act)
+    assert torch.allclose(out.loss, ((q - y) ** 2).mean(1).sum())
+
+
+def test_twin_q_shapes():
+    q = TwinQ(5, 2, (16, 16))
+    assert q(torch.randn(7, 5), torch.randn(7, 2)).shape == (2, 7)
