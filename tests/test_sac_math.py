@@ -79,3 +79,30 @@ def test_critic_loss_uses_min_of_targets_and_masks_termination():
 def test_twin_q_shapes():
     q = TwinQ(5, 2, (16, 16))
     assert q(torch.randn(7, 5), torch.randn(7, 2)).shape == (2, 7)
+
+
+def test_kl_to_standard_normal_known_answers():
+    from bcpo_cli.encoders import Gaussian, kl_to_standard_normal
+
+    zero = kl_to_standard_normal(Gaussian(torch.zeros(2, 3), torch.zeros(2, 3)))
+    assert torch.allclose(zero, torch.zeros(2))
+    # 1-D: mu = 1, sigma = 2 -> 0.5 * (1 + 4 - 1 - 2 ln 2) = 2 - ln 2
+    q = Gaussian(torch.tensor([[1.0]]), torch.tensor([[math.log(2.0)]]))
+    assert math.isclose(kl_to_standard_normal(q).item(), 2 - math.log(2), rel_tol=1e-6)
+    ref = torch.distributions.kl_divergence(
+        torch.distributions.Normal(torch.tensor([0.3, -1.2]), torch.tensor([0.5, 1.7])),
+        torch.distributions.Normal(0.0, 1.0)).sum()
+    q = Gaussian(torch.tensor([[0.3, -1.2]]), torch.tensor([[0.5, 1.7]]).log())
+    assert math.isclose(kl_to_standard_normal(q).item(), ref.item(), rel_tol=1e-5)
+
+
+def test_window_encoder_shapes_follow_table5():
+    from bcpo_cli.buffer import Window
+    from bcpo_cli.encoders import WindowEncoder, encoder_shape
+
+    shape = encoder_shape("humanoid")
+    assert shape.hidden == (512, 512, 128) and shape.latent == 30
+    assert encoder_shape("cartpole") == type(shape)((256, 256, 64), 2)
+    enc = WindowEncoder(10, 7, (16,), 2)
+    q = enc(Window(torch.randn(5, 10, 7), torch.ones(5, 10, dtype=torch.bool)))
+    assert q.mean.shape == (5, 2) and q.rsample().shape == (5, 2)

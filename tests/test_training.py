@@ -19,7 +19,7 @@ def _run(db_url, env="cartpole", seed=0, steps=300, **kw):
 
 @pytest.mark.parametrize("env", PAPER_TASKS)
 def test_smoke_reaches_updates_on_every_task(db_url, env):
-    cfg, res = _run(db_url, env)
+    _, res = _run(db_url, env)
     assert res.status == "COMPLETED" and res.steps_done == 300
     store = ResultStore(db_url)
     last = store.latest_metrics(res.run_id)

@@ -7,11 +7,12 @@ hashing, so an explicit value equal to the default names the same run as leaving
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from .algos import ALGOS
 from .config import (

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import NamedTuple
 
 import torch
@@ -46,7 +47,7 @@ class TwinQ(nn.Module):
         super().__init__()
         dims = [inp + act_dim, *hidden]
         layers: list[nn.Module] = []
-        for a, b in zip(dims[:-1], dims[1:], strict=True):
+        for a, b in pairwise(dims):
             layers += [EnsembleLinear(n, a, b), nn.ReLU()]
         layers.append(EnsembleLinear(n, dims[-1], 1))
         self.net = nn.Sequential(*layers)

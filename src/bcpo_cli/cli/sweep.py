@@ -16,7 +16,7 @@ from .launch import check_device, launch
 app = typer.Typer(help="Run or inspect sweep files.", no_args_is_help=True)
 
 
-def _load(path: Path):  # noqa: ANN202
+def _load(path: Path):
     try:
         return load_sweep(path)
     except ConfigError as e:

@@ -1,0 +1,100 @@
+"""The probabilistic encoder backbone shared by BCPO, PEARL and MSE (paper Sec. 7.1 and Table 5).
+
+"PEARL and BCPO employ the same probabilistic encoder architecture and isotropic Gaussian prior";
+"MSE and encoders of PEARL and BCPO are sharing the same backbone".  Table 5: an MLP with GeLU and
+LayerNorm, hidden [256, 256, 64] for CartPole and [512, 512, 128] otherwise, embedding size
+2 / 4 / 4 / 4 / 15 / 30 (CartPole / Hopper / Walker2d / HalfCheetah / Ant / Humanoid), prior N(0, I).
+
+``WindowEncoder`` reads a whole k-step (s, a, r) window (flattened, with its padding mask as extra
+inputs, so zero padding is distinguishable from zero data); PEARL applies the same ``backbone`` to each
+transition separately and combines the Gaussians (its own module).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from .buffer import Window
+
+WINDOW = 10
+"""k: "MSE, ObsAug, PEARL and our BCPO share the same k = 10 step context window" (Sec. 7.1)."""
+
+ENCODER_HIDDEN = {"cartpole": (256, 256, 64)}
+DEFAULT_ENCODER_HIDDEN = (512, 512, 128)
+LATENT_DIM = {"cartpole": 2, "hopper": 4, "walker2d": 4, "halfcheetah": 4, "ant": 15,
+              "humanoid": 30, "pendulum": 2}
+
+
+@dataclass(frozen=True)
+class EncoderShape:
+    hidden: tuple[int, ...]
+    latent: int
+
+
+def encoder_shape(task: str) -> EncoderShape:
+    """Table 5's encoder hidden layers and embedding size for ``task``."""
+    return EncoderShape(ENCODER_HIDDEN.get(task, DEFAULT_ENCODER_HIDDEN), LATENT_DIM[task])
+
+
+def backbone(inp: int, hidden: Sequence[int], out: int) -> nn.Sequential:
+    """Linear -> LayerNorm -> GeLU per hidden layer, then a linear output (Table 5)."""
+    layers: list[nn.Module] = []
+    d = inp
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.LayerNorm(h), nn.GELU()]
+        d = h
+    layers.append(nn.Linear(d, out))
+    return nn.Sequential(*layers)
+
+
+class Gaussian(NamedTuple):
+    """A diagonal Gaussian posterior q(z|o)."""
+
+    mean: torch.Tensor
+    log_std: torch.Tensor
+
+    def rsample(self) -> torch.Tensor:
+        """Reparameterised sample ``z = mu + sigma * eps`` (Kingma & Welling 2013)."""
+        return self.mean + self.log_std.exp() * torch.randn_like(self.mean)
+
+
+LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
+
+
+def flatten_window(w: Window) -> torch.Tensor:
+    """[B, k, d] window + [B, k] mask -> [B, k * d + k] features."""
+    return torch.cat([w.sar.flatten(1), w.mask.to(w.sar.dtype)], 1)
+
+
+def window_features(k: int, sar_dim: int) -> int:
+    return k * sar_dim + k
+
+
+class WindowEncoder(nn.Module):
+    """q_phi(z | o): the backbone over a flattened window, outputting (mu, log sigma)."""
+
+    def __init__(self, k: int, sar_dim: int, hidden: Sequence[int], latent: int) -> None:
+        super().__init__()
+        self.k, self.latent = k, latent
+        self.net = backbone(window_features(k, sar_dim), hidden, 2 * latent)
+
+    def forward(self, w: Window) -> Gaussian:
+        mean, raw = self.net(flatten_window(w)).chunk(2, -1)
+        return Gaussian(mean, raw.clamp(LOG_STD_MIN, LOG_STD_MAX))
+
+
+def kl_to_standard_normal(q: Gaussian) -> torch.Tensor:
+    """Closed-form KL(N(mu, sigma^2) || N(0, I)) per sample, summed over latent dims:
+    ``0.5 * sum(mu^2 + sigma^2 - 1 - 2 log sigma)`` (Kingma & Welling 2013, App. B)."""
+    var = (2 * q.log_std).exp()
+    return 0.5 * (q.mean.pow(2) + var - 1.0 - 2 * q.log_std).sum(-1)
+
+
+def gaussian_entropy(q: Gaussian) -> torch.Tensor:
+    return (q.log_std + 0.5 * math.log(2 * math.pi * math.e)).sum(-1)
