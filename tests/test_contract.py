@@ -1,0 +1,75 @@
+"""The contract every algorithm in the registry must meet (adding an algorithm adds it here for free):
+it trains on CartPole through the real loop and reaches its updates, is deterministic under a seed,
+round-trips its state (same actions after load), and resumes exactly after an interruption.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from bcpo_cli import training
+from bcpo_cli.algos import ALGOS
+from bcpo_cli.buffer import Window
+from bcpo_cli.envs import TASKS
+from bcpo_cli.experiment import make_run_config
+from bcpo_cli.store import ResultStore
+from conftest import tiny_overrides
+
+ALGO_NAMES = sorted(ALGOS)
+
+
+def _cfg(algo: str, seed: int = 0, steps: int = 400):
+    return make_run_config(algo, "cartpole", seed, steps, tiny_overrides())
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
+def test_trains_and_reaches_updates(db_url, algo):
+    res = training.run(_cfg(algo), db_url)
+    assert res.status == "COMPLETED", res.detail
+    last = ResultStore(db_url).latest_metrics(res.run_id)
+    assert "loss/critic" in last and "loss/actor" in last
+    assert "eval/test_return" in last and "eval/train_return" in last
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
+def test_deterministic_under_a_seed(db_url, algo):
+    torch.set_num_threads(1)
+    a = training.run(_cfg(algo, seed=5), db_url)
+    other = db_url.replace("results.db", "other.db")
+    b = training.run(_cfg(algo, seed=5), other)
+    ea = [e["episode_return"] for e in ResultStore(db_url).evaluations(a.run_id)]
+    eb = [e["episode_return"] for e in ResultStore(other).evaluations(b.run_id)]
+    assert ea == eb and len(ea) > 0
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
+def test_state_round_trip_gives_same_actions(algo):
+    cfg, task, dev = _cfg(algo), TASKS["cartpole"], torch.device("cpu")
+    torch.manual_seed(0)
+    a = ALGOS[algo].build(cfg, task, dev)
+    torch.manual_seed(1)
+    b = ALGOS[algo].build(cfg, task, dev)
+    b.load_state_dict(a.state_dict())
+    obs = torch.randn(4, task.obs_dim)
+    k = max(a.window, 1)
+    w = Window(torch.randn(4, k, task.obs_dim + task.act_dim + 1), torch.ones(4, k, dtype=torch.bool))
+    assert torch.equal(a.act(obs, w, True), b.act(obs, w, True))
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
+def test_resume_after_interrupt_is_exact(db_url, algo, monkeypatch):
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = _cfg(algo, seed=2, steps=600)
+    ref_url = db_url.replace("results.db", "ref.db")
+    ref = training.run(cfg, ref_url)
+
+    def stop(info):
+        if info["step"] >= 450:
+            raise KeyboardInterrupt
+
+    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
+    res = training.run(cfg, db_url)
+    assert res.status == "COMPLETED"
+    got = ResultStore(db_url).evaluations(res.run_id)
+    assert got == ResultStore(ref_url).evaluations(ref.run_id)
