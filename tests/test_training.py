@@ -18,13 +18,25 @@ def _run(db_url, env="cartpole", seed=0, steps=300, **kw):
 
 
 @pytest.mark.parametrize("env", PAPER_TASKS)
-def test_smoke_reaches_updates_on_every_task(db_url, env):
-    _, res = _run(db_url, env)
-    assert res.status == "COMPLETED" and res.steps_done == 300
+def test_smoke_cli_train_reaches_updates_on_every_task(db_url, tmp_path, env):
+    """Through the real CLI: learning starts (warm-up 100) well before the 300-step run ends."""
+    from typer.testing import CliRunner
+
+    from bcpo_cli.cli import app
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('[sac]\nwarmup_steps = 100\nbatch_size = 32\nhidden = [32, 32]\n'
+                   '[eval]\ninterval = 150\nepisodes = 2\n[env]\nmax_episode_steps = 100\n')
+    r = CliRunner().invoke(app, ["train", "--algo", "dr", "--env", env, "--steps", "300",
+                                 "--config", str(cfg), "--db", db_url, "--workers", "1"],
+                           catch_exceptions=False)
+    assert r.exit_code == 0, r.output
     store = ResultStore(db_url)
-    last = store.latest_metrics(res.run_id)
-    assert "loss/critic" in last and "loss/actor" in last  # learning started before the end
-    evals = store.evaluations(res.run_id)
+    (rec,) = store.list_runs()
+    assert rec.status == "COMPLETED" and rec.steps_done == 300
+    last = store.latest_metrics(rec.id)
+    assert "loss/critic" in last and "loss/actor" in last
+    evals = store.evaluations(rec.id)
     assert {e["step"] for e in evals} == {150, 300}
     assert {e["split"] for e in evals} == {"train", "test"}
     assert all(0.5 <= e["kappa"] <= 2.5 for e in evals)

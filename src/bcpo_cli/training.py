@@ -118,12 +118,14 @@ def run(
 
 
 class _sigterm_raises:
-    """Turn SIGTERM into ``RunKilled`` in the main thread while training."""
+    """Turn SIGTERM into ``RunKilled`` in the main thread while training; restore both SIGINT and
+    SIGTERM handlers afterwards (the KILLED bookkeeping ignores them for a moment)."""
 
     def __enter__(self) -> None:
-        self._old = None
+        self._old: tuple[Any, Any] | None = None
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGTERM, self._raise)
+            self._old = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+            signal.signal(signal.SIGTERM, self._raise)
 
     @staticmethod
     def _raise(signum: int, frame: Any) -> None:
@@ -131,7 +133,14 @@ class _sigterm_raises:
 
     def __exit__(self, *exc: Any) -> None:
         if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
+            signal.signal(signal.SIGINT, self._old[0])
+            signal.signal(signal.SIGTERM, self._old[1])
+
+
+def _ignore_signals() -> None:
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 class Trainer:
@@ -251,6 +260,7 @@ class Trainer:
         try:
             self._loop()
         except (KeyboardInterrupt, RunKilled) as e:
+            _ignore_signals()  # a second Ctrl-C / SIGTERM must not cut the KILLED bookkeeping short
             self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
             return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
         except Exception as e:

@@ -1,0 +1,61 @@
+"""A real `bcpo train` process: SIGTERM and Ctrl-C (SIGINT to the process group) mark every run KILLED
+and exit 130 (exact resume itself is tested in test_training.py and test_contract.py)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bcpo_cli.store import ResultStore
+
+CONFIG = ('[sac]\nwarmup_steps = 50\nbatch_size = 16\nhidden = [16, 16]\n'
+          '[eval]\ninterval = 200\nepisodes = 1\n[env]\nmax_episode_steps = 100\n')
+
+
+def _start(tmp_path, seeds: int, workers: int) -> tuple[subprocess.Popen, str]:
+    (tmp_path / "c.toml").write_text(CONFIG)
+    url = f"sqlite:///{tmp_path / 'r.db'}"
+    cmd = [sys.executable, "-m", "bcpo_cli", "train", "--algo", "dr", "--env", "cartpole",
+           "--steps", "200000", "--seeds", str(seeds), "--workers", str(workers),
+           "--config", str(tmp_path / "c.toml"), "--db", url]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         start_new_session=True)
+    return p, url
+
+
+def _wait_running(url: str, n: int, timeout: float = 120) -> None:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        try:
+            recs = ResultStore(url).list_runs(status="RUNNING")
+        except Exception:
+            recs = []
+        if len(recs) == n and all(r.steps_done >= 200 for r in recs):
+            return
+        time.sleep(0.5)
+    raise AssertionError("runs did not start")
+
+
+@pytest.mark.parametrize("sig, seeds, workers", [(signal.SIGTERM, 1, 1), (signal.SIGTERM, 2, 2),
+                                                 (signal.SIGINT, 2, 2)])
+def test_signal_marks_killed(tmp_path, sig, seeds, workers):
+    p, url = _start(tmp_path, seeds, workers)
+    try:
+        _wait_running(url, seeds)
+        if sig == signal.SIGINT:
+            os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+        else:
+            p.send_signal(sig)
+        out, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, out.decode()
+    recs = ResultStore(url).list_runs()
+    assert [r.status for r in recs] == ["KILLED"] * seeds
+    assert all("interrupted" in (r.failure_reason or "") for r in recs)
