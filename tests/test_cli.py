@@ -119,3 +119,14 @@ def test_sweep_show_and_run(tmp_path, monkeypatch):
 def test_repo_smoke_sweep_is_valid():
     r = _invoke("sweep", "show", str(ROOT / "sweeps" / "smoke.toml"), "--db", "sqlite://")
     assert r.exit_code == 0
+
+
+def test_ray_executor_runs_seeds(tmp_path, monkeypatch):
+    """Only where the optional `ray` extra is installed (it is not part of the test extra)."""
+    pytest.importorskip("ray")
+    monkeypatch.chdir(tmp_path)
+    r = _invoke("train", "--algo", "dr", "--env", "cartpole", "--seeds", "2", "--steps", "200",
+                "--config", str(_tiny_config(tmp_path)), "--executor", "ray")
+    assert r.exit_code == 0, r.output
+    runs = json.loads(_invoke("runs", "list", "--json").output)
+    assert sorted(x["status"] for x in runs) == ["COMPLETED", "COMPLETED"]

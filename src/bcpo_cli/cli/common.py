@@ -79,6 +79,12 @@ class RunProgress:
     def __exit__(self, *exc: Any) -> None:
         self.progress.__exit__(*exc)
 
+    def finish(self, result: Any) -> None:
+        """Show a finished run at its final step (Ray reports progress by polling, so may lag)."""
+        tid = self.tasks.get(result.run_id)
+        if tid is not None:
+            self.progress.update(tid, completed=result.steps_done)
+
     def update(self, info: dict[str, Any]) -> None:
         tid = self.tasks.get(info.get("run_id", -1))
         if tid is None:

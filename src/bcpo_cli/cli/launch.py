@@ -55,10 +55,10 @@ def launch(
     try:
         with RunProgress(labels, totals) as ui:
             if executor_name == "ray":
-                results = executor.run_ray(todo, url, device, ui.update)
+                results = executor.run_ray(todo, url, device, ui.update, ui.finish)
             else:
                 n = workers or executor.default_workers(len(todo))
-                results = executor.run_local(todo, url, device, n, ui.update)
+                results = executor.run_local(todo, url, device, n, ui.update, ui.finish)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]: runs marked KILLED; re-run the same command to resume")
         raise typer.Exit(130) from None
