@@ -1,0 +1,236 @@
+"""Self-Paced Context Evaluation (SPaCE; Eimer, Biedenkapp, Hutter, Lindauer 2021, "Self-Paced Context
+Evaluation for Contextual Reinforcement Learning", ICML; reference code automl/SPaCE).  Paper Sec. 7.1:
+"value-guided curriculum over a discrete context grid".  SAC sees the observation only.
+
+Instances are the paper's discrete training set (N = 4 MuJoCo / 8 CartPole kappas, ascending).  Update
+rules, as in the original (``--mode spl --eta 0.1 --kappa 1 --setfactor 1 --warmup 0``, ``spl_mode
+absolute``, ``steps adaptive``):
+
+1. The active set starts with one instance, instance 0 (the first of the set).
+2. Within the set, episodes cycle round robin (``pos = (pos + 1) mod size`` at every reset).
+3. An iteration lasts ``size * adaptive_steps`` env steps (``iteration = "adaptive"``, original default
+   ``n_instances * 100``) or ``fixed_steps`` (``"fixed"``, 2048); it ends at the first episode end past
+   that length (contexts change only at resets).
+4. At its end, every one of the N instances gets a value estimate V_i (``probe_values``, below), and
+   ``mean = mean_{i in active} V_i``; ``delta = | |mean| - |last_mean| |``; ``last_mean = mean``; if
+   ``delta <= eta * |last_mean|`` and the set is not full, the set grows by ``kappa`` instances.  We follow
+   the original's quirk: ``last_mean`` is overwritten *before* the test, so the threshold is relative to the
+   new mean.  At the first iteration there is no previous mean and the set does not grow.
+5. All N instances are re-ordered by value and the active set is the first ``size`` of that order:
+   ``order = "absolute"``: ``argsort(V)`` ascending, as the original code does by default (lowest value
+   first); ``"improvement"``: largest ``V_t - V_{t-1}`` first; ``"rel-improvement"``: that over
+   ``|V_{t-1}|``.
+
+The value signal (an honest departure, see ``valuation``): the original's V(s0) after resetting to each
+instance differs across instances because its observation does; here s0 and the critic's input do not
+depend on kappa, so ``probe_steps = 0`` (exactly the original: ``min_i Q_i(s0, pi(s0))``) gives N nearly
+equal numbers and a curriculum driven by noise.  The default ``probe_steps = 100`` rolls the deterministic
+policy 100 steps in each instance from the same seeded reset every iteration and bootstraps with the
+critic, ``sum_{t<100} gamma^t r_t + gamma^100 min_i Q_i(s_100, pi(s_100))``: still the critic's V^pi(s0) of
+that instance, now instance-dependent, at the cost of N x 100 inference-only env steps per iteration
+(not counted as training steps, like the original's V(s0) evaluation).
+
+Also ours: the iteration clock starts when SAC learning starts (after ``sac.warmup_steps``).  During
+warm-up the policy and critic do not change, so every probe would return the same numbers, delta would
+be 0 and the set would fill before any learning; the original (``--warmup 0``) has no such phase.
+
+Curriculum trace (metrics at each iteration end): ``curriculum/n_instances``, ``curriculum/mean_value``,
+``curriculum/delta``, ``curriculum/grew``, ``curriculum/instance{j}`` (kappa of the j-th active instance,
+j < size) and ``curriculum/value{i}`` (V of instance i of the ascending set); ``curriculum/n_instances``
+and ``curriculum/index`` (set index of the episode's instance) at every episode end.  State: order, size,
+last mean, previous values, round-robin position, iteration clock (restored on resume).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from ..buffer import ReplayBuffer
+from ..config import ConfigError, RunConfig
+from ..envs import TaskSpec, make_env
+from ..seeding import derive_seed
+from . import register
+from .base import ContextSet, EpisodeInfo, SACAgent, discrete_train_set
+from .valuation import critic_value, probe_values
+
+PROBE_SPLIT = 11
+"""Seed-derivation code of the value probes (0 = training, 1-3 = evaluation splits)."""
+ORDERS = ("absolute", "improvement", "rel-improvement")
+
+
+@dataclass(frozen=True)
+class SPaCEConfig:
+    """SPaCE hyperparameters (defaults: automl/SPaCE run scripts, except ``probe_steps``, ours)."""
+
+    eta: float = 0.1
+    """Growth threshold: grow when the change of the mean value is <= eta * |mean value|."""
+    kappa: int = 1
+    """Instances added per growth."""
+    order: str = "absolute"
+    """Instance ordering: absolute (ascending value, the original default), improvement, rel-improvement."""
+    iteration: str = "adaptive"
+    """Iteration length: adaptive (size * adaptive_steps env steps, the original default) or fixed."""
+    adaptive_steps: int = 100
+    """Env steps per active instance of an adaptive iteration (original: 100)."""
+    fixed_steps: int = 2048
+    """Env steps of a fixed iteration (original: 2048)."""
+    probe_steps: int = 100
+    """Value estimate: steps of the deterministic probe rollout per instance; 0 = critic V(s0) only."""
+
+    def __post_init__(self) -> None:
+        def check(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ConfigError(msg)
+
+        check(self.eta >= 0, "algo.eta must be >= 0")
+        check(self.kappa >= 1, "algo.kappa must be >= 1")
+        check(self.order in ORDERS, f"algo.order {self.order!r} invalid; valid: {', '.join(ORDERS)}")
+        check(self.iteration in ("adaptive", "fixed"), "algo.iteration must be adaptive or fixed")
+        check(self.adaptive_steps >= 1 and self.fixed_steps >= 1, "algo iteration steps must be >= 1")
+        check(self.probe_steps >= 0, "algo.probe_steps must be >= 0")
+
+
+class SpaceStep(NamedTuple):
+    size: int
+    """New active-set size."""
+    order: np.ndarray
+    """All N instance indices, best first; the active set is ``order[:size]``."""
+    mean: float
+    """Mean value over the *previous* active set (the new ``last_mean``)."""
+    delta: float
+    grew: bool
+
+
+def order_instances(values: np.ndarray, prev: np.ndarray | None, mode: str) -> np.ndarray:
+    """The original's orderings of all instances (stable sorts, so ties keep the set's order)."""
+    v = np.asarray(values, dtype=float)
+    if mode == "absolute":
+        return np.argsort(v, kind="stable")
+    p = np.zeros_like(v) if prev is None else np.asarray(prev, dtype=float)
+    gain = v - p
+    if mode == "rel-improvement":
+        gain = gain / np.maximum(np.abs(p), 1e-8)
+    return np.argsort(-gain, kind="stable")
+
+
+def space_step(
+    values: np.ndarray, current: Sequence[int], last_mean: float | None, eta: float, kappa: int,
+    mode: str = "absolute", prev_values: np.ndarray | None = None,
+) -> SpaceStep:
+    """One SPaCE curriculum update from per-instance values (rules 4-5 of the module docstring)."""
+    values = np.asarray(values, dtype=float)
+    n = len(values)
+    size = len(current)
+    mean = float(values[list(current)].mean())
+    if last_mean is None:
+        delta, grew = float("inf"), False
+    else:
+        delta = abs(abs(mean) - abs(last_mean))
+        grew = delta <= eta * abs(mean) and size < n  # last_mean := mean before the test (original)
+    if grew:
+        size = min(n, size + kappa)
+    return SpaceStep(size, order_instances(values, prev_values, mode), mean, delta, grew)
+
+
+class SPaCEAgent(SACAgent):
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet,
+                 p: SPaCEConfig) -> None:
+        super().__init__(cfg, task, device, train_set)
+        self.p = p
+        self.kappas = np.asarray(train_set.values, dtype=float)
+        self.n = len(self.kappas)
+        self.order = np.arange(self.n)
+        self.size = 1
+        self.pos = 0
+        self.current = -1
+        self.last_mean: float | None = None
+        self.prev_values: np.ndarray | None = None
+        self.iter_start: int | None = None  # step the current iteration began (None until learning)
+        self.iterations = 0
+        self.horizon = cfg.task.max_episode_steps or task.max_episode_steps
+        self.bodies = cfg.task.scaled_bodies or None
+        self.seeds = [derive_seed(cfg.seed, PROBE_SPLIT, i) for i in range(self.n)]
+        self._envs: list[gym.Env] = []
+
+    # -- choosing contexts ---------------------------------------------------------------------------------
+    def next_context(self, rng: np.random.Generator) -> float:
+        self.current = int(self.order[self.pos % self.size])
+        self.pos = (self.pos + 1) % self.size
+        return float(self.kappas[self.current])
+
+    def iteration_length(self) -> int:
+        return self.size * self.p.adaptive_steps if self.p.iteration == "adaptive" else self.p.fixed_steps
+
+    # -- values ----------------------------------------------------------------------------------------------
+    def instance_values(self) -> np.ndarray:
+        """V_i of every instance (module docstring): the probe, or the critic at the reset state."""
+        envs = [self._probe_env(i) for i in range(self.n)]
+        if self.p.probe_steps > 0:
+            return probe_values(self.sac, envs, self.kappas, self.seeds, self.p.probe_steps,
+                                self.cfg.sac.gamma, self.device)
+        # The original's V(s0): the reset state of each instance (the same here, see the docstring).
+        obs = []
+        for env, k, seed in zip(envs, self.kappas, self.seeds, strict=True):
+            env.set_kappa(float(k))
+            obs.append(env.reset(seed=seed)[0])
+        o = torch.as_tensor(np.stack(obs).astype(np.float32), device=self.device)
+        return critic_value(self.sac, o).cpu().numpy().astype(np.float64)
+
+    def _probe_env(self, i: int) -> gym.Env:
+        while len(self._envs) <= i:
+            self._envs.append(make_env(self.task.name, bodies=self.bodies, max_episode_steps=self.horizon))
+        return self._envs[i]
+
+    # -- the curriculum ----------------------------------------------------------------------------------
+    def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
+        out: dict[str, float] = {"curriculum/index": float(self.current)}
+        if self.iter_start is None:
+            if ep.step > self.cfg.sac.warmup_steps:
+                self.iter_start = ep.step
+        elif ep.step - self.iter_start >= self.iteration_length():
+            out.update(self._iterate(ep))
+            self.iter_start = ep.step
+        out["curriculum/n_instances"] = float(self.size)
+        return out
+
+    def _iterate(self, ep: EpisodeInfo) -> dict[str, float]:
+        values = self.instance_values()
+        s = space_step(values, self.order[: self.size].tolist(), self.last_mean, self.p.eta, self.p.kappa,
+                       self.p.order, self.prev_values)
+        self.iterations += 1
+        self.size, self.order, self.last_mean = s.size, s.order, s.mean
+        self.prev_values = values
+        self.pos = 0
+        out = {"curriculum/mean_value": s.mean, "curriculum/delta": min(s.delta, 1e30),
+               "curriculum/grew": float(s.grew), "curriculum/iteration": float(self.iterations)}
+        out.update({f"curriculum/instance{j}": float(self.kappas[i])
+                    for j, i in enumerate(self.order[: self.size])})
+        out.update({f"curriculum/value{i}": float(v) for i, v in enumerate(values)})
+        return out
+
+    # -- state -----------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "space": {
+            "order": self.order.tolist(), "size": self.size, "pos": self.pos, "current": self.current,
+            "last_mean": self.last_mean, "iter_start": self.iter_start, "iterations": self.iterations,
+            "prev_values": None if self.prev_values is None else self.prev_values.tolist(),
+        }}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        s = state["space"]
+        self.order = np.asarray(s["order"], dtype=np.int64)
+        self.size, self.pos, self.current = s["size"], s["pos"], s["current"]
+        self.last_mean, self.iter_start, self.iterations = s["last_mean"], s["iter_start"], s["iterations"]
+        self.prev_values = None if s["prev_values"] is None else np.asarray(s["prev_values"], dtype=float)
+
+
+@register("space", SPaCEConfig, "Self-paced context evaluation over the discrete set (Eimer 2021)")
+def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> SPaCEAgent:
+    return SPaCEAgent(cfg, task, device, discrete_train_set(task), cfg.algo_params)

@@ -1,0 +1,259 @@
+"""Self-Paced Deep RL (SPDRL; Klink, Abdulsamad, Belousov, Peters 2020, "Self-Paced Deep Reinforcement
+Learning", NeurIPS; reference code psclklnk/spdl, ``SelfPacedTeacher``).  Paper Sec. 7.1: "curriculum
+learning on a continuous context distribution".  SAC sees the observation only.
+
+Context distribution: a 1-D Gaussian ``p_nu = N(mu, sigma^2)`` over kappa, parameterised as
+``nu = (mu, log sigma)``; each training episode draws ``kappa ~ p_nu`` clipped to the train range
+[0.75, 2.0] (the original clips samples to the context bounds).
+
+Target ``mu_T``: the paper's DR distribution, uniform on [0.75, 2.0].  KL(p_nu || uniform) is infinite for
+any Gaussian (it has mass outside the range), so, like the original (whose target is Gaussian), we use the
+Gaussian moment-matched to the uniform, ``N(1.375, (1.25 / sqrt 12)^2)`` = N(1.375, 0.361^2), and the
+closed-form Gaussian KL everywhere.
+
+Update rules (one teacher iteration = ``steps_per_iter`` = 2,048 env steps, as the original with SAC):
+
+* Context buffer: the (kappa_i, V_i) of the episodes that ended during the iteration (at most
+  ``buffer_size`` = 1000, newest kept), emptied at every iteration end ("reset on read").
+* From iteration ``offset`` (5) on, at the end of iteration t (counted from 1):
+  ``alpha_t = 0`` for t <= ``alpha_offset`` (25), else
+  ``alpha_t = min(zeta * max(mean_i V_i, 0) / max(KL(p_nu || mu_T), 1e-10), 1e5)`` with zeta = 1.1 (SAC);
+  then ``nu <- argmax_nu  mean_i[ p_nu(kappa_i) / p_old(kappa_i) * V_i ] - alpha_t KL(p_nu || mu_T)``
+  ``s.t. KL(p_old || p_nu) <= eps`` (eps = 0.05) and ``sigma >= std_lower_bound``, solved with
+  ``scipy.optimize.minimize(method="trust-constr")`` from ``nu_old`` (analytic gradients, BFGS Hessians,
+  gtol 1e-4, xtol 1e-6 as the original).  A solve that did not report success is accepted only if the
+  constraint holds and the objective improved on ``nu_old``; a point that overshoots the KL bound by
+  solver tolerance is pulled back along the segment from ``nu_old`` until it holds (ours), so the bound
+  is never exceeded.
+
+Value signal V_i (``value``): the original uses the learner's V(s0, c) or the episode's discounted return;
+our critic does not see kappa and s0 does not depend on it, so V(s0) is the same for every context
+(``value = "critic"``, kept for comparison, gives a flat objective).  The default ``"return"`` is the
+episode's discounted return with the SAC discount, bootstrapped with the critic if the episode was
+truncated (see ``valuation.episode_value``): a Monte-Carlo sample of V^pi(s0; kappa).
+
+Start: ``N(mu0, sigma0^2) = N(1.0, 0.1^2)``, narrow around the nominal mass (kappa = 1, the unmodified
+task, our choice: the exact BCPO setting is not published; the original starts wide with a narrow
+target, here the target is the wide one).
+
+Curriculum trace (every iteration end, including before ``offset``): ``curriculum/mu``,
+``curriculum/sigma``, ``curriculum/kl_target`` (KL(p_nu || mu_T) after the update), ``curriculum/alpha``,
+``curriculum/kl_step`` (KL(p_old || p_nu)), ``curriculum/mean_value``, ``curriculum/n_contexts``,
+``curriculum/updated``.  State: mu, sigma, buffer, iteration clock (restored on resume).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
+
+from ..buffer import ReplayBuffer
+from ..config import ConfigError, RunConfig
+from ..envs import TaskSpec
+from . import register
+from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, SACAgent
+from .valuation import critic_value, episode_value
+
+
+@dataclass(frozen=True)
+class SPDRLConfig:
+    """SPDRL hyperparameters (psclklnk/spdl point-mass SAC settings unless marked ours)."""
+
+    low: float = TRAIN_CONTINUOUS.low
+    """Lower end of the train range (samples are clipped to it; the target's support)."""
+    high: float = TRAIN_CONTINUOUS.high
+    """Upper end of the train range."""
+    mu0: float = 1.0
+    """Initial mean (ours: the nominal mass)."""
+    sigma0: float = 0.1
+    """Initial standard deviation (ours)."""
+    eps: float = 0.05
+    """Trust region: KL(p_old || p_new) <= eps (MAX_KL)."""
+    zeta: float = 1.1
+    """alpha = zeta * max(mean V, 0) / KL(p || target) after the offset (ZETA, SAC)."""
+    alpha_offset: int = 25
+    """alpha = 0 for the first alpha_offset iterations (ALPHA_OFFSET, SAC)."""
+    offset: int = 5
+    """The distribution is first updated at the end of iteration ``offset`` (OFFSET)."""
+    steps_per_iter: int = 2048
+    """Env steps per iteration (STEPS_PER_ITER)."""
+    buffer_size: int = 1000
+    """Most (kappa, V) pairs kept per iteration."""
+    std_lower_bound: float = 0.01
+    """Lower bound on sigma in the update (ours; the original bounds the std only far from the target)."""
+    value: str = "return"
+    """V_i per episode: return (discounted, critic-bootstrapped if truncated) or critic (V(s0))."""
+
+    def __post_init__(self) -> None:
+        def check(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ConfigError(msg)
+
+        check(self.low < self.high, "algo.low must be < algo.high")
+        check(self.sigma0 > 0 and self.std_lower_bound > 0, "algo sigma0/std_lower_bound must be > 0")
+        check(self.eps > 0, "algo.eps must be > 0")
+        check(self.zeta >= 0, "algo.zeta must be >= 0")
+        check(min(self.alpha_offset, self.offset) >= 0, "algo offsets must be >= 0")
+        check(self.steps_per_iter >= 1 and self.buffer_size >= 1, "algo steps_per_iter/buffer_size >= 1")
+        check(self.value in ("return", "critic"), "algo.value must be return or critic")
+
+    @property
+    def target(self) -> tuple[float, float]:
+        """(mean, std) of the Gaussian moment-matched to U[low, high]."""
+        return 0.5 * (self.low + self.high), (self.high - self.low) / math.sqrt(12.0)
+
+
+def gauss_kl(m0: float, s0: float, m1: float, s1: float) -> float:
+    """KL(N(m0, s0^2) || N(m1, s1^2))."""
+    return math.log(s1 / s0) + (s0 * s0 + (m0 - m1) ** 2) / (2.0 * s1 * s1) - 0.5
+
+
+def gauss_logpdf(x: np.ndarray, m: float, s: float) -> np.ndarray:
+    return -math.log(s) - 0.5 * math.log(2.0 * math.pi) - (x - m) ** 2 / (2.0 * s * s)
+
+
+def alpha_schedule(iteration: int, mean_value: float, kl_target: float, zeta: float, offset: int) -> float:
+    """0 for the first ``offset`` iterations, then zeta * max(mean V, 0) / max(KL, 1e-10), at most 1e5."""
+    if iteration <= offset:
+        return 0.0
+    return float(min(zeta * max(mean_value, 0.0) / max(kl_target, 1e-10), 1e5))
+
+
+class UpdateInfo(NamedTuple):
+    kl_step: float
+    """KL(p_old || p_new)."""
+    kl_target: float
+    """KL(p_new || target)."""
+    objective_old: float
+    objective_new: float
+    success: bool
+    """The solver reported success."""
+    accepted: bool
+    """The new parameters were taken (else the old ones are kept)."""
+
+
+def spdrl_update(
+    mu: float, sigma: float, contexts: np.ndarray, values: np.ndarray, target: tuple[float, float],
+    alpha: float, eps: float, std_lower_bound: float = 1e-3,
+) -> tuple[float, float, UpdateInfo]:
+    """The KL-constrained SPDL step (module docstring); returns the new (mu, sigma) and diagnostics."""
+    c = np.asarray(contexts, dtype=float)
+    v = np.asarray(values, dtype=float)
+    mt, st = target
+    logp_old = gauss_logpdf(c, mu, sigma)
+    so2 = sigma * sigma
+
+    def objective(x: np.ndarray) -> tuple[float, np.ndarray]:
+        m, ls = float(x[0]), float(x[1])
+        s = math.exp(ls)
+        z = c - m
+        r = np.exp(gauss_logpdf(c, m, s) - logp_old)
+        rv = r * v
+        f = -rv.mean() + alpha * gauss_kl(m, s, mt, st)
+        g = np.array([
+            -(rv * z).mean() / (s * s) + alpha * (m - mt) / (st * st),
+            -(rv * (z * z / (s * s) - 1.0)).mean() + alpha * (s * s / (st * st) - 1.0),
+        ])
+        return float(f), g
+
+    def kl_step(x: np.ndarray) -> float:
+        return gauss_kl(mu, sigma, float(x[0]), math.exp(float(x[1])))
+
+    def kl_step_jac(x: np.ndarray) -> np.ndarray:
+        m, s2 = float(x[0]), math.exp(2.0 * float(x[1]))
+        return np.array([[(m - mu) / s2, 1.0 - (so2 + (mu - m) ** 2) / s2]])
+
+    x0 = np.array([mu, math.log(sigma)])
+    f0 = objective(x0)[0]
+    lb = math.log(std_lower_bound)
+    res = minimize(
+        objective, x0, jac=True, hess=BFGS(), method="trust-constr",
+        constraints=[NonlinearConstraint(kl_step, -np.inf, eps, jac=kl_step_jac, hess=BFGS())],
+        bounds=Bounds([-np.inf, lb], [np.inf, np.inf]),
+        options={"gtol": 1e-4, "xtol": 1e-6},
+    )
+    x = np.array([res.x[0], max(res.x[1], lb)])
+    for _ in range(60):  # pull an overshoot (solver tolerance) back inside the trust region
+        if kl_step(x) <= eps:
+            break
+        x = x0 + 0.5 * (x - x0)
+    f1 = objective(x)[0]
+    ok = kl_step(x) <= eps and np.isfinite(f1) and (bool(res.success) or f1 < f0)
+    if not ok:
+        x, f1 = x0, f0
+    m1, s1 = float(x[0]), math.exp(float(x[1]))
+    info = UpdateInfo(kl_step(x), gauss_kl(m1, s1, mt, st), f0, f1, bool(res.success), bool(ok))
+    return m1, s1, info
+
+
+class SPDRLAgent(SACAgent):
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: SPDRLConfig) -> None:
+        super().__init__(cfg, task, device, ContextSet(p.low, p.high))
+        self.p = p
+        self.mu, self.sigma = p.mu0, p.sigma0
+        self.contexts: list[float] = []
+        self.values: list[float] = []
+        self.iteration = 0
+        """Completed iterations (each ``steps_per_iter`` env steps)."""
+
+    def next_context(self, rng: np.random.Generator) -> float:
+        return float(np.clip(rng.normal(self.mu, self.sigma), self.p.low, self.p.high))
+
+    def episode_value(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> float:
+        if self.p.value == "critic":
+            o = torch.as_tensor(ep.first_obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+            return float(critic_value(self.sac, o)[0])
+        return episode_value(self.sac, buffer, ep.length, self.cfg.sac.gamma)
+
+    def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
+        self.contexts.append(ep.kappa)
+        self.values.append(self.episode_value(ep, buffer))
+        del self.contexts[: -self.p.buffer_size], self.values[: -self.p.buffer_size]
+        out: dict[str, float] = {"curriculum/value": self.values[-1]}
+        if ep.step >= (self.iteration + 1) * self.p.steps_per_iter:
+            self.iteration = ep.step // self.p.steps_per_iter
+            out.update(self._iterate())
+        return out
+
+    def _iterate(self) -> dict[str, float]:
+        c, v = np.asarray(self.contexts), np.asarray(self.values)
+        self.contexts, self.values = [], []
+        p, target = self.p, self.p.target
+        mean_v = float(v.mean())
+        alpha, kl_step, updated = 0.0, 0.0, 0.0
+        if self.iteration >= p.offset:
+            kl_t = gauss_kl(self.mu, self.sigma, *target)
+            alpha = alpha_schedule(self.iteration, mean_v, kl_t, p.zeta, p.alpha_offset)
+            self.mu, self.sigma, info = spdrl_update(self.mu, self.sigma, c, v, target, alpha, p.eps,
+                                                     p.std_lower_bound)
+            kl_step, updated = info.kl_step, float(info.accepted)
+        return {
+            "curriculum/mu": self.mu, "curriculum/sigma": self.sigma,
+            "curriculum/kl_target": gauss_kl(self.mu, self.sigma, *target), "curriculum/alpha": alpha,
+            "curriculum/kl_step": kl_step, "curriculum/mean_value": mean_v,
+            "curriculum/n_contexts": float(len(c)), "curriculum/updated": updated,
+            "curriculum/iteration": float(self.iteration),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "spdrl": {
+            "mu": self.mu, "sigma": self.sigma, "iteration": self.iteration,
+            "contexts": list(self.contexts), "values": list(self.values),
+        }}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        s = state["spdrl"]
+        self.mu, self.sigma, self.iteration = s["mu"], s["sigma"], s["iteration"]
+        self.contexts, self.values = list(s["contexts"]), list(s["values"])
+
+
+@register("spdrl", SPDRLConfig, "Self-paced deep RL: KL-constrained Gaussian curriculum (Klink 2020)")
+def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> SPDRLAgent:
+    return SPDRLAgent(cfg, task, device, cfg.algo_params)
