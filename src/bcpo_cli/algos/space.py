@@ -23,9 +23,10 @@ absolute``, ``steps adaptive``):
 
 The value signal (an honest departure, see ``valuation``): the original's V(s0) after resetting to each
 instance differs across instances because its observation does; here s0 and the critic's input do not
-depend on kappa, so ``probe_steps = 0`` (exactly the original: ``min_i Q_i(s0, pi(s0))``) gives N nearly
-equal numbers and a curriculum driven by noise.  The default ``probe_steps = 100`` rolls the deterministic
-policy 100 steps in each instance from the same seeded reset every iteration and bootstraps with the
+depend on kappa, so ``probe_steps = 0`` (exactly the original: ``min_i Q_i(s0, pi(s0))``) gives N equal
+numbers and a curriculum driven by noise.  The default ``probe_steps = 100`` rolls the deterministic
+policy 100 steps in each instance from the same seeded reset (one seed for all instances and
+iterations, so probes differ only through kappa and the policy) and bootstraps with the
 critic, ``sum_{t<100} gamma^t r_t + gamma^100 min_i Q_i(s_100, pi(s_100))``: still the critic's V^pi(s0) of
 that instance, now instance-dependent, at the cost of N x 100 inference-only env steps per iteration
 (not counted as training steps, like the original's V(s0) evaluation).
@@ -155,7 +156,8 @@ class SPaCEAgent(SACAgent):
         self.iterations = 0
         self.horizon = cfg.task.max_episode_steps or task.max_episode_steps
         self.bodies = cfg.task.scaled_bodies or None
-        self.seeds = [derive_seed(cfg.seed, PROBE_SPLIT, i) for i in range(self.n)]
+        # One reset seed for every instance and iteration: the probes differ only by kappa (and the policy).
+        self.seeds = [derive_seed(cfg.seed, PROBE_SPLIT)] * self.n
         self._envs: list[gym.Env] = []
 
     # -- choosing contexts ---------------------------------------------------------------------------------

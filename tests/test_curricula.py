@@ -1,0 +1,219 @@
+"""The curricula of RR, SPaCE and SPDRL: known answers on scripted values, the KL bound, state round
+trips, and short trainings (cartpole and hopper) that reach SAC updates and curriculum updates."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from bcpo_cli import training
+from bcpo_cli.algos import ALGOS
+from bcpo_cli.algos.base import EpisodeInfo
+from bcpo_cli.algos.space import order_instances, space_step
+from bcpo_cli.algos.spdrl import alpha_schedule, gauss_kl, spdrl_update
+from bcpo_cli.envs import CARTPOLE_DISCRETE, MUJOCO_DISCRETE, TASKS
+from bcpo_cli.experiment import make_run_config
+from bcpo_cli.store import ResultStore
+from conftest import tiny_overrides
+
+TARGET = (1.375, 1.25 / math.sqrt(12.0))
+SHORT = {"space": {"adaptive_steps": 20}, "spdrl": {"steps_per_iter": 100, "offset": 1}, "rr": {}}
+
+
+def _agent(algo: str, env: str = "cartpole", **algo_params):
+    cfg = make_run_config(algo, env, 0, 1000, {**tiny_overrides(), "algo": algo_params})
+    return ALGOS[algo].build(cfg, TASKS[env], torch.device("cpu"))
+
+
+def _ep(kappa: float, step: int) -> EpisodeInfo:
+    return EpisodeInfo(kappa, 0.0, 10, step, np.zeros(5, dtype=np.float32))
+
+
+# -- RR -----------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("env", "values"), [("cartpole", CARTPOLE_DISCRETE), ("hopper", MUJOCO_DISCRETE)])
+def test_rr_cycles_the_discrete_set_in_fixed_order(env, values):
+    a = _agent("rr", env)
+    rng = np.random.default_rng(0)
+    got = [a.next_context(rng) for _ in range(2 * len(values) + 1)]
+    assert got == [*values, *values, values[0]]
+    b = _agent("rr", env)
+    b.load_state_dict(a.state_dict())
+    assert b.next_context(rng) == a.next_context(rng) == values[1]
+
+
+# -- SPaCE --------------------------------------------------------------------------------------------------
+def test_space_step_known_answer_on_a_scripted_value_sequence():
+    """N = 4, eta = 0.1, kappa = 1, ascending (absolute) order; the answers are worked by hand."""
+    seq = [
+        [1.0, 2.0, 3.0, 4.0],    # first evaluation: no previous mean, no growth; mean over {0} = 1
+        [1.05, 2.0, 3.0, 4.0],   # |1.05 - 1| = .05 <= .105: grow to 2 -> set {0, 1}
+        [2.0, 1.0, 3.0, 4.0],    # mean over {0,1} = 1.5, |1.5 - 1.05| = .45 > .15: stay, reorder -> {1, 0}
+        [1.6, 1.5, 3.0, 4.0],    # mean over {1,0} = 1.55, .05 <= .155: grow -> {1, 0, 2}
+        [5.0, 5.0, 5.0, 0.0],    # mean over {1,0,2} = 5, 3.45 > .5: stay; order [3, 0, 1, 2] -> {3, 0, 1}
+    ]
+    sizes, sets, means = [], [], []
+    current, last = [0], None
+    for values in seq:
+        s = space_step(np.array(values), current, last, 0.1, 1)
+        current, last = s.order[: s.size].tolist(), s.mean
+        sizes.append(s.size)
+        sets.append(current)
+        means.append(s.mean)
+    assert sizes == [1, 2, 2, 3, 3]
+    assert sets == [[0], [0, 1], [1, 0], [1, 0, 2], [3, 0, 1]]
+    assert means == pytest.approx([1.0, 1.05, 1.5, 1.55, 5.0])
+
+
+def test_space_threshold_uses_the_new_mean_like_the_original():
+    # delta = .105: <= .1 * 1.105 (new mean, the original's overwritten last_q) but > .1 * 1.0 (old mean).
+    assert space_step(np.array([1.105, 0.0]), [0], 1.0, 0.1, 1).grew
+    assert not space_step(np.array([1.12, 0.0]), [0], 1.0, 0.1, 1).grew
+    full = space_step(np.array([1.0, 1.0]), [0, 1], 1.0, 0.1, 1)
+    assert not full.grew and full.size == 2
+    assert space_step(np.array([1.0, 1.0, 1.0]), [0], 1.0, 0.1, 5).size == 3  # capped at N
+
+
+def test_space_orderings():
+    v, prev = np.array([3.0, 1.0, 2.0]), np.array([1.0, 0.5, 2.0])
+    assert order_instances(v, None, "absolute").tolist() == [1, 2, 0]
+    assert order_instances(v, prev, "improvement").tolist() == [0, 1, 2]      # gains 2, .5, 0
+    assert order_instances(v, prev, "rel-improvement").tolist() == [0, 1, 2]  # 2, 1, 0
+
+
+def test_space_agent_grows_on_scripted_values_and_round_trips(monkeypatch):
+    a = _agent("space", "hopper", adaptive_steps=10)
+    script = iter([np.array([4.0, 3.0, 2.0, 1.0]), np.array([4.0, 3.0, 2.0, 1.5]),
+                   np.array([4.0, 3.0, 2.0, 1.45]), np.array([4.0, 3.0, 2.0, 1.0])])
+    monkeypatch.setattr(a, "instance_values", lambda: next(script))
+    rng = np.random.default_rng(0)
+    assert a.next_context(rng) == MUJOCO_DISCRETE[0]  # starts from instance 0
+    step = 100  # tiny warm-up: the iteration clock starts at the first episode end after it
+    out = a.on_episode_end(_ep(0.75, step + 1), None)
+    assert out["curriculum/n_instances"] == 1 and "curriculum/mean_value" not in out
+    out = a.on_episode_end(_ep(0.75, step + 11), None)  # iteration 1: mean 4, no growth, reorder -> {3}
+    assert out["curriculum/n_instances"] == 1 and out["curriculum/instance0"] == MUJOCO_DISCRETE[3]
+    assert a.next_context(rng) == MUJOCO_DISCRETE[3]
+    out = a.on_episode_end(_ep(1.75, step + 21), None)  # mean 4 -> 1.5: no growth
+    assert out["curriculum/grew"] == 0.0 and out["curriculum/mean_value"] == 1.5
+    out = a.on_episode_end(_ep(1.75, step + 31), None)  # mean 1.5 -> 1.45: grow -> {3, 2}
+    assert out["curriculum/grew"] == 1.0 and out["curriculum/n_instances"] == 2
+    assert [out["curriculum/instance0"], out["curriculum/instance1"]] == [1.75, 1.42]
+    assert [a.next_context(rng) for _ in range(3)] == [1.75, 1.42, 1.75]
+    b = _agent("space", "hopper", adaptive_steps=10)
+    b.load_state_dict(a.state_dict())
+    assert [b.next_context(rng) for _ in range(2)] == [a.next_context(rng) for _ in range(2)]
+    assert (b.size, b.last_mean, b.iter_start) == (a.size, a.last_mean, a.iter_start)
+    out = a.on_episode_end(_ep(1.75, step + 41), None)  # the next iteration needs 2 x 10 steps: not yet
+    assert "curriculum/mean_value" not in out
+
+
+def test_space_probe_tells_instances_apart_where_the_critic_at_s0_cannot():
+    torch.manual_seed(0)
+    probe = _agent("space", "cartpole", probe_steps=60).instance_values()
+    torch.manual_seed(0)
+    at_s0 = _agent("space", "cartpole", probe_steps=0).instance_values()
+    assert probe.shape == at_s0.shape == (8,)
+    assert np.ptp(at_s0) < 1e-6  # the same reset state for every kappa: the critic cannot tell them apart
+    assert np.ptp(probe) > 1e-3 * np.abs(probe).max()
+
+
+# -- SPDRL --------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("alpha", [0.0, 1.0, 50.0])
+@pytest.mark.parametrize("shape", ["rising", "falling", "peak", "flat"])
+def test_spdrl_update_keeps_the_kl_bound(alpha, shape):
+    rng = np.random.default_rng(1)
+    mu, sigma = 1.0, 0.1
+    c = np.clip(rng.normal(mu, sigma, 40), 0.75, 2.0)
+    v = {"rising": 10 * c, "falling": -10 * c, "peak": -50 * (c - 1.1) ** 2, "flat": np.ones_like(c)}[shape]
+    m1, s1, info = spdrl_update(mu, sigma, c, v, TARGET, alpha, 0.05)
+    assert info.accepted
+    assert gauss_kl(mu, sigma, m1, s1) <= 0.05 + 1e-12
+    assert info.objective_new <= info.objective_old
+
+
+def test_spdrl_moves_toward_the_target_on_a_scripted_value_function():
+    """V(kappa) = 10 - (kappa - 1.4)^2 rewards spreading toward the middle; alpha > 0 pulls to the target."""
+    rng = np.random.default_rng(2)
+    mu, sigma = 1.0, 0.1
+    kls = [gauss_kl(mu, sigma, *TARGET)]
+    for it in range(1, 41):
+        c = np.clip(rng.normal(mu, sigma, 60), 0.75, 2.0)
+        v = 10.0 - (c - 1.4) ** 2
+        alpha = alpha_schedule(it, float(v.mean()), kls[-1], 1.1, 5)
+        new_mu, new_sigma, info = spdrl_update(mu, sigma, c, v, TARGET, alpha, 0.05)
+        assert gauss_kl(mu, sigma, new_mu, new_sigma) <= 0.05 + 1e-12
+        mu, sigma = new_mu, new_sigma
+        kls.append(info.kl_target)
+    assert kls[-1] < 0.1 * kls[0]
+    assert abs(mu - TARGET[0]) < 0.1 and abs(sigma - TARGET[1]) < 0.1
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(kls[6:]))  # monotone once alpha > 0
+
+
+def test_spdrl_alpha_schedule():
+    assert alpha_schedule(25, 100.0, 2.0, 1.1, 25) == 0.0
+    assert alpha_schedule(26, 100.0, 2.0, 1.1, 25) == pytest.approx(55.0)
+    assert alpha_schedule(26, -3.0, 2.0, 1.1, 25) == 0.0
+    assert alpha_schedule(26, 1.0, 0.0, 1.1, 25) == 1e5
+
+
+def test_spdrl_agent_samples_clipped_and_updates_each_iteration():
+    a = _agent("spdrl", "cartpole", steps_per_iter=100, offset=1, mu0=0.8, sigma0=0.5)
+    rng = np.random.default_rng(0)
+    ks = np.array([a.next_context(rng) for _ in range(200)])
+    assert ks.min() == 0.75 and ks.max() <= 2.0
+    a.episode_value = lambda ep, buf: 10.0 * ep.kappa  # scripted: larger kappa is better
+    for k, step in [(0.9, 40), (1.0, 80)]:
+        assert "curriculum/mu" not in a.on_episode_end(_ep(k, step), None)
+    out = a.on_episode_end(_ep(1.2, 120), None)
+    assert out["curriculum/updated"] == 1.0 and out["curriculum/mu"] > 0.8
+    assert out["curriculum/kl_step"] <= 0.05 + 1e-12 and a.contexts == []
+    b = _agent("spdrl", "cartpole", steps_per_iter=100, offset=1)
+    b.load_state_dict(a.state_dict())
+    assert (b.mu, b.sigma, b.iteration) == (a.mu, a.sigma, a.iteration)
+
+
+# -- training through the real loop -------------------------------------------------------------------------
+CURRICULUM_KEY = {"rr": "curriculum/index", "space": "curriculum/mean_value", "spdrl": "curriculum/mu"}
+
+
+@pytest.mark.parametrize("env", ["cartpole", "hopper"])
+@pytest.mark.parametrize("algo", ["rr", "space", "spdrl"])
+def test_short_training_reaches_updates_and_records_the_curriculum(db_url, algo, env):
+    torch.set_num_threads(1)
+    ov = {**tiny_overrides(), "algo": SHORT[algo]}
+    ov["eval"] = {"interval": 300, "episodes": 2}
+    res = training.run(make_run_config(algo, env, 0, 300, ov), db_url)
+    assert res.status == "COMPLETED", res.detail
+    store = ResultStore(db_url)
+    last = store.latest_metrics(res.run_id)
+    assert "loss/critic" in last and CURRICULUM_KEY[algo] in last
+    trace = store.metric_series(res.run_id, CURRICULUM_KEY[algo])
+    if algo == "rr":
+        n = len(TASKS[env].discrete_train)
+        assert [v for _, v in trace] == [float(i % n) for i in range(len(trace))]
+
+
+@pytest.mark.parametrize("algo", ["space", "spdrl"])
+def test_resume_restores_the_curriculum_exactly(db_url, algo, monkeypatch):
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    torch.set_num_threads(1)
+    cfg = make_run_config(algo, "cartpole", 3, 600, {**tiny_overrides(), "algo": SHORT[algo]})
+    ref_url = db_url.replace("results.db", "ref.db")
+    ref = training.run(cfg, ref_url)
+
+    def stop(info):
+        if info["step"] >= 450:
+            raise KeyboardInterrupt
+
+    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
+    res = training.run(cfg, db_url)
+    assert res.status == "COMPLETED"
+    key = CURRICULUM_KEY[algo]
+    want = ResultStore(ref_url).metric_series(ref.run_id, key)
+    assert len(want) >= 2
+    assert ResultStore(db_url).metric_series(res.run_id, key) == want
+    assert ResultStore(db_url).evaluations(res.run_id) == ResultStore(ref_url).evaluations(ref.run_id)
