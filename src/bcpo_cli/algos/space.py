@@ -24,12 +24,13 @@ absolute``, ``steps adaptive``):
 The value signal (an honest departure, see ``valuation``): the original's V(s0) after resetting to each
 instance differs across instances because its observation does; here s0 and the critic's input do not
 depend on kappa, so ``probe_steps = 0`` (exactly the original: ``min_i Q_i(s0, pi(s0))``) gives N equal
-numbers and a curriculum driven by noise.  The default ``probe_steps = 100`` rolls the deterministic
-policy 100 steps in each instance from the same seeded reset (one seed for all instances and
-iterations, so probes differ only through kappa and the policy) and bootstraps with the
-critic, ``sum_{t<100} gamma^t r_t + gamma^100 min_i Q_i(s_100, pi(s_100))``: still the critic's V^pi(s0) of
-that instance, now instance-dependent, at the cost of N x 100 inference-only env steps per iteration
-(not counted as training steps, like the original's V(s0) evaluation).
+numbers (ties: the ordering degenerates to the list order; the values say nothing about kappa).  The
+default ``probe_steps = 100`` rolls the deterministic policy 100 steps in each instance from the same
+seeded reset (one seed for all instances and iterations, so probes differ only through kappa and the
+policy) and bootstraps with the critic, ``sum_{t<100} gamma^t r_t + gamma^100 min_i Q_i(s_100,
+pi(s_100))``: still the critic's V^pi(s0) of that instance, now instance-dependent, at the cost of
+N x 100 inference-only env steps per iteration (not counted as training steps, like the original's V(s0)
+evaluation).
 
 Also ours: the iteration clock starts when SAC learning starts (after ``sac.warmup_steps``).  During
 warm-up the policy and critic do not change, so every probe would return the same numbers, delta would
