@@ -110,37 +110,39 @@ def run(
                              done.steps_done if done else 0, skip)
         trainer = Trainer(cfg, store, run_id, artifacts_root(store) / h, torch.device(device),
                           progress)
-        with _sigterm_raises():
+        with _signals_raise_once():
             status, detail = trainer.train()
         return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
     finally:
         store.close()
 
 
-class _sigterm_raises:
-    """Turn SIGTERM into ``RunKilled`` in the main thread while training; restore both SIGINT and
-    SIGTERM handlers afterwards (the KILLED bookkeeping ignores them for a moment)."""
+class _signals_raise_once:
+    """While training in the main thread: the first SIGINT raises ``KeyboardInterrupt`` and the first
+    SIGTERM ``RunKilled``; any later one is ignored, so a second signal (Ctrl-C twice, or the terminal's
+    SIGINT plus the launcher's forwarded SIGTERM) cannot cut the KILLED bookkeeping short.  The previous
+    handlers are restored on exit."""
 
     def __enter__(self) -> None:
         self._old: tuple[Any, Any] | None = None
+        self._fired = False
         if threading.current_thread() is threading.main_thread():
             self._old = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+            signal.signal(signal.SIGINT, self._raise)
             signal.signal(signal.SIGTERM, self._raise)
 
-    @staticmethod
-    def _raise(signum: int, frame: Any) -> None:
+    def _raise(self, signum: int, frame: Any) -> None:
+        if self._fired:
+            return
+        self._fired = True
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise RunKilled("SIGTERM")
 
     def __exit__(self, *exc: Any) -> None:
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old[0])
             signal.signal(signal.SIGTERM, self._old[1])
-
-
-def _ignore_signals() -> None:
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 class Trainer:
@@ -260,7 +262,6 @@ class Trainer:
         try:
             self._loop()
         except (KeyboardInterrupt, RunKilled) as e:
-            _ignore_signals()  # a second Ctrl-C / SIGTERM must not cut the KILLED bookkeeping short
             self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
             return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
         except Exception as e:
