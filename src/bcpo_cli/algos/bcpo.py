@@ -1,0 +1,402 @@
+"""BCPO, the bottlenecked contextual policy optimizer (paper Sec. 6, Algorithm 1, Appendix A, Table 5).
+
+Read top to bottom: the config, the beta schedules, the context cells and the easy-first sampler, then
+the agent.  How Algorithm 1 maps onto the shared training loop:
+
+* **Warm-up** ("for e = 1 to W: random policy"): the loop's Table 4 warm-up of ``sac.warmup_steps``
+  uniform random actions plays the W random episodes.  "Optimize phi on D for N_enc steps" happens once,
+  in the first ``update`` call, i.e. before the first SAC step, on the whole warm-up buffer.
+* **Main loop, per episode**: act with ``a ~ pi(.|s, z)``, ``z ~ q_phi(.|o)`` from the live window; the
+  loop stores (s, a, r, s', c) and windows are rebuilt at sample time (z is never stored).
+* **Inner step** (``on_episode_end``): ``N_enc = ceil(enc_ratio * N_rl)`` encoder steps on batches from
+  D_rec = the newest ``max(recency * |D|, min_recent)`` transitions, where N_rl is the number of SAC steps
+  of the episode that just ended (see ``enc_ratio`` for why it is a ratio).
+* **Outer step** (``update``, once per env step: the paper's one-update-per-step SAC budget, Table 4):
+  one SAC step on the whole buffer with ``s~ = (s, z)``, z re-encoded by the *current* encoder and
+  detached ("Gradients are stopped through z").  Alg. 1 orders the N_rl SAC steps after the inner step;
+  here they are spread over the next episode's env steps, which is the same sequence of updates.
+* ``beta_{t+1} = beta_t + Delta_beta``: ``beta_schedule`` as a function of training progress.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..buffer import Batch, ReplayBuffer, Window
+from ..config import ConfigError, RunConfig
+from ..encoders import WINDOW, WindowEncoder, encoder_shape
+from ..envs import TaskSpec, make_env
+from ..ib import IBTerms, fano_threshold, ib_loss, nearest_mean_probe
+from ..sac import SAC, SACBatch
+from . import register
+from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, discrete_train_set
+
+
+@dataclass(frozen=True)
+class BCPOConfig:
+    """BCPO's own hyperparameters.  Table 5 fixes batch, embedding, encoder, beta range and negatives;
+    everything else the paper leaves open and is documented as ours."""
+
+    enc_batch: int = 128
+    """Encoder (IB) mini-batch |B| (Table 5: "Batch size 128")."""
+    enc_lr: float = 3e-4
+    """eta_phi, Adam step of encoder and bilinear critic W (ours: Table 4's SAC lr; not given)."""
+    enc_ratio: float = 2.0
+    """N_enc / N_rl per episode (Alg. 1 "N_enc >> N_rl").  Ours: N_rl is fixed by the one-SAC-update-per-
+    env-step budget (Table 4), so a literal N_enc >> N_rl makes encoder steps outnumber SAC steps; we count
+    N_enc per episode as a ratio of that episode's SAC steps so a failing 20-step CartPole episode does not
+    buy hundreds of encoder steps.  An encoder step (batch 128, one network, no target) costs a fraction of
+    a SAC step (batch 256, actor + twin critics + targets); see the closing note for measured shares."""
+    n_pretrain: int = 2000
+    """Encoder pre-training steps after warm-up (Alg. 1 "optimize phi on D for N_enc steps"; ours)."""
+    recency: float = 0.2
+    """gamma: D_rec is the newest gamma*|D| transitions (Alg. 1; value ours)."""
+    min_recent: int = 5000
+    """Floor of |D_rec| in transitions (ours) so the InfoNCE batch spans several episodes, i.e. several
+    contexts, early in training; capped by |D|."""
+    beta_start: float = 1e-4
+    """beta at the start of training (Table 5: "1.0e-04 -> 0.1")."""
+    beta_end: float = 0.1
+    """beta at the end of training (Table 5)."""
+    beta_schedule: str = "linear"
+    """How beta moves from beta_start to beta_end over training progress: linear (Table 5 / Alg. 1
+    "beta_{t+1} = beta_t + Delta_beta"), constant (= beta_start; the static ablation), geometric, cosine."""
+    negatives: int = 0
+    """InfoNCE negatives per anchor; 0 = Table 5's task value (7 CartPole, 3 otherwise = N_contexts - 1)."""
+    sac_latent: str = "mean"
+    """z given to SAC when re-encoding a sampled batch: "mean" (posterior mean, ours: lower-variance TD
+    targets) or "sample" (z ~ q_phi, Sec. 6 "re-encode z ~ q_phi(.|o)")."""
+    act_latent: str = "sample"
+    """z while acting in training (Alg. 1 "encode z ~ q_phi(.|o)"): "sample" or "mean"; evaluation
+    (deterministic acting) always uses the mean."""
+    discrete: bool = True
+    """Train on the discrete context set (Table 5 "Number of context": 8 CartPole, 4 MuJoCo)."""
+    eps_ctx: float = 0.25
+    """epsilon_ctx, cell width in kappa when training on the continuous range (Sec. 6; value ours)."""
+    curriculum: bool = True
+    """Easy-first sampler (Sec. 6 "Context sampler"); false = uniform over cells."""
+    curriculum_ema: float = 0.1
+    """Rate of the per-cell running mean return (ours: EMA, first visit sets it)."""
+    curriculum_floor: float = 0.1
+    """Share of uniform sampling mixed into p_ctx so no cell starves (ours)."""
+    diag_interval: int = 0
+    """Env steps between gap diagnostics (probe, Fano, I_NCE); 0 = every evaluation (eval.interval)."""
+    probe_per_context: int = 128
+    """Windows per context for the probe and the latent snapshots (ours)."""
+    snapshots: tuple[float, ...] = (0.01, 0.02, 0.15, 0.25, 0.85)
+    """Training fractions of the per-context latent snapshots (the paper's Fig. 7)."""
+
+    def __post_init__(self) -> None:
+        def check(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ConfigError(msg)
+
+        check(self.enc_batch >= 2 and self.enc_lr > 0, "algo.enc_batch must be >= 2, enc_lr > 0")
+        check(self.enc_ratio >= 0 and self.n_pretrain >= 0, "algo.enc_ratio, n_pretrain must be >= 0")
+        check(0 < self.recency <= 1 and self.min_recent >= 1, "algo.recency in (0, 1], min_recent >= 1")
+        check(self.beta_start >= 0 and self.beta_end >= 0, "algo.beta_start/end must be >= 0")
+        check(self.beta_schedule in BETA_SCHEDULES,
+              f"algo.beta_schedule must be one of {', '.join(BETA_SCHEDULES)}")
+        check(self.negatives >= 0, "algo.negatives must be >= 0")
+        check(self.sac_latent in ("mean", "sample") and self.act_latent in ("mean", "sample"),
+              "algo.sac_latent / act_latent must be 'mean' or 'sample'")
+        check(self.eps_ctx > 0 and 0 < self.curriculum_ema <= 1 and 0 <= self.curriculum_floor <= 1,
+              "algo.eps_ctx > 0, curriculum_ema in (0, 1], curriculum_floor in [0, 1]")
+        check(self.diag_interval >= 0 and self.probe_per_context >= 2, "algo.diag_interval >= 0, "
+              "probe_per_context >= 2")
+        check(all(0 <= f <= 1 for f in self.snapshots), "algo.snapshots are fractions in [0, 1]")
+
+
+# -- beta schedules: functions of training progress in [0, 1] ------------------------------------------
+@dataclass(frozen=True)
+class BetaSchedule:
+    start: float
+    end: float
+    kind: str = "linear"
+
+    def __call__(self, progress: float) -> float:
+        u = min(max(progress, 0.0), 1.0)
+        if self.kind == "constant":
+            return self.start
+        if self.kind == "linear":
+            return self.start + (self.end - self.start) * u
+        if self.kind == "cosine":
+            return self.start + (self.end - self.start) * 0.5 * (1 - math.cos(math.pi * u))
+        if self.kind == "geometric":  # log-linear, for start, end > 0
+            return self.start * (self.end / self.start) ** u if self.start > 0 else self.end * u
+        raise ValueError(self.kind)
+
+
+BETA_SCHEDULES = ("linear", "constant", "cosine", "geometric")
+
+
+# -- contexts: cells (pseudo-labels) and the easy-first sampler -----------------------------------------
+class ContextCells:
+    """The discrete training values, or the continuous range cut into cells of width eps_ctx."""
+
+    def __init__(self, train: ContextSet, eps: float) -> None:
+        self.train = train
+        if train.discrete:
+            self.centers = np.asarray(train.values, dtype=float)
+            self.edges = None
+        else:
+            n = max(1, math.ceil((train.high - train.low) / eps - 1e-9))
+            self.edges = np.linspace(train.low, train.high, n + 1)
+            self.centers = 0.5 * (self.edges[:-1] + self.edges[1:])
+        self.n = len(self.centers)
+
+    def label(self, kappa: torch.Tensor) -> torch.Tensor:
+        """Cell index of each kappa (nearest discrete value, or the bin)."""
+        c = torch.as_tensor(self.centers, dtype=kappa.dtype, device=kappa.device)
+        if self.edges is None:
+            return (kappa.unsqueeze(-1) - c).abs().argmin(-1)
+        e = torch.as_tensor(self.edges[1:-1], dtype=kappa.dtype, device=kappa.device)
+        return torch.bucketize(kappa, e, right=True)
+
+    def draw(self, cell: int, rng: np.random.Generator) -> float:
+        if self.edges is None:
+            return float(self.centers[cell])
+        return float(rng.uniform(self.edges[cell], self.edges[cell + 1]))
+
+
+class EasyFirst:
+    """p(cell) = floor / N + (1 - floor) * w(cell), w proportional to the cell's running mean return
+    (Sec. 6: "samples a cell in proportion to its running mean return").  Returns are shifted by
+    min(0, min_cell mean) so negative MuJoCo returns keep the order; unvisited cells count as the best
+    visited one (they get tried); with no visits (or all weights zero) w is uniform."""
+
+    def __init__(self, n: int, ema: float, floor: float, enabled: bool) -> None:
+        self.ema, self.floor, self.enabled = ema, floor, enabled
+        self.mean = np.zeros(n)
+        self.visits = np.zeros(n, dtype=np.int64)
+
+    def probs(self) -> np.ndarray:
+        n = len(self.mean)
+        uniform = np.full(n, 1.0 / n)
+        seen = self.visits > 0
+        if not self.enabled or not seen.any():
+            return uniform
+        m = np.where(seen, self.mean, self.mean[seen].max())
+        w = m - min(0.0, m.min())
+        w = uniform if w.sum() <= 0 else w / w.sum()
+        return self.floor * uniform + (1.0 - self.floor) * w
+
+    def record(self, cell: int, ret: float) -> None:
+        self.mean[cell] = ret if self.visits[cell] == 0 else (1 - self.ema) * self.mean[cell] + self.ema * ret
+        self.visits[cell] += 1
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.copy(), "visits": self.visits.copy()}
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.mean, self.visits = np.array(s["mean"], dtype=float), np.array(s["visits"], dtype=np.int64)
+
+
+# -- the agent --------------------------------------------------------------------------------------------
+class BCPOAgent:
+    window = WINDOW
+
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device) -> None:
+        p: BCPOConfig = cfg.algo_params
+        self.cfg, self.p, self.task, self.device = cfg, p, task, device
+        self.train_set = discrete_train_set(task) if p.discrete else TRAIN_CONTINUOUS
+        self.cells = ContextCells(self.train_set, p.eps_ctx)
+        self.sampler = EasyFirst(self.cells.n, p.curriculum_ema, p.curriculum_floor, p.curriculum)
+        shape = encoder_shape(task.name)
+        self.latent = shape.latent
+        self.n_neg = p.negatives or (7 if task.name == "cartpole" else 3)
+        # kappa from the stored physical context: CartPole's first entry is kappa x nominal pole mass.
+        self.ctx_scale = float(make_env("cartpole").context[0]) if task.name == "cartpole" else 1.0
+        self.beta = BetaSchedule(p.beta_start, p.beta_end, p.beta_schedule)
+        sar_dim = task.obs_dim + task.act_dim + 1
+        self.encoder = WindowEncoder(WINDOW, sar_dim, shape.hidden, shape.latent).to(device)
+        self.W = torch.nn.Parameter(torch.eye(shape.latent, device=device))
+        self._ib_params = [*self.encoder.parameters(), self.W]
+        self.enc_opt = torch.optim.Adam(self._ib_params, lr=p.enc_lr)
+        self.sac = SAC(task.obs_dim + shape.latent, task.act_dim, cfg.sac.hidden or task.hidden,
+                       cfg.sac, device)
+        self.diag_every = p.diag_interval or cfg.eval.interval
+        self.horizon = cfg.task.max_episode_steps or task.max_episode_steps
+        self.snap_steps = sorted(round(f * cfg.steps) for f in p.snapshots)
+        # Progress counters (all in state_dict).
+        self.pretrained = False
+        self.enc_steps = 0
+        self.last_sac_updates = 0
+        self.next_diag = self.diag_every
+        self.next_snap = 0
+        self.enc_seconds = 0.0
+        self.wall_before = 0.0
+        self._t0 = time.perf_counter()
+        self._pending: dict[str, float] = {}
+
+    # -- contexts -------------------------------------------------------------------------------------
+    def next_context(self, rng: np.random.Generator) -> float:
+        cell = int(rng.choice(self.cells.n, p=self.sampler.probs()))
+        return self.cells.draw(cell, rng)
+
+    def labels(self, context: torch.Tensor) -> torch.Tensor:
+        return self.cells.label(context[:, 0] / self.ctx_scale)
+
+    # -- acting and the outer (SAC) step --------------------------------------------------------------
+    def _code(self, w: Window, how: str) -> torch.Tensor:
+        q = self.encoder(w)
+        return q.mean if how == "mean" else q.rsample()
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
+        assert window is not None
+        z = self._code(window, "mean" if deterministic else self.p.act_latent)
+        return self.sac.actor.act(torch.cat([obs, z], 1), deterministic)
+
+    def update(self, buffer: ReplayBuffer, step: int) -> dict[str, torch.Tensor]:
+        if not self.pretrained:  # Alg. 1: pre-train phi on the warm-up buffer before any RL step
+            self._pending.update(self._inner(buffer, self.p.n_pretrain, step, "ib_pretrain"))
+            self.pretrained = True
+            self.last_sac_updates = self.sac.n_updates
+        b = buffer.sample(self.cfg.sac.batch_size, window=WINDOW)
+        assert b.window is not None and b.next_window is not None
+        with torch.no_grad():  # z re-encoded by the current encoder, never a gradient into phi
+            both = Window(torch.cat([b.window.sar, b.next_window.sar]),
+                          torch.cat([b.window.mask, b.next_window.mask]))
+            z, z_next = self._code(both, self.p.sac_latent).chunk(2)
+        s = self.sac.update(SACBatch(torch.cat([b.obs, z], 1), b.act, b.rew,
+                                     torch.cat([b.next_obs, z_next], 1), b.terminated))
+        return {"loss/critic": s.critic_loss, "loss/actor": s.actor_loss, "train/q_mean": s.q_mean,
+                "train/entropy": s.entropy}
+
+    # -- the inner (IB) step --------------------------------------------------------------------------
+    def ib_terms(self, b: Batch, step: int) -> IBTerms:
+        """L_IB on one labelled batch, on the windows o'_t that end with each sampled transition (ours:
+        o_t is empty at an episode's first step and carries no context information)."""
+        assert b.next_window is not None
+        q = self.encoder(b.next_window)
+        return ib_loss(q, q.rsample(), self.labels(b.context), self.W, self.beta_at(step), self.n_neg)
+
+    def beta_at(self, step: int) -> float:
+        return self.beta(step / self.cfg.steps)
+
+    def _inner(self, buffer: ReplayBuffer, n: int, step: int, prefix: str) -> dict[str, float]:
+        if n <= 0:
+            return {}
+        t = time.perf_counter()
+        recent = max(int(self.p.recency * len(buffer)), self.p.min_recent)
+        acc: list[torch.Tensor] = []
+        for _ in range(n):
+            terms = self.ib_terms(buffer.sample(self.p.enc_batch, window=WINDOW, newest=recent), step)
+            self.enc_opt.zero_grad(set_to_none=True)
+            terms.loss.backward(inputs=self._ib_params)
+            self.enc_opt.step()
+            acc.append(torch.stack([terms.loss, terms.kl, terms.nce, terms.nce_acc, terms.valid]).detach())
+        m = torch.stack(acc).mean(0).tolist()  # one host sync per inner phase
+        self.enc_steps += n
+        self.enc_seconds += time.perf_counter() - t
+        out = dict(zip(("loss", "kl", "nce", "nce_acc", "valid"), m, strict=True))
+        return {f"{prefix}/{k}": v for k, v in out.items()} | {
+            f"{prefix}/beta": self.beta_at(step), f"{prefix}/steps": float(n)}
+
+    def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> dict[str, float]:
+        self.sampler.record(int(self.labels(torch.tensor([[ep.kappa * self.ctx_scale]]))[0]),
+                            ep.episode_return)
+        out, self._pending = self._pending, {}
+        if self.pretrained:
+            n_rl = self.sac.n_updates - self.last_sac_updates
+            self.last_sac_updates = self.sac.n_updates
+            out |= self._inner(buffer, math.ceil(self.p.enc_ratio * n_rl), ep.step, "ib")
+            out["ib/n_rl"] = float(n_rl)
+        final = ep.step + self.horizon > self.cfg.steps  # the last episodes: a diagnostic near the end
+        if self.pretrained and (ep.step >= self.next_diag or final):
+            out |= self.diagnose(buffer, ep.step)
+            self.next_diag = (ep.step // self.diag_every + 1) * self.diag_every
+        while self.next_snap < len(self.snap_steps) and ep.step >= self.snap_steps[self.next_snap]:
+            out |= self.snapshot(buffer)
+            self.next_snap += 1
+        return out
+
+    # -- diagnostics ----------------------------------------------------------------------------------
+    def _balanced(self, buffer: ReplayBuffer) -> Batch:
+        """Up to ``probe_per_context`` transitions per context cell from the whole buffer, shuffled."""
+        m = self.p.probe_per_context
+        idx = buffer.sample_index(8 * m * self.cells.n)
+        lab = self.labels(buffer.get(idx).context)
+        keep = torch.cat([idx[lab == c][:m] for c in range(self.cells.n)])
+        return buffer.get(keep[torch.randperm(keep.numel(), device=keep.device)], window=WINDOW)
+
+    @torch.no_grad()
+    def diagnose(self, buffer: ReplayBuffer, step: int) -> dict[str, float]:
+        """The paper's gap diagnostics on a context-balanced batch: I_NCE, KL, a nearest-class-mean probe
+        on the posterior means, and the Fano threshold (1 - delta) log N - log 2 with delta = 1 - acc."""
+        b = self._balanced(buffer)
+        terms = self.ib_terms(b, step)
+        assert b.next_window is not None
+        acc = nearest_mean_probe(self.encoder(b.next_window).mean, self.labels(b.context))
+        n = self.cells.n
+        fano = fano_threshold(1.0 - acc, n)
+        wall = self.wall_before + time.perf_counter() - self._t0
+        out = {"ib/probe_acc": acc, "ib/fano_threshold": fano, "ib/log_n": math.log(n),
+               "ib/log_k": math.log(1 + self.n_neg), "ib/nce_eval": float(terms.nce),
+               "ib/kl_eval": float(terms.kl), "ib/loss_eval": float(terms.loss),
+               "ib/processing_gap": fano - float(terms.nce), "ib/beta": self.beta_at(step),
+               "ib/encoder_steps": float(self.enc_steps), "time/encoder_s": self.enc_seconds,
+               "time/encoder_share": self.enc_seconds / max(wall, 1e-9)}
+        for i, pr in enumerate(self.sampler.probs()):
+            out[f"curriculum/p{i}"] = float(pr)
+            out[f"curriculum/mean{i}"] = float(self.sampler.mean[i])
+        return out
+
+    @torch.no_grad()
+    def snapshot(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """Per-context mean and covariance of the posterior means (Fig. 7): ``latent/c{i}/mean{d}``,
+        ``latent/c{i}/cov{d}_{e}`` (d <= e), ``latent/c{i}/kappa`` (cell centre), ``latent/c{i}/n``."""
+        b = self._balanced(buffer)
+        assert b.next_window is not None
+        mu, lab = self.encoder(b.next_window).mean, self.labels(b.context)
+        out: dict[str, float] = {}
+        for c in range(self.cells.n):
+            zc = mu[lab == c]
+            if zc.shape[0] < 2:
+                continue
+            mean, cov = zc.mean(0).tolist(), torch.cov(zc.T).reshape(self.latent, self.latent).tolist()
+            out[f"latent/c{c}/kappa"] = float(self.cells.centers[c])
+            out[f"latent/c{c}/n"] = float(zc.shape[0])
+            for d in range(self.latent):
+                out[f"latent/c{c}/mean{d}"] = mean[d]
+                for e in range(d, self.latent):
+                    out[f"latent/c{c}/cov{d}_{e}"] = cov[d][e]
+        return out
+
+    # -- state ----------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "sac": self.sac.state_dict(), "optim": self.sac.optim_state(), "n_updates": self.sac.n_updates,
+            "encoder": self.encoder.state_dict(), "W": self.W.detach().clone(),
+            "enc_opt": self.enc_opt.state_dict(), "sampler": self.sampler.state_dict(),
+            "pretrained": self.pretrained, "enc_steps": self.enc_steps,
+            "last_sac_updates": self.last_sac_updates, "next_diag": self.next_diag,
+            "next_snap": self.next_snap, "enc_seconds": self.enc_seconds,
+            "wall": self.wall_before + time.perf_counter() - self._t0, "pending": dict(self._pending),
+        }
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.sac.load_state_dict(s["sac"])
+        self.sac.load_optim_state(s["optim"])
+        self.sac.n_updates = s["n_updates"]
+        self.encoder.load_state_dict(s["encoder"])
+        with torch.no_grad():
+            self.W.copy_(s["W"])
+        self.enc_opt.load_state_dict(s["enc_opt"])
+        self.sampler.load_state_dict(s["sampler"])
+        self.pretrained, self.enc_steps = s["pretrained"], s["enc_steps"]
+        self.last_sac_updates, self.next_diag = s["last_sac_updates"], s["next_diag"]
+        self.next_snap, self.enc_seconds = s["next_snap"], s["enc_seconds"]
+        self.wall_before, self._t0, self._pending = s["wall"], time.perf_counter(), dict(s["pending"])
+
+
+@register("bcpo", BCPOConfig, "BCPO: VIB window encoder (KL + InfoNCE), SAC on (s, z), easy-first curriculum")
+def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> BCPOAgent:
+    return BCPOAgent(cfg, task, device)

@@ -1,0 +1,132 @@
+"""Pure information-bottleneck pieces of BCPO (paper Sec. 6 "Inner step", Appendix A, Lemma 4.3).
+
+``L_IB = beta_t * KL(q_phi(z|o) || N(0, I)) - I_NCE(C; Z)``.
+
+* KL: closed form per window (``encoders.kl_to_standard_normal``), averaged over the batch; its mean is
+  the variational upper bound I_MIN >= I(Z; O) of Appendix A.
+* I_NCE: InfoNCE (Oord et al. 2018) with the bilinear critic ``f(z, z') = exp(z^T W z')`` of Appendix A,
+  contexts used as pseudo-labels ("two codes z+, z- are drawn from different mini-batch windows o+, o-
+  that come from different contexts"). For anchor i (context c_i) we pick one positive j != i with
+  c_j = c_i and ``n`` negatives with c_j != c_i, all from the same labelled batch, and form the logits
+  ``[z_i^T W z_pos, z_i^T W z_neg_1, ..., z_i^T W z_neg_n]`` (CURL's ``compute_logits`` convention; the
+  row max is subtracted for stability, which leaves the cross-entropy unchanged).  With K = 1 + n,
+
+      L_InfoNCE = mean_i CE(logits_i, target 0),        I_NCE = log K - L_InfoNCE   (<= log K).
+
+* Fano (Lemma 4.3 / Cor. 4.x): a context probe with Bayes error delta on N contexts needs
+  ``I(Z; C) >= (1 - delta) log N - log 2`` (H(C) = log N for a uniform alphabet; the paper's "gap
+  diagnostics": if the running I_NCE falls below this threshold, the window is too narrow).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+
+from .encoders import Gaussian, kl_to_standard_normal
+
+
+class Pairs(NamedTuple):
+    """Per-anchor indices into a labelled batch."""
+
+    pos: torch.Tensor
+    """[B] one same-label index != anchor."""
+    neg: torch.Tensor
+    """[B, n] different-label indices (without replacement)."""
+    valid: torch.Tensor
+    """[B] bool: the anchor has a positive and at least n negatives in the batch."""
+
+
+def sample_pairs(labels: torch.Tensor, n_neg: int) -> Pairs:
+    """Random positive and ``n_neg`` negatives per anchor, drawn with the global torch RNG."""
+    b = labels.shape[0]
+    same = labels.unsqueeze(0) == labels.unsqueeze(1)
+    eye = torch.eye(b, dtype=torch.bool, device=labels.device)
+    pos_ok = same & ~eye
+    # Random scores, pushed below zero where the index is not allowed: argmax/topk then pick uniformly
+    # among the allowed ones (and something harmless where there are too few; those anchors are invalid).
+    r = torch.rand(b, b, device=labels.device)
+    pos = torch.where(pos_ok, r, r - 2.0).argmax(1)
+    r2 = torch.rand(b, b, device=labels.device)
+    neg = torch.where(~same, r2, r2 - 2.0).topk(n_neg, 1).indices
+    valid = pos_ok.any(1) & ((~same).sum(1) >= n_neg)
+    return Pairs(pos, neg, valid)
+
+
+class NCE(NamedTuple):
+    loss: torch.Tensor
+    """L_InfoNCE, the cross-entropy of the positive against the negatives (mean over valid anchors)."""
+    estimate: torch.Tensor
+    """I_NCE = log K - L_InfoNCE, K = 1 + negatives."""
+    accuracy: torch.Tensor
+    """Fraction of valid anchors whose positive has the largest logit."""
+    logits: torch.Tensor
+
+
+def bilinear_logits(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.Tensor,
+                    W: torch.Tensor) -> torch.Tensor:
+    """``[B, 1 + n]``: column 0 is ``z_a^T W z_pos``, column j the j-th negative's score."""
+    cand = torch.cat([z_pos.unsqueeze(1), z_negs], 1)  # [B, K, d]
+    return torch.einsum("bd,de,bke->bk", z_anchor, W, cand)
+
+
+def info_nce(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.Tensor, W: torch.Tensor,
+             valid: torch.Tensor | None = None) -> NCE:
+    """InfoNCE with a bilinear critic; ``z_negs`` is [B, n, d]. Anchors with ``valid = False`` are ignored
+    (an all-invalid batch gives loss 0 and estimate 0, i.e. no contrastive signal)."""
+    logits = bilinear_logits(z_anchor, z_pos, z_negs, W)
+    logits = logits - logits.max(1, keepdim=True).values.detach()
+    ce = -F.log_softmax(logits, 1)[:, 0]
+    hit = (logits.argmax(1) == 0).to(ce.dtype)
+    k = logits.shape[1]
+    if valid is None:
+        valid = torch.ones_like(ce, dtype=torch.bool)
+    w = valid.to(ce.dtype)
+    n = w.sum()
+    has = (n > 0).to(ce.dtype)
+    loss = (ce * w).sum() / n.clamp_min(1.0)
+    return NCE(loss, has * (math.log(k) - loss), (hit * w).sum() / n.clamp_min(1.0), logits)
+
+
+class IBTerms(NamedTuple):
+    loss: torch.Tensor
+    """beta * KL - I_NCE (what the encoder step minimises)."""
+    kl: torch.Tensor
+    """Mean closed-form KL(q(z|o) || N(0, I)): upper bound on I(Z; O)."""
+    nce: torch.Tensor
+    """I_NCE: lower bound on I(Z; C)."""
+    nce_acc: torch.Tensor
+    valid: torch.Tensor
+    """Fraction of anchors that had a positive and enough negatives."""
+
+
+def ib_loss(q: Gaussian, z: torch.Tensor, labels: torch.Tensor, W: torch.Tensor, beta: float,
+            n_neg: int) -> IBTerms:
+    """The IB loss of one labelled batch: ``z`` are reparameterised samples of ``q``."""
+    kl = kl_to_standard_normal(q).mean()
+    pairs = sample_pairs(labels, n_neg)
+    nce = info_nce(z, z[pairs.pos], z[pairs.neg], W, pairs.valid)
+    loss = beta * kl - nce.estimate
+    return IBTerms(loss, kl, nce.estimate, nce.accuracy, pairs.valid.float().mean())
+
+
+def fano_threshold(delta: float, n: int) -> float:
+    """Lemma 4.3 (Fano): the information a classifier with error ``delta`` on ``n`` equiprobable contexts
+    needs, ``(1 - delta) log n - log 2`` (nats)."""
+    return (1.0 - delta) * math.log(n) - math.log(2.0)
+
+
+def nearest_mean_probe(z: torch.Tensor, labels: torch.Tensor) -> float:
+    """Accuracy of a nearest-class-mean context probe fit on the first half of ``(z, labels)`` and scored
+    on the second half (classes absent from the fit half count as errors when they appear)."""
+    half = z.shape[0] // 2
+    zf, lf, zt, lt = z[:half], labels[:half], z[half:], labels[half:]
+    classes = torch.unique(lf)
+    if zt.shape[0] == 0 or classes.numel() == 0:
+        return float("nan")
+    means = torch.stack([zf[lf == c].mean(0) for c in classes])
+    pred = classes[torch.cdist(zt, means).argmin(1)]
+    return float((pred == lt).float().mean())
