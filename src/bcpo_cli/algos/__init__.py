@@ -31,4 +31,8 @@ def register(name: str, config_cls: type, summary: str) -> Callable[[Callable], 
     return deco
 
 
-from . import bcpo, dr  # noqa: E402, F401
+# Registration order is the order listings and error messages name the algorithms.
+# isort: off
+from . import dr  # noqa: E402, F401
+from . import bcpo  # noqa: E402, F401
+# isort: on

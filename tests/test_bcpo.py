@@ -1,0 +1,195 @@
+"""BCPO-specific checks: schedules, cells and curriculum, gradient routing, the encoder separating CartPole's
+8 contexts from random-policy windows, and a CLI smoke run on every paper task."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from bcpo_cli.algos import ALGOS
+from bcpo_cli.algos.base import ContextSet
+from bcpo_cli.algos.bcpo import BetaSchedule, ContextCells, EasyFirst
+from bcpo_cli.buffer import ReplayBuffer
+from bcpo_cli.cli import app
+from bcpo_cli.encoders import WINDOW
+from bcpo_cli.envs import CARTPOLE_DISCRETE, PAPER_TASKS, TASKS, make_env
+from bcpo_cli.experiment import make_run_config
+from conftest import tiny_overrides
+
+
+def _agent(env: str = "cartpole", **algo):
+    cfg = make_run_config("bcpo", env, 0, 1000, {**tiny_overrides(), "algo": algo})
+    torch.manual_seed(0)
+    return cfg, ALGOS["bcpo"].build(cfg, TASKS[env], torch.device("cpu"))
+
+
+def _random_buffer(env: str, episodes_per_context: int, horizon: int, seed: int = 0) -> ReplayBuffer:
+    """Random-policy episodes of every discrete training context, as the warm-up collects them."""
+    task = TASKS[env]
+    buf = ReplayBuffer(100_000, task.obs_dim, task.act_dim, task.context_dim, "cpu")
+    rng = np.random.default_rng(seed)
+    e = make_env(env, max_episode_steps=horizon)
+    n = 0
+    for _ in range(episodes_per_context):
+        for kappa in task.discrete_train:
+            e.set_kappa(kappa)
+            obs, _ = e.reset(seed=n)
+            n += 1
+            start, done = buf.t, False
+            while not done:
+                a = rng.uniform(-1, 1, task.act_dim)
+                nxt, r, term, trunc, _ = e.step(a)
+                buf.add(obs, a, r, nxt, term, e.context, start)
+                obs, done = nxt, term or trunc
+    return buf
+
+
+def test_beta_schedules():
+    lin = BetaSchedule(1e-4, 0.1)
+    assert lin(0.0) == 1e-4 and math.isclose(lin(1.0), 0.1) and math.isclose(lin(0.5), (1e-4 + 0.1) / 2)
+    assert lin(2.0) == lin(1.0)
+    assert BetaSchedule(0.01, 0.1, "constant")(0.7) == 0.01
+    geo = BetaSchedule(1e-4, 0.1, "geometric")
+    assert math.isclose(geo(0.5), math.sqrt(1e-4 * 0.1))
+    cos = BetaSchedule(0.0, 1.0, "cosine")
+    vals = [cos(u) for u in np.linspace(0, 1, 11)]
+    assert vals == sorted(vals) and math.isclose(vals[-1], 1.0)
+
+
+def test_agent_beta_is_table5_linear_over_training():
+    cfg, ag = _agent()
+    assert ag.beta_at(0) == 1e-4 and math.isclose(ag.beta_at(cfg.steps), 0.1)
+    assert ag.n_neg == 7 and ag.cells.n == 8 and ag.latent == 2
+    _, hop = _agent("hopper")
+    assert hop.n_neg == 3 and hop.cells.n == 4 and hop.latent == 4
+
+
+def test_context_cells_discrete_and_continuous():
+    d = ContextCells(ContextSet(0.75, 2.0, CARTPOLE_DISCRETE), 0.25)
+    assert d.label(torch.tensor(CARTPOLE_DISCRETE)).tolist() == list(range(8))
+    c = ContextCells(ContextSet(0.75, 2.0), 0.25)
+    assert c.n == 5
+    assert c.label(torch.tensor([0.75, 0.99, 1.01, 1.99, 2.0])).tolist() == [0, 0, 1, 4, 4]
+    rng = np.random.default_rng(0)
+    assert all(1.0 <= c.draw(1, rng) <= 1.25 for _ in range(20))
+
+
+def test_easy_first_sampler():
+    s = EasyFirst(4, ema=1.0, floor=0.0, enabled=True)
+    assert np.allclose(s.probs(), 0.25)
+    for cell, ret in enumerate([100.0, 300.0, 0.0]):
+        s.record(cell, ret)
+    # The unvisited cell counts as the best visited one; proportional to the return.
+    assert np.allclose(s.probs(), np.array([100, 300, 0, 300]) / 700)
+    neg = EasyFirst(2, ema=1.0, floor=0.5, enabled=True)
+    neg.record(0, -300.0)
+    neg.record(1, -100.0)  # shifted by the minimum: [0, 200] -> w = [0, 1], then mixed with uniform
+    assert np.allclose(neg.probs(), [0.25, 0.75])
+    back = EasyFirst(2, 1.0, 0.5, True)
+    back.load_state_dict(neg.state_dict())
+    assert np.allclose(back.probs(), neg.probs())
+
+
+def _has_grad(params) -> bool:
+    return any(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
+
+
+def test_gradient_routing():
+    _, ag = _agent()
+    buf = _random_buffer("cartpole", 1, 60)
+    b = buf.sample(32, window=WINDOW)
+    ag.ib_terms(b, 0).loss.backward(inputs=ag._ib_params)
+    assert _has_grad(ag.encoder.parameters()) and ag.W.grad is not None and ag.W.grad.abs().sum() > 0
+    assert not _has_grad(ag.sac.parameters())
+    # A SAC update moves actor and critics but never the encoder or W; targets only by Polyak.
+    ag.pretrained = True
+    enc0 = [p.detach().clone() for p in [*ag.encoder.parameters(), ag.W]]
+    critic0 = [p.detach().clone() for p in ag.sac.critic.parameters()]
+    target0 = [p.detach().clone() for p in ag.sac.critic_target.parameters()]
+    ag.encoder.zero_grad(set_to_none=True)
+    ag.W.grad = None
+    stats = ag.update(buf, 500)
+    assert all(not v.requires_grad for v in stats.values())
+    assert all(torch.equal(a, p) for a, p in zip(enc0, [*ag.encoder.parameters(), ag.W], strict=True))
+    assert not _has_grad(ag.encoder.parameters()) and ag.W.grad is None
+    tau = ag.cfg.sac.tau
+    for t_new, t_old, s_new in zip(ag.sac.critic_target.parameters(), target0,
+                                   ag.sac.critic.parameters(), strict=True):
+        assert torch.allclose(t_new, (1 - tau) * t_old + tau * s_new, atol=1e-7)
+    assert any(not torch.equal(a, p) for a, p in zip(critic0, ag.sac.critic.parameters(), strict=True))
+
+
+def test_encoder_separates_cartpole_contexts_from_random_windows():
+    """Encoder-only: random-policy windows of the 8 CartPole contexts, 1,500 IB steps (Table 5 encoder,
+    batch 128): a nearest-mean probe on z must be far above chance (1/8)."""
+    torch.manual_seed(0)
+    _, ag = _agent(n_pretrain=0, enc_batch=128)
+    buf = _random_buffer("cartpole", 6, 100)
+    before = ag.diagnose(buf, 0)["ib/probe_acc"]
+    ag._inner(buf, 1500, 0, "ib")
+    d = ag.diagnose(buf, 0)
+    print("probe accuracy before/after", before, d["ib/probe_acc"], "I_NCE", d["ib/nce_eval"])
+    assert d["ib/probe_acc"] > 0.6, (before, d)
+    assert d["ib/nce_eval"] > 0.5 and d["ib/log_n"] == math.log(8)
+    assert math.isclose(d["ib/fano_threshold"], d["ib/probe_acc"] * math.log(8) - math.log(2))
+
+
+def test_snapshot_keys():
+    _, ag = _agent()
+    snap = ag.snapshot(_random_buffer("cartpole", 1, 40))
+    for c in range(8):
+        assert {f"latent/c{c}/kappa", f"latent/c{c}/mean0", f"latent/c{c}/mean1", f"latent/c{c}/cov0_0",
+                f"latent/c{c}/cov0_1", f"latent/c{c}/cov1_1"} <= set(snap)
+    assert math.isclose(snap["latent/c7/kappa"], 2.0)
+
+
+def test_config_rejects_bad_values():
+    from bcpo_cli.config import ConfigError
+    with pytest.raises(ConfigError, match="beta_schedule"):
+        make_run_config("bcpo", "cartpole", 0, 100, {"algo": {"beta_schedule": "zigzag"}})
+    with pytest.raises(ConfigError, match="sac_latent"):
+        make_run_config("bcpo", "cartpole", 0, 100, {"algo": {"sac_latent": "mode"}})
+    p = make_run_config("bcpo", "cartpole", 0, 100).algo_params
+    assert dataclasses.asdict(p)["snapshots"] == (0.01, 0.02, 0.15, 0.25, 0.85)
+
+
+SMOKE = """[sac]
+warmup_steps = 100
+batch_size = 32
+hidden = [32, 32]
+[eval]
+interval = 150
+episodes = 1
+[env]
+max_episode_steps = 100
+[algo]
+n_pretrain = 10
+enc_ratio = 0.1
+enc_batch = 32
+min_recent = 100
+probe_per_context = 8
+"""
+
+
+@pytest.mark.parametrize("env", PAPER_TASKS)
+def test_cli_smoke_reaches_encoder_and_sac_updates(tmp_path, monkeypatch, env):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.toml").write_text(SMOKE)
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "--algo", "bcpo", "--env", env, "--steps", "300", "--config",
+                            "tiny.toml", "--workers", "1"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    runs = json.loads(runner.invoke(app, ["runs", "list", "--json"]).output)
+    assert runs[0]["status"] == "COMPLETED"
+    shown = json.loads(runner.invoke(app, ["runs", "show", str(runs[0]["id"]), "--json"]).output)
+    m = shown["latest_metrics"]
+    for key in ("ib/loss", "ib/kl", "ib/nce", "ib/beta", "ib_pretrain/loss", "loss/critic", "loss/actor",
+                "ib/probe_acc", "ib/fano_threshold", "ib/log_n", "time/encoder_share", "curriculum/p0"):
+        assert key in m, key
+    assert any(k.startswith("latent/c") and k.endswith("/mean0") for k in m)

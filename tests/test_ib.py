@@ -1,0 +1,109 @@
+"""Known answers for the pure IB pieces: closed-form KL, bilinear InfoNCE, pair sampling, Fano, the probe."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from bcpo_cli.encoders import Gaussian, kl_to_standard_normal
+from bcpo_cli.ib import (
+    bilinear_logits,
+    fano_threshold,
+    ib_loss,
+    info_nce,
+    nearest_mean_probe,
+    sample_pairs,
+)
+
+
+def test_kl_known_values():
+    q = Gaussian(torch.tensor([[0.0, 0.0], [1.0, 2.0], [0.0, 0.0]]),
+                 torch.tensor([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]]))
+    kl = kl_to_standard_normal(q)
+    want = torch.tensor([0.0, 2.5, 0.5 * (math.e ** 2 - 1 - 2)])
+    assert torch.allclose(kl, want, atol=1e-6)
+
+
+def test_bilinear_logits_are_zT_W_z():
+    za = torch.tensor([[1.0, 2.0]])
+    zp = torch.tensor([[3.0, -1.0]])
+    zn = torch.tensor([[[0.5, 0.5], [1.0, 0.0]]])
+    W = torch.tensor([[1.0, 2.0], [0.0, 1.0]])
+    got = bilinear_logits(za, zp, zn, W)
+    want = torch.stack([za[0] @ W @ zp[0], za[0] @ W @ zn[0, 0], za[0] @ W @ zn[0, 1]]).unsqueeze(0)
+    assert torch.allclose(got, want)
+
+
+def test_info_nce_hand_made_logits():
+    # Positive logit 1, seven negatives at logit 0: CE = log(e + 7) - 1, I_NCE = log 8 - CE.
+    n = 7
+    za, zp = torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0, 0.0]])
+    zn = torch.zeros(1, n, 2)
+    out = info_nce(za, zp, zn, torch.eye(2))
+    ce = math.log(math.e + n) - 1.0
+    assert math.isclose(float(out.loss), ce, rel_tol=1e-6)
+    assert math.isclose(float(out.estimate), math.log(n + 1) - ce, rel_tol=1e-6)
+    assert float(out.accuracy) == 1.0
+
+
+def test_info_nce_bounds():
+    # Indistinguishable candidates: I_NCE = 0; a dominant positive: I_NCE -> log K.
+    za = torch.ones(3, 2)
+    same = info_nce(za, torch.ones(3, 2), torch.ones(3, 3, 2), torch.eye(2))
+    assert abs(float(same.estimate)) < 1e-6
+    big = info_nce(za * 10, torch.ones(3, 2) * 10, -torch.ones(3, 3, 2) * 10, torch.eye(2))
+    assert math.isclose(float(big.estimate), math.log(4), rel_tol=1e-6)
+
+
+def test_info_nce_ignores_invalid_anchors_and_all_invalid_is_zero():
+    za = torch.tensor([[1.0, 0.0], [5.0, 0.0]])
+    zp = torch.tensor([[1.0, 0.0], [-5.0, 0.0]])  # the second anchor would be a terrible one
+    zn = torch.zeros(2, 1, 2)
+    out = info_nce(za, zp, zn, torch.eye(2), torch.tensor([True, False]))
+    assert math.isclose(float(out.loss), math.log(math.e + 1) - 1.0, rel_tol=1e-6)
+    none = info_nce(za, zp, zn, torch.eye(2), torch.tensor([False, False]))
+    assert float(none.loss) == 0.0 and float(none.estimate) == 0.0
+
+
+def test_sample_pairs_respects_labels():
+    torch.manual_seed(0)
+    labels = torch.tensor([0, 0, 1, 1, 2, 2, 3, 4])
+    p = sample_pairs(labels, 3)
+    for i in range(len(labels)):
+        if p.valid[i]:
+            assert p.pos[i] != i and labels[p.pos[i]] == labels[i]
+            assert len(set(p.neg[i].tolist())) == 3
+            assert all(labels[j] != labels[i] for j in p.neg[i])
+    # Contexts 3 and 4 have a single window: no positive, so those anchors are invalid.
+    assert p.valid.tolist() == [True] * 6 + [False, False]
+
+
+def test_ib_loss_combines_beta_kl_and_nce():
+    torch.manual_seed(0)
+    mean = torch.randn(16, 2, requires_grad=True)
+    q = Gaussian(mean, torch.zeros(16, 2))
+    labels = torch.arange(16) % 4
+    W = torch.eye(2, requires_grad=True)
+    t = ib_loss(q, q.mean, labels, W, 0.3, 3)
+    assert torch.allclose(t.loss, 0.3 * t.kl - t.nce)
+    assert torch.allclose(t.kl, kl_to_standard_normal(q).mean())
+    t.loss.backward()
+    assert W.grad is not None and W.grad.abs().sum() > 0 and mean.grad.abs().sum() > 0
+
+
+def test_fano_threshold():
+    assert math.isclose(fano_threshold(0.0, 8), math.log(4))
+    assert math.isclose(fano_threshold(0.5, 4), 0.5 * math.log(4) - math.log(2))
+    assert fano_threshold(1.0, 8) == -math.log(2)
+
+
+def test_nearest_mean_probe_separable_and_chance():
+    torch.manual_seed(0)
+    labels = torch.arange(400) % 4
+    centres = torch.tensor([[5.0, 0], [-5, 0], [0, 5], [0, -5]])
+    z = centres[labels] + 0.1 * torch.randn(400, 2)
+    assert nearest_mean_probe(z, labels) == 1.0
+    noise = torch.randn(4000, 2)
+    acc = nearest_mean_probe(noise, torch.randint(0, 4, (4000,)))
+    assert abs(acc - 0.25) < 0.05
