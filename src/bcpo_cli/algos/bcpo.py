@@ -256,7 +256,7 @@ class BCPOAgent:
 
     def update(self, buffer: ReplayBuffer, step: int) -> dict[str, torch.Tensor]:
         if not self.pretrained:  # Alg. 1: pre-train phi on the warm-up buffer before any RL step
-            self._pending.update(self._inner(buffer, self.p.n_pretrain, step, "ib_pretrain"))
+            self._pending.update(self._inner(buffer, self.p.n_pretrain, step, "ib_pretrain", recent=False))
             self.pretrained = True
             self.last_sac_updates = self.sac.n_updates
         b = buffer.sample(self.cfg.sac.batch_size, window=WINDOW)
@@ -281,14 +281,16 @@ class BCPOAgent:
     def beta_at(self, step: int) -> float:
         return self.beta(step / self.cfg.steps)
 
-    def _inner(self, buffer: ReplayBuffer, n: int, step: int, prefix: str) -> dict[str, float]:
+    def _inner(self, buffer: ReplayBuffer, n: int, step: int, prefix: str,
+               recent: bool = True) -> dict[str, float]:
+        """n encoder steps on D_rec (or on all of D, for the pre-training); returns their mean stats."""
         if n <= 0:
             return {}
         t = time.perf_counter()
-        recent = max(int(self.p.recency * len(buffer)), self.p.min_recent)
+        newest = max(int(self.p.recency * len(buffer)), self.p.min_recent) if recent else None
         acc: list[torch.Tensor] = []
         for _ in range(n):
-            terms = self.ib_terms(buffer.sample(self.p.enc_batch, window=WINDOW, newest=recent), step)
+            terms = self.ib_terms(buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest), step)
             self.enc_opt.zero_grad(set_to_none=True)
             terms.loss.backward(inputs=self._ib_params)
             self.enc_opt.step()
@@ -338,6 +340,7 @@ class BCPOAgent:
         n = self.cells.n
         fano = fano_threshold(1.0 - acc, n)
         wall = self.wall_before + time.perf_counter() - self._t0
+        # time/encoder_share: encoder seconds (pre-training + inner steps) over the agent's wall time so far.
         out = {"ib/probe_acc": acc, "ib/fano_threshold": fano, "ib/log_n": math.log(n),
                "ib/log_k": math.log(1 + self.n_neg), "ib/nce_eval": float(terms.nce),
                "ib/kl_eval": float(terms.kl), "ib/loss_eval": float(terms.loss),
