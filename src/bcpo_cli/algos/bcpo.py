@@ -54,7 +54,8 @@ class BCPOConfig:
     buy hundreds of encoder steps.  An encoder step (batch 128, one network, no target) costs a fraction of
     a SAC step (batch 256, actor + twin critics + targets); see the closing note for measured shares."""
     n_pretrain: int = 2000
-    """Encoder pre-training steps after warm-up (Alg. 1 "optimize phi on D for N_enc steps"; ours)."""
+    """Encoder pre-training steps after warm-up (Alg. 1 "optimize phi on D for N_enc steps"; ours), capped
+    at enc_ratio steps per warm-up transition (2000 of at most 6000 with Table 4's 3000-step warm-up)."""
     recency: float = 0.2
     """gamma: D_rec is the newest gamma*|D| transitions (Alg. 1; value ours)."""
     min_recent: int = 5000
@@ -256,7 +257,8 @@ class BCPOAgent:
 
     def update(self, buffer: ReplayBuffer, step: int) -> dict[str, torch.Tensor]:
         if not self.pretrained:  # Alg. 1: pre-train phi on the warm-up buffer before any RL step
-            self._pending.update(self._inner(buffer, self.p.n_pretrain, step, "ib_pretrain", recent=False))
+            n = min(self.p.n_pretrain, math.ceil(self.p.enc_ratio * len(buffer)))
+            self._pending.update(self._inner(buffer, n, step, "ib_pretrain", recent=False))
             self.pretrained = True
             self.last_sac_updates = self.sac.n_updates
         b = buffer.sample(self.cfg.sac.batch_size, window=WINDOW)
