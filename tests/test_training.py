@@ -114,3 +114,24 @@ def test_exception_marks_failed(db_url, monkeypatch):
     _, res = _run(db_url)
     rec = ResultStore(db_url).get_run(str(res.run_id))
     assert rec.status == "FAILED" and "evaluation exploded" in rec.failure_reason
+
+
+def test_running_run_is_skipped_unless_its_heartbeat_is_stale(db_url):
+    from datetime import timedelta
+
+    from sqlalchemy import update
+
+    from bcpo_cli.store.models import Run
+    from bcpo_cli.store.store import STALE_AFTER, utcnow
+
+    cfg = make_run_config("dr", "cartpole", 0, 200, tiny_overrides())
+    store = ResultStore(db_url)
+    rid, skip = training.register(cfg, store, "cpu")
+    assert skip is None
+    store.start_run(rid)  # another process is (apparently) training it
+    assert training.run(cfg, db_url).status == "SKIPPED"
+    with store.engine.begin() as c:  # ... until its heartbeat is older than STALE_AFTER: it died
+        c.execute(update(Run).where(Run.id == rid).values(
+            heartbeat_at=utcnow() - STALE_AFTER - timedelta(seconds=1)))
+    res = training.run(cfg, db_url)
+    assert res.status == "COMPLETED" and res.run_id == rid
