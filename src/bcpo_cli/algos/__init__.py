@@ -31,4 +31,4 @@ def register(name: str, config_cls: type, summary: str) -> Callable[[Callable], 
     return deco
 
 
-from . import dr  # noqa: E402, F401
+from . import dr, mse, obsaug, pearl  # noqa: E402, F401

@@ -1,0 +1,246 @@
+"""PEARL: probabilistic embeddings for actor-critic RL (Rakelly et al. 2019, ``rakelly2019efficient``),
+on this project's SAC and the k = 10 window shared with BCPO (paper Sec. 7.1; reference code
+katerakelly/oyster, summarised in shared/research/seed-code-and-baselines.md Sec. 4).
+
+Posterior (permutation invariant, a product of per-transition Gaussian factors):
+each valid transition ``x_i = (s_i, a_i, r_i)`` of a window gives ``(mu_i, sigma_i^2)`` from the shared
+backbone ``encoders.backbone(obs+act+1, Table 5 hidden, 2 latent)``, ``sigma_i^2 = softplus(raw)``
+clamped >= 1e-7 (as oyster), and
+
+    sigma^2 = 1 / sum_i sigma_i^-2,      mu = sigma^2 * sum_i mu_i / sigma_i^2.
+
+Padding (masked) transitions contribute nothing (precision 0); a window with no valid transition gives
+the prior N(0, I) (as oyster's ``clear_z`` at the start of collection).  Prior N(0, I), latent size per
+Table 5 ("PEARL and BCPO employ the same probabilistic encoder architecture and isotropic Gaussian prior").
+
+Update, once per environment step (batch B from the whole replay buffer):
+
+* context: for each RL transition j, a window ``c_j`` of k consecutive transitions ending at a step drawn
+  uniformly from the *recent data of the same task* (the task's most recent episodes, at least
+  ``recent_steps`` steps; oyster's per-task ``enc_replay_buffer``, cleared and refilled with the newest
+  400 steps every iteration, the "recent buffer" heuristic of the paper's App.).  The tasks are the
+  discrete training contexts; until a task has a finished episode, ``c_j`` is the transition's own window
+  ``o_t``.  ``z_j ~ q(z | c_j)``, reparameterised.
+* critic + encoder: ``L = L_Q((s, z), a, r, (s', z.detach())) + kl_weight * mean_j KL(q(z|c_j) || N(0, I))``
+  with one Adam step of the critics and one of the encoder: the encoder is trained by the critic loss and
+  the KL only (oyster: ``kl_lambda`` = 0.1 in its default config; the KL there is summed over the tasks
+  of the meta-batch, here it is averaged over the B per-transition posteriors).
+* actor: the SAC actor loss on ``(s, z.detach())`` (moves only the actor); Polyak on the target critics.
+
+Acting: ``z`` from the posterior of the live window (the k steps before t of the current episode, so
+the prior at its first step): a sample while training, the mean in deterministic evaluation.
+
+Where this differs from oyster's SAC (on purpose: "all baselines inherit the same SAC backbone",
+Sec. 7.1): oyster uses SAC v1 with a state-value network V and its target, ``reward_scale`` 5, policy
+mean/log-std regularisers (1e-3), 3 x 300 nets and a 200-unit ReLU encoder; here the twin-Q SAC of Table 4
+(no V: the target is ``min Q'(s', a', z) - alpha log pi``), no reward scale or policy regulariser, Table 3
+nets and Table 5's encoder.  Oyster's meta-batch of 16 tasks with one 64-100 transition context per task
+becomes one k = 10 window per RL transition (the paper's shared window); its target V uses the same task
+z for s', as here.  Training contexts: the discrete set, a task drawn uniformly each episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..buffer import ReplayBuffer, Window
+from ..config import ConfigError, RunConfig
+from ..encoders import WINDOW, Gaussian, backbone, encoder_shape, kl_to_standard_normal
+from ..envs import TaskSpec
+from ..sac import SACBatch, _adam, actor_loss, critic_loss, polyak_
+from . import register
+from .base import EpisodeInfo, SACAgent, discrete_train_set
+
+VAR_MIN = 1e-7
+"""Lower clamp of each factor's variance (oyster ``product_of_gaussians``)."""
+
+
+def product_of_gaussians(mu: torch.Tensor, var: torch.Tensor, mask: torch.Tensor) -> Gaussian:
+    """Combine per-transition factors ``mu, var`` [B, k, d] over the valid (``mask`` [B, k]) entries.
+
+    ``sigma^2 = 1 / sum sigma_i^-2``, ``mu = sigma^2 sum mu_i / sigma_i^2``; rows with no valid entry
+    give the prior N(0, I).
+    """
+    m = mask.to(mu.dtype).unsqueeze(-1)
+    prec = m / var.clamp_min(VAR_MIN)
+    prec_sum = prec.sum(1)
+    any_valid = mask.any(1, keepdim=True)
+    safe = torch.where(any_valid, prec_sum, torch.ones_like(prec_sum))
+    post_var = 1.0 / safe
+    post_mu = torch.where(any_valid, post_var * (prec * mu).sum(1), torch.zeros_like(prec_sum))
+    return Gaussian(post_mu, 0.5 * torch.log(post_var))
+
+
+class TransitionEncoder(nn.Module):
+    """q(z | window): the shared backbone on each (s, a, r), combined by ``product_of_gaussians``."""
+
+    def __init__(self, sar_dim: int, hidden: tuple[int, ...], latent: int) -> None:
+        super().__init__()
+        self.latent = latent
+        self.net = backbone(sar_dim, hidden, 2 * latent)
+
+    def forward(self, w: Window) -> Gaussian:
+        mu, raw = self.net(w.sar).chunk(2, -1)
+        return product_of_gaussians(mu, F.softplus(raw), w.mask)
+
+
+@dataclass(frozen=True)
+class PEARLConfig:
+    latent: int = 0
+    """Embedding size; 0 = Table 5 (2 CartPole, 4 Hopper/Walker2d/HalfCheetah, 15 Ant, 30 Humanoid)."""
+    encoder_hidden: tuple[int, ...] = ()
+    """Per-transition encoder hidden layers; empty = Table 5 ([256, 256, 64] CartPole, else
+    [512, 512, 128])."""
+    kl_weight: float = 0.1
+    """Weight of KL(q || N(0, I)) in the encoder loss (oyster default config ``kl_lambda``)."""
+    lr: float = 3e-4
+    """Adam learning rate of the encoder (oyster ``context_lr``; equal to Table 4's SAC rate)."""
+    recent_steps: int = 1000
+    """Per task, context windows come from its newest finished episodes totalling at least this many
+    steps (oyster refills each task's encoder buffer with its newest 400 steps every iteration, at a
+    path length of 200; our episodes are up to 500 steps, so two full episodes)."""
+
+    def __post_init__(self) -> None:
+        if self.latent < 0 or self.kl_weight < 0 or not self.lr > 0 or self.recent_steps <= 0:
+            raise ConfigError("algo.latent, kl_weight >= 0; lr, recent_steps > 0")
+        if any(h <= 0 for h in self.encoder_hidden):
+            raise ConfigError("algo.encoder_hidden sizes must be > 0")
+
+
+class PEARLAgent(SACAgent):
+    window = WINDOW
+
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: PEARLConfig) -> None:
+        shape = encoder_shape(task.name)
+        self.latent = p.latent or shape.latent
+        aug = dataclasses.replace(task, obs_dim=task.obs_dim + self.latent)
+        super().__init__(cfg, aug, device, discrete_train_set(task))
+        self.task, self.p = task, p
+        self.sar_dim = task.obs_dim + task.act_dim + 1
+        self.encoder = TransitionEncoder(self.sar_dim, p.encoder_hidden or shape.hidden, self.latent)
+        self.encoder.to(device)
+        self.enc_opt = _adam(list(self.encoder.parameters()), p.lr, device)
+        self._critic_params = list(self.sac.critic.parameters())
+        self._enc_params = list(self.encoder.parameters())
+        self._actor_params = list(self.sac.actor.parameters())
+        # Recent data, per task: [start, end) step ranges of its newest finished episodes.
+        n_tasks = len(self.train_set.values)
+        self.recent: list[list[tuple[int, int]]] = [[] for _ in range(n_tasks)]
+        self.task_ctx = torch.full((n_tasks, task.context_dim), float("nan"), device=device)
+        self._table = torch.zeros(n_tasks, 1, dtype=torch.long, device=device)
+        self._lengths = torch.zeros(n_tasks, dtype=torch.long, device=device)
+
+    # -- contexts ----------------------------------------------------------------------------------------
+    def next_context(self, rng: np.random.Generator) -> float:
+        values = self.train_set.values
+        return float(values[int(rng.integers(len(values)))])
+
+    def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
+        tid = self.train_set.values.index(ep.kappa)
+        start = ep.step - ep.length
+        if not self.recent[tid]:
+            self.task_ctx[tid] = buffer.get(torch.tensor([start], device=buffer.device)).context[0]
+        eps = [*self.recent[tid], (start, ep.step)]
+        while len(eps) > 1 and sum(e - s for s, e in eps[1:]) >= self.p.recent_steps:
+            eps.pop(0)
+        self.recent[tid] = eps
+        self._rebuild(buffer.t - len(buffer))
+        return {}
+
+    def _rebuild(self, oldest: int) -> None:
+        """Flat per-task index table [tasks, longest] + lengths, for vectorised sampling."""
+        rows = [torch.cat([torch.arange(max(s, oldest), e) for s, e in eps]) if eps else
+                torch.zeros(0, dtype=torch.long) for eps in self.recent]
+        width = max(1, max(len(r) for r in rows))
+        table = torch.zeros(len(rows), width, dtype=torch.long)
+        for i, r in enumerate(rows):
+            table[i, : len(r)] = r
+        self._table = table.to(self.task_ctx.device)
+        self._lengths = torch.tensor([len(r) for r in rows], device=self.task_ctx.device)
+
+    def context_windows(self, buffer: ReplayBuffer, context: torch.Tensor, own: Window) -> Window:
+        """For each RL transition, a window ending at a random recent step of its task (else ``own``)."""
+        match = (context.unsqueeze(1) == self.task_ctx.unsqueeze(0)).all(-1)  # [B, tasks]
+        tid = match.to(torch.long).argmax(1)
+        n = self._lengths[tid]
+        u = (torch.rand(n.shape, device=n.device) * n).long().clamp_max((n - 1).clamp_min(0))
+        idx = self._table[tid, u]
+        ok = match.any(1) & (n > 0) & (idx >= buffer.t - len(buffer))
+        ctx = buffer.get(idx.clamp_min(0), window=self.window).next_window  # ends with step idx
+        assert ctx is not None
+        return Window(torch.where(ok[:, None, None], ctx.sar, own.sar),
+                      torch.where(ok[:, None], ctx.mask, own.mask))
+
+    # -- acting and learning -----------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
+        assert window is not None, "PEARL needs its window to act"
+        q = self.encoder(window)
+        z = q.mean if deterministic else q.rsample()
+        return self.sac.actor.act(torch.cat([obs, z], -1), deterministic)
+
+    def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
+        sac, cfg = self.sac, self.cfg.sac
+        b = buffer.sample(cfg.batch_size, window=self.window)
+        assert b.window is not None
+        q = self.encoder(self.context_windows(buffer, b.context, b.window))
+        z = q.rsample()
+
+        # Critic + encoder: the Bellman error through z, plus the KL to the prior.
+        batch = SACBatch(torch.cat([b.obs, z], -1), b.act, b.rew,
+                         torch.cat([b.next_obs, z.detach()], -1), b.terminated)
+        lc = critic_loss(sac.critic, sac.critic_target, sac.actor, batch, cfg.gamma, cfg.alpha)
+        kl = kl_to_standard_normal(q).mean()
+        sac.critic_opt.zero_grad(set_to_none=True)
+        self.enc_opt.zero_grad(set_to_none=True)
+        (lc.loss + self.p.kl_weight * kl).backward(inputs=self._critic_params + self._enc_params)
+        sac.critic_opt.step()
+        self.enc_opt.step()
+
+        # Actor on (s, z.detach()): moves only the actor.
+        la = actor_loss(sac.actor, sac.critic, torch.cat([b.obs, z.detach()], -1), cfg.alpha)
+        sac.actor_opt.zero_grad(set_to_none=True)
+        la.loss.backward(inputs=self._actor_params)
+        sac.actor_opt.step()
+
+        sac.n_updates += 1
+        if sac.n_updates % cfg.target_update_interval == 0:
+            polyak_(list(sac.critic_target.parameters()), self._critic_params, cfg.tau)
+        return {
+            "loss/critic": lc.loss.detach(),
+            "loss/actor": la.loss.detach(),
+            "loss/kl": kl.detach(),
+            "train/q_mean": lc.q.detach().mean(),
+            "train/entropy": -la.log_prob.detach().mean(),
+            "train/z_std": q.log_std.detach().exp().mean(),
+        }
+
+    # -- state -------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "encoder": self.encoder.state_dict(),
+                "enc_optim": self.enc_opt.state_dict(), "recent": [list(r) for r in self.recent],
+                "task_ctx": self.task_ctx.clone(), "table": self._table.clone(),
+                "lengths": self._lengths.clone()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.encoder.load_state_dict(state["encoder"])
+        self.enc_opt.load_state_dict(state["enc_optim"])
+        self.recent = [[tuple(e) for e in r] for r in state["recent"]]
+        self.task_ctx = state["task_ctx"].to(self.task_ctx.device)
+        self._table = state["table"].to(self.task_ctx.device)
+        self._lengths = state["lengths"].to(self.task_ctx.device)
+
+
+@register("pearl", PEARLConfig,
+          "PEARL: SAC on (s, z), z from a product-of-Gaussians window posterior (Rakelly 2019)")
+def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> PEARLAgent:
+    return PEARLAgent(cfg, task, device, cfg.algo_params)
