@@ -51,11 +51,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..buffer import ReplayBuffer, Window
+from ..buffer import Batch, ReplayBuffer, Window
 from ..config import ConfigError, RunConfig
 from ..encoders import WINDOW, Gaussian, backbone, encoder_shape, kl_to_standard_normal
 from ..envs import TaskSpec
-from ..sac import SACBatch, _adam, actor_loss, critic_loss, polyak_
+from ..sac import ActorLoss, CriticLoss, SACBatch, _adam, actor_loss, critic_loss, polyak_
 from . import register
 from .base import EpisodeInfo, SACAgent, discrete_train_set
 
@@ -187,6 +187,20 @@ class PEARLAgent(SACAgent):
         z = q.mean if deterministic else q.rsample()
         return self.sac.actor.act(torch.cat([obs, z], -1), deterministic)
 
+    def critic_encoder_loss(self, b: Batch, q: Gaussian, z: torch.Tensor) -> tuple[CriticLoss, torch.Tensor]:
+        """The Bellman error on ((s, z), a) with z carrying gradient (target on (s', z.detach())), and
+        ``mean KL(q || N(0, I))``: together they are the loss of critics and encoder."""
+        cfg = self.cfg.sac
+        batch = SACBatch(torch.cat([b.obs, z], -1), b.act, b.rew,
+                         torch.cat([b.next_obs, z.detach()], -1), b.terminated)
+        lc = critic_loss(self.sac.critic, self.sac.critic_target, self.sac.actor, batch, cfg.gamma, cfg.alpha)
+        return lc, kl_to_standard_normal(q).mean()
+
+    def policy_loss(self, b: Batch, z: torch.Tensor) -> ActorLoss:
+        """The SAC actor loss on (s, z.detach()): it cannot reach the encoder."""
+        return actor_loss(self.sac.actor, self.sac.critic, torch.cat([b.obs, z.detach()], -1),
+                          self.cfg.sac.alpha)
+
     def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
         sac, cfg = self.sac, self.cfg.sac
         b = buffer.sample(cfg.batch_size, window=self.window)
@@ -194,19 +208,14 @@ class PEARLAgent(SACAgent):
         q = self.encoder(self.context_windows(buffer, b.context, b.window))
         z = q.rsample()
 
-        # Critic + encoder: the Bellman error through z, plus the KL to the prior.
-        batch = SACBatch(torch.cat([b.obs, z], -1), b.act, b.rew,
-                         torch.cat([b.next_obs, z.detach()], -1), b.terminated)
-        lc = critic_loss(sac.critic, sac.critic_target, sac.actor, batch, cfg.gamma, cfg.alpha)
-        kl = kl_to_standard_normal(q).mean()
+        lc, kl = self.critic_encoder_loss(b, q, z)
         sac.critic_opt.zero_grad(set_to_none=True)
         self.enc_opt.zero_grad(set_to_none=True)
         (lc.loss + self.p.kl_weight * kl).backward(inputs=self._critic_params + self._enc_params)
         sac.critic_opt.step()
         self.enc_opt.step()
 
-        # Actor on (s, z.detach()): moves only the actor.
-        la = actor_loss(sac.actor, sac.critic, torch.cat([b.obs, z.detach()], -1), cfg.alpha)
+        la = self.policy_loss(b, z)
         sac.actor_opt.zero_grad(set_to_none=True)
         la.loss.backward(inputs=self._actor_params)
         sac.actor_opt.step()
