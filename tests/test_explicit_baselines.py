@@ -150,18 +150,32 @@ def test_mse_regressor_learns_the_context():
 
 
 # -- PEARL -----------------------------------------------------------------------------------------------
-def test_pearl_gradient_routing():
+def _pearl_with_history():
+    """A PEARL agent whose tasks 0 and 1 each have a finished episode in the buffer."""
     agent = _agent("pearl")
-    b = _buffer().sample(16, window=WINDOW)
+    t = TASKS["cartpole"]
+    buf = ReplayBuffer(1000, t.obs_dim, t.act_dim, t.context_dim, "cpu")
+    rng = np.random.default_rng(0)
+    for tid in (0, 1):
+        start, kappa = buf.t, agent.train_set.values[tid]
+        for _ in range(30):
+            buf.add(rng.normal(size=5), rng.uniform(-1, 1, 1), float(rng.normal()), rng.normal(size=5),
+                    False, np.array([0.23, 0.64, 0.94]) * kappa, start)
+        agent.on_episode_end(EpisodeInfo(kappa, 0.0, 30, buf.t, np.zeros(5)), buf)
+    return agent, buf
+
+
+def test_pearl_gradient_routing():
+    agent, buf = _pearl_with_history()
+    b = buf.sample(16)
     sac, enc = agent.sac, agent.encoder
-    q = enc(b.window)
+    q, kl = agent.posterior(buf, b.context)
     z = q.rsample()
-    lc, kl = agent.critic_encoder_loss(b, q, z)
-    lc.loss.backward(retain_graph=True)
+    agent.critic_loss(b, z).loss.backward(retain_graph=True)
     assert _grads(sac.critic) and _grads(enc) and not _grads(sac.actor)
     _zero(sac, enc)
     kl.backward(retain_graph=True)
-    assert _grads(enc) and not _grads(sac)
+    assert kl > 0 and _grads(enc) and not _grads(sac)
     _zero(sac, enc)
     agent.policy_loss(b, z).loss.backward(inputs=list(sac.actor.parameters()) + list(enc.parameters()))
     assert _grads(sac.actor) and not _grads(enc) and not _grads(sac.critic)
@@ -169,8 +183,7 @@ def test_pearl_gradient_routing():
 
 
 def test_pearl_update_moves_everything_but_the_targets_only_by_polyak():
-    agent = _agent("pearl")
-    buf = _buffer()
+    agent, buf = _pearl_with_history()
     sac = agent.sac
     before = {n: [p.clone() for p in m.parameters()]
               for n, m in [("actor", sac.actor), ("critic", sac.critic), ("enc", agent.encoder)]}
@@ -199,19 +212,20 @@ def test_pearl_context_windows_come_from_the_same_tasks_recent_data():
             buf.add(obs, np.zeros(1), 0.0, np.zeros(t.obs_dim), False, ctx, start)
         agent.on_episode_end(EpisodeInfo(values[tid], 0.0, 20, buf.t, np.zeros(5)), buf)
     assert agent.recent[0] == [(40, 60), (60, 80)] and agent.recent[1] == [(20, 40)]
-    b = buf.sample(256, window=WINDOW)
-    w = agent.context_windows(buf, b.context, b.window)
+    m = agent.p.contexts_per_task
+    w, ok = agent.context_windows(buf)
+    assert w.sar.shape == (len(values) * m, WINDOW, 7)
+    assert ok.tolist() == [True] * 2 * m + [False] * (len(values) - 2) * m
     last = w.sar[:, -1, 0]  # the window's newest step index (obs[0] = step index)
+    assert ((last >= 40) & (last < 80))[:m].all() and ((last >= 20) & (last < 40))[m:2 * m].all()
+    assert w.mask[: 2 * m, -1].all() and not w.mask[2 * m:].any()
+    # Each RL transition reads a context row of its own task; unknown tasks get the prior.
+    b = buf.sample(64)
+    rows, known = agent.assign(b.context)
     task1 = b.context[:, 0] > 0.23 * values[0] + 1e-4
-    assert ((last >= 20) & (last < 40))[task1].all()
-    assert (last >= 40)[~task1].all()
-    assert w.mask[:, -1].all()
-    # A task without finished episodes falls back to the transition's own window.
-    other = ReplayBuffer(1000, t.obs_dim, t.act_dim, t.context_dim, "cpu")
-    fresh = _agent("pearl")
-    bb = _buffer().sample(8, window=WINDOW)
-    ww = fresh.context_windows(other, bb.context, bb.window)
-    assert torch.equal(ww.sar, bb.window.sar) and torch.equal(ww.mask, bb.window.mask)
+    assert known.all() and (rows // m == task1.long()).all()
+    q, _ = agent.posterior(buf, torch.full_like(b.context, 9.0))
+    assert torch.equal(q.mean, torch.zeros_like(q.mean)) and torch.equal(q.log_std, torch.zeros_like(q.mean))
 
 
 def test_pearl_trains_on_the_discrete_set_and_acts_from_the_prior_at_an_episode_start():

@@ -15,16 +15,17 @@ Table 5 ("PEARL and BCPO employ the same probabilistic encoder architecture and 
 
 Update, once per environment step (batch B from the whole replay buffer):
 
-* context: for each RL transition j, a window ``c_j`` of k consecutive transitions ending at a step drawn
-  uniformly from the *recent data of the same task* (the task's most recent episodes, at least
-  ``recent_steps`` steps; oyster's per-task ``enc_replay_buffer``, cleared and refilled with the newest
-  400 steps every iteration, the "recent buffer" heuristic of the paper's App.).  The tasks are the
-  discrete training contexts; until a task has a finished episode, ``c_j`` is the transition's own window
-  ``o_t``.  ``z_j ~ q(z | c_j)``, reparameterised.
-* critic + encoder: ``L = L_Q((s, z), a, r, (s', z.detach())) + kl_weight * mean_j KL(q(z|c_j) || N(0, I))``
-  with one Adam step of the critics and one of the encoder: the encoder is trained by the critic loss and
-  the KL only (oyster: ``kl_lambda`` = 0.1 in its default config; the KL there is summed over the tasks
-  of the meta-batch, here it is averaged over the B per-transition posteriors).
+* context: for each task (a discrete training context), ``contexts_per_task`` = m windows ``c`` of k
+  consecutive transitions, each ending at a step drawn uniformly from the *task's recent data* (its
+  newest finished episodes, at least ``recent_steps`` steps): oyster's per-task ``enc_replay_buffer``,
+  cleared and refilled with the newest 400 steps every iteration, the "recent buffer" heuristic of the
+  paper's App.  Each RL transition j takes a random one of its own task's m posteriors, ``q_j``, and
+  ``z_j ~ q_j`` (reparameterised, one draw per transition).  A task without a finished episode yet has
+  the prior as its posterior.
+* critic + encoder: ``L = L_Q((s, z), a, r, (s', z.detach())) + kl_weight * KL`` with
+  ``KL = sum over tasks of KL(q(z|c) || N(0, I))`` (each task's averaged over its m contexts), one Adam
+  step of the critics and one of the encoder: the encoder is trained by the critic loss and the KL only
+  (oyster: ``kl_lambda`` = 0.1 in its default config, the KL summed over the meta-batch's tasks).
 * actor: the SAC actor loss on ``(s, z.detach())`` (moves only the actor); Polyak on the target critics.
 
 Acting: ``z`` from the posterior of the live window (the k steps before t of the current episode, so
@@ -34,9 +35,10 @@ Where this differs from oyster's SAC (on purpose: "all baselines inherit the sam
 Sec. 7.1): oyster uses SAC v1 with a state-value network V and its target, ``reward_scale`` 5, policy
 mean/log-std regularisers (1e-3), 3 x 300 nets and a 200-unit ReLU encoder; here the twin-Q SAC of Table 4
 (no V: the target is ``min Q'(s', a', z) - alpha log pi``), no reward scale or policy regulariser, Table 3
-nets and Table 5's encoder.  Oyster's meta-batch of 16 tasks with one 64-100 transition context per task
-becomes one k = 10 window per RL transition (the paper's shared window); its target V uses the same task
-z for s', as here.  Training contexts: the discrete set, a task drawn uniformly each episode.
+nets and Table 5's encoder.  Oyster's meta-batch of 16 (10 for Hopper) tasks with one 64-100 transition
+context per task becomes every training task with m k = 10 windows each (the paper's shared window); its
+target V uses the same task z for s', as here.  Training contexts: the discrete set, a task drawn
+uniformly each episode.
 """
 
 from __future__ import annotations
@@ -107,10 +109,16 @@ class PEARLConfig:
     """Per task, context windows come from its newest finished episodes totalling at least this many
     steps (oyster refills each task's encoder buffer with its newest 400 steps every iteration, at a
     path length of 200; our episodes are up to 500 steps, so two full episodes)."""
+    contexts_per_task: int = 4
+    """Context windows drawn per task and update; each RL transition uses a random one of its task's
+    (oyster draws one context per task of the meta-batch; 4 gives the encoder more windows per step at
+    a fraction of the cost of one window per RL transition: 16-32 windows instead of 256)."""
 
     def __post_init__(self) -> None:
         if self.latent < 0 or self.kl_weight < 0 or not self.lr > 0 or self.recent_steps <= 0:
             raise ConfigError("algo.latent, kl_weight >= 0; lr, recent_steps > 0")
+        if self.contexts_per_task < 1:
+            raise ConfigError("algo.contexts_per_task must be >= 1")
         if any(h <= 0 for h in self.encoder_hidden):
             raise ConfigError("algo.encoder_hidden sizes must be > 0")
 
@@ -166,18 +174,38 @@ class PEARLAgent(SACAgent):
         self._table = table.to(self.task_ctx.device)
         self._lengths = torch.tensor([len(r) for r in rows], device=self.task_ctx.device)
 
-    def context_windows(self, buffer: ReplayBuffer, context: torch.Tensor, own: Window) -> Window:
-        """For each RL transition, a window ending at a random recent step of its task (else ``own``)."""
+    def context_windows(self, buffer: ReplayBuffer) -> tuple[Window, torch.Tensor]:
+        """``contexts_per_task`` windows per task [tasks * m, k, sar], each ending at a uniformly drawn
+        step of the task's recent data, and whether each is real (tasks without data: all masked)."""
+        m = self.p.contexts_per_task
+        n = self._lengths.repeat_interleave(m)  # [T * m]
+        u = (torch.rand(n.shape, device=n.device) * n).long().clamp_max((n - 1).clamp_min(0))
+        idx = self._table.repeat_interleave(m, 0).gather(1, u.unsqueeze(1)).squeeze(1)
+        ok = (n > 0) & (idx >= buffer.t - len(buffer))
+        w = buffer.get(idx.clamp_min(0), window=self.window).next_window  # ends with step idx
+        assert w is not None
+        mask = w.mask & ok.unsqueeze(1)
+        return Window(w.sar * mask.unsqueeze(-1), mask), ok
+
+    def assign(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """For each RL transition, a random context row of its task, and whether its task is known."""
         match = (context.unsqueeze(1) == self.task_ctx.unsqueeze(0)).all(-1)  # [B, tasks]
         tid = match.to(torch.long).argmax(1)
-        n = self._lengths[tid]
-        u = (torch.rand(n.shape, device=n.device) * n).long().clamp_max((n - 1).clamp_min(0))
-        idx = self._table[tid, u]
-        ok = match.any(1) & (n > 0) & (idx >= buffer.t - len(buffer))
-        ctx = buffer.get(idx.clamp_min(0), window=self.window).next_window  # ends with step idx
-        assert ctx is not None
-        return Window(torch.where(ok[:, None, None], ctx.sar, own.sar),
-                      torch.where(ok[:, None], ctx.mask, own.mask))
+        m = self.p.contexts_per_task
+        slot = torch.randint(0, m, tid.shape, device=tid.device)
+        return tid * m + slot, match.any(1)
+
+    def posterior(self, buffer: ReplayBuffer, context: torch.Tensor) -> tuple[Gaussian, torch.Tensor]:
+        """q(z | c_j) for each RL transition (prior where its task has no recent data) and the KL term:
+        ``sum over tasks of KL(q(z | c) || N(0, I))``, averaged over each task's m contexts."""
+        w, ok = self.context_windows(buffer)
+        q = self.encoder(w)
+        kl = (kl_to_standard_normal(q) * ok).sum() / self.p.contexts_per_task
+        rows, known = self.assign(context)
+        known = known.unsqueeze(1)
+        mean = torch.where(known, q.mean[rows], torch.zeros_like(q.mean[rows]))
+        log_std = torch.where(known, q.log_std[rows], torch.zeros_like(q.log_std[rows]))
+        return Gaussian(mean, log_std), kl
 
     # -- acting and learning -----------------------------------------------------------------------------
     @torch.no_grad()
@@ -187,14 +215,13 @@ class PEARLAgent(SACAgent):
         z = q.mean if deterministic else q.rsample()
         return self.sac.actor.act(torch.cat([obs, z], -1), deterministic)
 
-    def critic_encoder_loss(self, b: Batch, q: Gaussian, z: torch.Tensor) -> tuple[CriticLoss, torch.Tensor]:
-        """The Bellman error on ((s, z), a) with z carrying gradient (target on (s', z.detach())), and
-        ``mean KL(q || N(0, I))``: together they are the loss of critics and encoder."""
+    def critic_loss(self, b: Batch, z: torch.Tensor) -> CriticLoss:
+        """The Bellman error on ((s, z), a) with z carrying gradient; the target uses (s', z.detach())."""
         cfg = self.cfg.sac
         batch = SACBatch(torch.cat([b.obs, z], -1), b.act, b.rew,
                          torch.cat([b.next_obs, z.detach()], -1), b.terminated)
-        lc = critic_loss(self.sac.critic, self.sac.critic_target, self.sac.actor, batch, cfg.gamma, cfg.alpha)
-        return lc, kl_to_standard_normal(q).mean()
+        return critic_loss(self.sac.critic, self.sac.critic_target, self.sac.actor, batch, cfg.gamma,
+                           cfg.alpha)
 
     def policy_loss(self, b: Batch, z: torch.Tensor) -> ActorLoss:
         """The SAC actor loss on (s, z.detach()): it cannot reach the encoder."""
@@ -203,12 +230,11 @@ class PEARLAgent(SACAgent):
 
     def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
         sac, cfg = self.sac, self.cfg.sac
-        b = buffer.sample(cfg.batch_size, window=self.window)
-        assert b.window is not None
-        q = self.encoder(self.context_windows(buffer, b.context, b.window))
+        b = buffer.sample(cfg.batch_size)
+        q, kl = self.posterior(buffer, b.context)
         z = q.rsample()
 
-        lc, kl = self.critic_encoder_loss(b, q, z)
+        lc = self.critic_loss(b, z)
         sac.critic_opt.zero_grad(set_to_none=True)
         self.enc_opt.zero_grad(set_to_none=True)
         (lc.loss + self.p.kl_weight * kl).backward(inputs=self._critic_params + self._enc_params)
