@@ -36,4 +36,5 @@ def register(name: str, config_cls: type, summary: str) -> Callable[[Callable], 
 from . import dr  # noqa: E402, F401
 from . import bcpo  # noqa: E402, F401
 from . import rr, space, spdrl  # noqa: E402, F401
+from . import mse, obsaug, pearl  # noqa: E402, F401
 # isort: on
