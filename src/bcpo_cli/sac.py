@@ -93,7 +93,7 @@ def polyak_(target: Sequence[torch.Tensor], source: Sequence[torch.Tensor], tau:
     torch._foreach_lerp_(list(target), list(source), tau)
 
 
-def _adam(params: list[nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
+def make_adam(params: list[nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
     # Fused Adam: one kernel for all parameters (+10-13% on this CPU, shared/research/perf-anchors.md).
     return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))
 
@@ -110,8 +110,8 @@ class SAC(nn.Module):
         self.critic = TwinQ(obs_dim, act_dim, hidden)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.to(device)
-        self.actor_opt = _adam(list(self.actor.parameters()), cfg.lr, device)
-        self.critic_opt = _adam(list(self.critic.parameters()), cfg.lr, device)
+        self.actor_opt = make_adam(list(self.actor.parameters()), cfg.lr, device)
+        self.critic_opt = make_adam(list(self.critic.parameters()), cfg.lr, device)
         self._actor_params = list(self.actor.parameters())
         self.n_updates = 0
 

@@ -33,7 +33,7 @@ from ..config import ConfigError, RunConfig
 from ..encoders import WINDOW, WindowEncoder, encoder_shape
 from ..envs import TaskSpec, make_env
 from ..ib import IBTerms, fano_threshold, ib_loss, nearest_mean_probe
-from ..sac import SAC, SACBatch
+from ..sac import SAC, SACBatch, make_adam
 from . import register
 from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, discrete_train_set
 
@@ -219,7 +219,7 @@ class BCPOAgent:
         self.encoder = WindowEncoder(WINDOW, sar_dim, shape.hidden, shape.latent).to(device)
         self.W = torch.nn.Parameter(torch.eye(shape.latent, device=device))
         self._ib_params = [*self.encoder.parameters(), self.W]
-        self.enc_opt = torch.optim.Adam(self._ib_params, lr=p.enc_lr)
+        self.enc_opt = make_adam(self._ib_params, p.enc_lr, device)
         self.sac = SAC(task.obs_dim + shape.latent, task.act_dim, cfg.sac.hidden or task.hidden,
                        cfg.sac, device)
         self.diag_every = p.diag_interval or cfg.eval.interval

@@ -35,7 +35,7 @@ from ..buffer import Batch, Window
 from ..config import ConfigError, RunConfig
 from ..encoders import WINDOW, backbone, encoder_shape, flatten_window, window_features
 from ..envs import TaskSpec, make_env
-from ..sac import _adam
+from ..sac import make_adam
 from . import register
 from .base import TRAIN_CONTINUOUS, ContextSet
 from .windowed import WindowedSACAgent
@@ -64,7 +64,7 @@ class MSEAgent(WindowedSACAgent):
         super().__init__(cfg, task, device, ContextSet(p.low, p.high), task.context_dim)
         hidden = p.encoder_hidden or encoder_shape(task.name).hidden
         self.regressor = backbone(window_features(WINDOW, self.sar_dim), hidden, task.context_dim).to(device)
-        self.reg_opt = _adam(list(self.regressor.parameters()), p.lr, device)
+        self.reg_opt = make_adam(list(self.regressor.parameters()), p.lr, device)
         env = make_env(task.name, 1.0)
         nominal = np.asarray(env.context, dtype=np.float32)
         env.close()

@@ -57,7 +57,7 @@ from ..buffer import Batch, ReplayBuffer, Window
 from ..config import ConfigError, RunConfig
 from ..encoders import WINDOW, Gaussian, backbone, encoder_shape, kl_to_standard_normal
 from ..envs import TaskSpec
-from ..sac import ActorLoss, CriticLoss, SACBatch, _adam, actor_loss, critic_loss, polyak_
+from ..sac import ActorLoss, CriticLoss, SACBatch, actor_loss, critic_loss, make_adam, polyak_
 from . import register
 from .base import EpisodeInfo, SACAgent, discrete_train_set
 
@@ -135,7 +135,7 @@ class PEARLAgent(SACAgent):
         self.sar_dim = task.obs_dim + task.act_dim + 1
         self.encoder = TransitionEncoder(self.sar_dim, p.encoder_hidden or shape.hidden, self.latent)
         self.encoder.to(device)
-        self.enc_opt = _adam(list(self.encoder.parameters()), p.lr, device)
+        self.enc_opt = make_adam(list(self.encoder.parameters()), p.lr, device)
         self._critic_params = list(self.sac.critic.parameters())
         self._enc_params = list(self.encoder.parameters())
         self._actor_params = list(self.sac.actor.parameters())
