@@ -86,8 +86,8 @@ class EvalConfig:
 class EnvConfig:
     """Per-task environment options."""
 
-    max_episode_steps: int = 500
-    """Episode cap (Table 4); 0 = the task's default."""
+    max_episode_steps: int = 0
+    """Episode cap; 0 = the task's default (500 for the paper's tasks, Table 4; 200 for Pendulum)."""
     scaled_bodies: tuple[str, ...] = ()
     """MuJoCo bodies whose mass and inertia kappa scales; empty = the task default (the torso)."""
 
