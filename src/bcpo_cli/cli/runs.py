@@ -40,13 +40,13 @@ def list_runs(
         out.print_json(json.dumps(rows))
         return
     t = Table(title=f"{len(rows)} runs")
-    for c in ("id", "algo", "env", "seed", "status", "steps", "train ret", "test ret", "hash"):
-        t.add_column(c, no_wrap=c in ("status", "env", "algo"))
+    for c in ("id", "algo", "env", "seed", "status", "steps", "train ret", "test ret"):
+        t.add_column(c, no_wrap=c in ("status", "env", "algo", "steps"))
     for r in rows:
         t.add_row(
             str(r["id"]), r["algo"], r["env"], str(r["seed"]), r["status"],
             f"{r['steps_done']}/{r['steps']}", _fmt(r["eval_train_return"]),
-            _fmt(r["eval_test_return"]), r["config_hash"][:8],
+            _fmt(r["eval_test_return"]),
         )
     out.print(t)
 
