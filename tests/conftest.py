@@ -23,3 +23,21 @@ def tiny_overrides(**sac) -> dict:
         "eval": {"interval": 150, "episodes": 2},
         "env": {"max_episode_steps": 100},
     }
+
+
+def interrupted_and_resumed(cfg, db_url: str, stop_at: int = 450):
+    """Train ``cfg`` uninterrupted into a reference DB, and into ``db_url`` with a Ctrl-C at ``stop_at``
+    followed by a re-run; returns (reference url, reference run id, resumed run id)."""
+    from bcpo_cli import training
+
+    ref_url = db_url.replace("results.db", "ref.db")
+    ref = training.run(cfg, ref_url)
+
+    def stop(info):
+        if info["step"] >= stop_at:
+            raise KeyboardInterrupt
+
+    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
+    res = training.run(cfg, db_url)
+    assert res.status == "COMPLETED"
+    return ref_url, ref.run_id, res.run_id

@@ -14,7 +14,7 @@ from bcpo_cli.buffer import Window
 from bcpo_cli.envs import TASKS
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.store import ResultStore
-from conftest import tiny_overrides
+from conftest import interrupted_and_resumed, tiny_overrides
 
 ALGO_NAMES = sorted(ALGOS)
 
@@ -60,16 +60,5 @@ def test_state_round_trip_gives_same_actions(algo):
 @pytest.mark.parametrize("algo", ALGO_NAMES)
 def test_resume_after_interrupt_is_exact(db_url, algo, monkeypatch):
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)
-    cfg = _cfg(algo, seed=2, steps=600)
-    ref_url = db_url.replace("results.db", "ref.db")
-    ref = training.run(cfg, ref_url)
-
-    def stop(info):
-        if info["step"] >= 450:
-            raise KeyboardInterrupt
-
-    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
-    res = training.run(cfg, db_url)
-    assert res.status == "COMPLETED"
-    got = ResultStore(db_url).evaluations(res.run_id)
-    assert got == ResultStore(ref_url).evaluations(ref.run_id)
+    ref_url, ref_id, run_id = interrupted_and_resumed(_cfg(algo, seed=2, steps=600), db_url)
+    assert ResultStore(db_url).evaluations(run_id) == ResultStore(ref_url).evaluations(ref_id)

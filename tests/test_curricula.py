@@ -18,7 +18,7 @@ from bcpo_cli.algos.spdrl import alpha_schedule, gauss_kl, spdrl_update
 from bcpo_cli.envs import CARTPOLE_DISCRETE, MUJOCO_DISCRETE, TASKS
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.store import ResultStore
-from conftest import tiny_overrides
+from conftest import interrupted_and_resumed, tiny_overrides
 
 TARGET = (1.375, 1.25 / math.sqrt(12.0))
 SHORT = {"space": {"adaptive_steps": 20}, "spdrl": {"steps_per_iter": 100, "offset": 1}, "rr": {}}
@@ -202,18 +202,9 @@ def test_resume_restores_the_curriculum_exactly(db_url, algo, monkeypatch):
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)
     torch.set_num_threads(1)
     cfg = make_run_config(algo, "cartpole", 3, 600, {**tiny_overrides(), "algo": SHORT[algo]})
-    ref_url = db_url.replace("results.db", "ref.db")
-    ref = training.run(cfg, ref_url)
-
-    def stop(info):
-        if info["step"] >= 450:
-            raise KeyboardInterrupt
-
-    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
-    res = training.run(cfg, db_url)
-    assert res.status == "COMPLETED"
+    ref_url, ref_id, run_id = interrupted_and_resumed(cfg, db_url)
     key = CURRICULUM_KEY[algo]
-    want = ResultStore(ref_url).metric_series(ref.run_id, key)
+    want = ResultStore(ref_url).metric_series(ref_id, key)
     assert len(want) >= 2
-    assert ResultStore(db_url).metric_series(res.run_id, key) == want
-    assert ResultStore(db_url).evaluations(res.run_id) == ResultStore(ref_url).evaluations(ref.run_id)
+    assert ResultStore(db_url).metric_series(run_id, key) == want
+    assert ResultStore(db_url).evaluations(run_id) == ResultStore(ref_url).evaluations(ref_id)

@@ -53,15 +53,15 @@ class SACConfig:
     log_std_max: float = 2.0
 
     def __post_init__(self) -> None:
-        _check(0 < self.gamma <= 1, "sac.gamma must be in (0, 1]")
-        _check(self.lr > 0, "sac.lr must be > 0")
-        _check(self.buffer_size > 0 and self.batch_size > 0, "sac buffer/batch sizes must be > 0")
-        _check(0 < self.tau <= 1, "sac.tau must be in (0, 1]")
-        _check(self.alpha >= 0, "sac.alpha must be >= 0")
-        _check(self.target_update_interval >= 1, "sac.target_update_interval must be >= 1")
-        _check(self.updates_per_step >= 1, "sac.updates_per_step must be >= 1")
-        _check(self.warmup_steps >= 0, "sac.warmup_steps must be >= 0")
-        _check(all(h > 0 for h in self.hidden), "sac.hidden sizes must be > 0")
+        check(0 < self.gamma <= 1, "sac.gamma must be in (0, 1]")
+        check(self.lr > 0, "sac.lr must be > 0")
+        check(self.buffer_size > 0 and self.batch_size > 0, "sac buffer/batch sizes must be > 0")
+        check(0 < self.tau <= 1, "sac.tau must be in (0, 1]")
+        check(self.alpha >= 0, "sac.alpha must be >= 0")
+        check(self.target_update_interval >= 1, "sac.target_update_interval must be >= 1")
+        check(self.updates_per_step >= 1, "sac.updates_per_step must be >= 1")
+        check(self.warmup_steps >= 0, "sac.warmup_steps must be >= 0")
+        check(all(h > 0 for h in self.hidden), "sac.hidden sizes must be > 0")
 
 
 @dataclass(frozen=True)
@@ -76,10 +76,10 @@ class EvalConfig:
     """``train`` = the algorithm's training contexts, ``test`` = kappa in [0.5, 2.5]."""
 
     def __post_init__(self) -> None:
-        _check(self.interval > 0, "eval.interval must be > 0")
-        _check(self.episodes > 0, "eval.episodes must be > 0")
+        check(self.interval > 0, "eval.interval must be > 0")
+        check(self.episodes > 0, "eval.episodes must be > 0")
         bad = [s for s in self.splits if s not in ("train", "test", "stress")]
-        _check(not bad, f"eval.splits {bad} invalid; valid: train, test, stress")
+        check(not bad, f"eval.splits {bad} invalid; valid: train, test, stress")
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,7 @@ class EnvConfig:
     """MuJoCo bodies whose mass and inertia kappa scales; empty = the task default (the torso)."""
 
     def __post_init__(self) -> None:
-        _check(self.max_episode_steps >= 0, "env.max_episode_steps must be >= 0")
+        check(self.max_episode_steps >= 0, "env.max_episode_steps must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,7 @@ class RunConfig:
     """The algorithm's own frozen config dataclass (see ``bcpo_cli.algos``)."""
 
     def __post_init__(self) -> None:
-        _check(self.steps > 0, "steps must be > 0")
+        check(self.steps > 0, "steps must be > 0")
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(dataclasses.asdict(self))
@@ -123,7 +123,8 @@ class RunConfig:
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()[:16]
 
 
-def _check(ok: bool, msg: str) -> None:
+def check(ok: bool, msg: str) -> None:
+    """Raise ``ConfigError(msg)`` unless ``ok`` (for ``__post_init__`` validation)."""
     if not ok:
         raise ConfigError(msg)
 

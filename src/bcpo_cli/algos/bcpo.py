@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ..buffer import Batch, ReplayBuffer, Window
-from ..config import ConfigError, RunConfig
+from ..config import RunConfig, check
 from ..encoders import WINDOW, WindowEncoder, encoder_shape
 from ..envs import TaskSpec, make_env
 from ..ib import IBTerms, fano_threshold, ib_loss, nearest_mean_probe
@@ -94,10 +94,6 @@ class BCPOConfig:
     """Training fractions of the per-context latent snapshots (the paper's Fig. 7)."""
 
     def __post_init__(self) -> None:
-        def check(ok: bool, msg: str) -> None:
-            if not ok:
-                raise ConfigError(msg)
-
         check(self.enc_batch >= 2 and self.enc_lr > 0, "algo.enc_batch must be >= 2, enc_lr > 0")
         check(self.enc_ratio >= 0 and self.n_pretrain >= 0, "algo.enc_ratio, n_pretrain must be >= 0")
         check(0 < self.recency <= 1 and self.min_recent >= 1, "algo.recency in (0, 1], min_recent >= 1")

@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from ..buffer import ReplayBuffer
-from ..config import ConfigError, RunConfig
+from ..config import RunConfig, check
 from ..envs import TaskSpec, make_env
 from ..seeding import derive_seed
 from . import register
@@ -86,10 +86,6 @@ class SPaCEConfig:
     """Value estimate: steps of the deterministic probe rollout per instance; 0 = critic V(s0) only."""
 
     def __post_init__(self) -> None:
-        def check(ok: bool, msg: str) -> None:
-            if not ok:
-                raise ConfigError(msg)
-
         check(self.eta >= 0, "algo.eta must be >= 0")
         check(self.kappa >= 1, "algo.kappa must be >= 1")
         check(self.order in ORDERS, f"algo.order {self.order!r} invalid; valid: {', '.join(ORDERS)}")

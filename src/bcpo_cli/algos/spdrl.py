@@ -54,7 +54,7 @@ import torch
 from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
 
 from ..buffer import ReplayBuffer
-from ..config import ConfigError, RunConfig
+from ..config import RunConfig, check
 from ..envs import TaskSpec
 from . import register
 from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, SACAgent
@@ -91,10 +91,6 @@ class SPDRLConfig:
     """V_i per episode: return (discounted, critic-bootstrapped if truncated) or critic (V(s0))."""
 
     def __post_init__(self) -> None:
-        def check(ok: bool, msg: str) -> None:
-            if not ok:
-                raise ConfigError(msg)
-
         check(self.low < self.high, "algo.low must be < algo.high")
         check(self.sigma0 > 0 and self.std_lower_bound > 0, "algo sigma0/std_lower_bound must be > 0")
         check(self.eps > 0, "algo.eps must be > 0")
