@@ -78,3 +78,11 @@ def test_smoke_sweep_loads_and_strict(tmp_path):
     bad.write_text('algos = ["dr"]\nenvs = ["hopper"]\nsteeps = 10\n')
     with pytest.raises(ConfigError, match="steeps"):
         load_sweep(bad)
+
+
+def test_table5_encoder_sizes_are_resolved_before_hashing():
+    implicit = make_run_config("pearl", "hopper", 0, 1000)
+    explicit = make_run_config("pearl", "hopper", 0, 1000,
+                               {"algo": {"latent": 4, "encoder_hidden": [512, 512, 128]}})
+    assert implicit.algo_params.latent == 4 and implicit.config_hash() == explicit.config_hash()
+    assert make_run_config("mse", "cartpole", 0, 1000).algo_params.encoder_hidden == (256, 256, 64)

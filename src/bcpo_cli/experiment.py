@@ -25,6 +25,7 @@ from .config import (
     check_sections,
     load_overrides,
 )
+from .encoders import encoder_shape
 from .envs import TASKS, make_env
 
 
@@ -67,9 +68,22 @@ def make_run_config(
             raise ConfigError(f"env.scaled_bodies: {e}") from None
     elif task.default_bodies:
         ec = dataclasses.replace(ec, scaled_bodies=task.default_bodies)
-    params = build(ALGOS[algo].config_cls, ov.get("algo"), "algo")
+    params = _resolve_encoder(build(ALGOS[algo].config_cls, ov.get("algo"), "algo"), env)
     return RunConfig(algo=algo, env=env, seed=seed, steps=steps, sac=sac, eval=ev, task=ec,
                      algo_params=params)
+
+
+def _resolve_encoder(params: Any, env: str) -> Any:
+    """Fill an algorithm config's ``encoder_hidden = ()`` / ``latent = 0`` ("Table 5's value") with the
+    task's Table 5 sizes, so writing them out explicitly names the same run."""
+    names = {f.name for f in dataclasses.fields(params)}
+    shape = encoder_shape(env)
+    repl: dict[str, Any] = {}
+    if "encoder_hidden" in names and not params.encoder_hidden:
+        repl["encoder_hidden"] = shape.hidden
+    if "latent" in names and not params.latent:
+        repl["latent"] = shape.latent
+    return dataclasses.replace(params, **repl) if repl else params
 
 
 def load_config_file(path: str | Path | None) -> dict[str, dict[str, Any]]:
