@@ -194,7 +194,8 @@ class Trainer:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         chunk = self.buffer.export_rows(self.saved_rows)
         if chunk["data"].shape[0]:  # type: ignore[union-attr]
-            torch.save(chunk, self.ckpt_dir / f"buffer-{int(chunk['start']):09d}.pt")
+            end = int(chunk["start"]) + chunk["data"].shape[0]  # type: ignore[union-attr]
+            torch.save(chunk, self.ckpt_dir / f"buffer-{int(chunk['start']):09d}-{end:09d}.pt")
         state = {
             "step": self.step, "episode": self.episode, "buffer_t": self.buffer.t,
             "agent": self.agent.state_dict(), "np_rng": self.rng.bit_generator.state,
@@ -206,10 +207,9 @@ class Trainer:
         os.replace(tmp, self.ckpt_dir / "state.pt")  # atomic: a crash leaves the old checkpoint
         self.saved_rows = self.buffer.t
         self.store.set_artifact(self.run_id, "checkpoint", str(self.ckpt_dir), self.step)
-        # Rows older than the ring capacity are overwritten: their chunks are no longer needed.
-        for f in sorted(self.ckpt_dir.glob("buffer-*.pt")):
-            start = int(f.stem.split("-")[1])
-            if start + self.buffer.capacity <= self.buffer.t - self.buffer.capacity:
+        # A chunk whose rows the ring has all overwritten is no longer needed.
+        for f in self.ckpt_dir.glob("buffer-*.pt"):
+            if int(f.stem.split("-")[2]) <= self.buffer.t - self.buffer.capacity:
                 f.unlink()
 
     def _load_checkpoint(self) -> bool:
