@@ -110,34 +110,35 @@ def run(
                              done.steps_done if done else 0, skip)
         trainer = Trainer(cfg, store, run_id, artifacts_root(store) / h, torch.device(device),
                           progress)
-        with _signals_raise_once():
+        with _StopOnSignal() as stop:
+            trainer.stop = stop
             status, detail = trainer.train()
         return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
     finally:
         store.close()
 
 
-class _signals_raise_once:
-    """While training in the main thread: the first SIGINT raises ``KeyboardInterrupt`` and the first
-    SIGTERM ``RunKilled``; any later one is ignored, so a second signal (Ctrl-C twice, or the terminal's
-    SIGINT plus the launcher's forwarded SIGTERM) cannot cut the KILLED bookkeeping short.  The previous
-    handlers are restored on exit."""
+class _StopOnSignal:
+    """While training in the main thread, SIGINT and SIGTERM only *request* a stop: the handler records
+    the first signal and the training loop raises at the next env step.  Nothing is
+    ever interrupted mid-write (an exception raised inside a SQLite transaction could leave its write lock
+    held while the other workers wait), and later signals cannot cut the KILLED bookkeeping short.  The
+    previous handlers are restored on exit."""
 
-    def __enter__(self) -> None:
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __enter__(self) -> _StopOnSignal:
         self._old: tuple[Any, Any] | None = None
-        self._fired = False
         if threading.current_thread() is threading.main_thread():
             self._old = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
-            signal.signal(signal.SIGINT, self._raise)
-            signal.signal(signal.SIGTERM, self._raise)
+            signal.signal(signal.SIGINT, self._request)
+            signal.signal(signal.SIGTERM, self._request)
+        return self
 
-    def _raise(self, signum: int, frame: Any) -> None:
-        if self._fired:
-            return
-        self._fired = True
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise RunKilled("SIGTERM")
+    def _request(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
 
     def __exit__(self, *exc: Any) -> None:
         if self._old is not None:
@@ -171,6 +172,7 @@ class Trainer:
         self.pending_metrics: list[MetricRow] = []
         self.pending_evals: list[EvalRow] = []
         self.last_eval: dict[str, float] = {}
+        self.stop: _StopOnSignal | None = None
 
     # -- bookkeeping -------------------------------------------------------------------------------------
     def _metric(self, key: str, value: float, step: int | None = None) -> None:
@@ -299,6 +301,8 @@ class Trainer:
         self._last_flush = time.monotonic()
         sps = 0.0
         while self.step < cfg.steps:
+            if self.stop is not None and self.stop.signum is not None:
+                raise KeyboardInterrupt if self.stop.signum == signal.SIGINT else RunKilled("SIGTERM")
             if self.step < cfg.sac.warmup_steps:
                 a = self.rng.uniform(-1.0, 1.0, act_dim)
             else:
