@@ -94,14 +94,15 @@ class ReplayBuffer:
         offset = torch.randint(0, n, (batch_size,), device=self.device)
         return self.t - n + offset
 
-    def get(self, index: torch.Tensor, window: int = 0) -> Batch:
-        """Transitions at absolute ``index``, with k=``window`` windows when ``window > 0``."""
+    def get(self, index: torch.Tensor, window: int = 0, prev: bool = True) -> Batch:
+        """Transitions at absolute ``index``, with k=``window`` windows when ``window > 0`` (``o'_t``
+        only, ``window = None``, when ``prev`` is false: BCPO's inner step needs no ``o_t``)."""
         rows = self.data.index_select(0, index % self.capacity)
         c = self._cols
         w = nw = None
         if window > 0:
             ep0 = self.ep_start.index_select(0, index % self.capacity)
-            w = self._window(index, ep0, window)
+            w = self._window(index, ep0, window) if prev else None
             nw = self._window(index + 1, ep0, window)
         return Batch(
             rows[:, c["obs"]],
@@ -115,8 +116,9 @@ class ReplayBuffer:
             index,
         )
 
-    def sample(self, batch_size: int, window: int = 0, newest: int | None = None) -> Batch:
-        return self.get(self.sample_index(batch_size, newest), window)
+    def sample(self, batch_size: int, window: int = 0, newest: int | None = None,
+               prev: bool = True) -> Batch:
+        return self.get(self.sample_index(batch_size, newest), window, prev)
 
     def _window(self, end: torch.Tensor, ep0: torch.Tensor, k: int) -> Window:
         """Windows of steps ``[end - k, end)`` restricted to the episode starting at ``ep0``.

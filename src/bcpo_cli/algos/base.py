@@ -16,6 +16,7 @@ import torch
 from ..buffer import ReplayBuffer, Window
 from ..config import RunConfig
 from ..envs import TEST_RANGE, TRAIN_RANGE, TaskSpec
+from ..fastsac import FastSAC
 from ..sac import SAC, SACBatch
 
 
@@ -94,11 +95,14 @@ class SACAgent:
     """
 
     window = 0
+    sac_class: type[SAC] = FastSAC
+    """The hand-written update (``fastsac``), equal to the autograd reference ``sac.SAC``; PEARL, whose
+    critic loss also trains its encoder through autograd, uses the reference."""
 
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet):
         self.cfg, self.task, self.device, self.train_set = cfg, task, device, train_set
         hidden = cfg.sac.hidden or task.hidden
-        self.sac = SAC(task.obs_dim, task.act_dim, hidden, cfg.sac, device)
+        self.sac = self.sac_class(task.obs_dim, task.act_dim, hidden, cfg.sac, device)
 
     def next_context(self, rng: np.random.Generator) -> float:
         return float(rng.uniform(self.train_set.low, self.train_set.high))

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +40,8 @@ from ..buffer import Batch, ReplayBuffer, Window
 from ..config import RunConfig, check
 from ..encoders import WINDOW, Gaussian, WindowEncoder, encoder_shape, flatten_window
 from ..envs import TaskSpec, make_env
+from ..fastib import FastIB
+from ..fastsac import FastSAC
 from ..ib import (
     IBTerms,
     fano_threshold,
@@ -47,7 +50,7 @@ from ..ib import (
     processing_gap_bound,
     window_probe_error,
 )
-from ..sac import SAC, SACBatch, make_adam
+from ..sac import SACBatch
 from . import register
 from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, discrete_train_set
 
@@ -245,9 +248,12 @@ class BCPOAgent:
         sar_dim = task.obs_dim + task.act_dim + 1
         self.encoder = WindowEncoder(WINDOW, sar_dim, shape.hidden, shape.latent).to(device)
         self.W = torch.nn.Parameter(torch.eye(shape.latent, device=device))
-        self._ib_params = [*self.encoder.parameters(), self.W]
-        self.enc_opt = make_adam(self._ib_params, p.enc_lr, device)
-        self.sac = SAC(task.obs_dim + shape.latent, task.act_dim, cfg.sac.hidden or task.hidden,
+        # The inner step's hand-written backward and its Adam over the encoder and W (``fastib``);
+        # ``ib_step_reference`` is the same step through autograd.
+        self.fast_ib = FastIB(self.encoder, self.W, p.enc_lr)
+        self.enc_opt = self.fast_ib.opt
+        self._ib_params = [*self.encoder.parameters(), self.W]  # after FastIB re-homed them
+        self.sac = FastSAC(task.obs_dim + shape.latent, task.act_dim, cfg.sac.hidden or task.hidden,
                        cfg.sac, device)
         self.diag_every = p.diag_interval or cfg.eval.interval
         self.horizon = cfg.task.max_episode_steps or task.max_episode_steps
@@ -317,8 +323,27 @@ class BCPOAgent:
         o_t is empty at an episode's first step and carries no context information)."""
         assert b.next_window is not None
         q = self.encoder(b.next_window)
-        return ib_loss(q, q.rsample(), self.labels(b.context), self.W, self.beta_at(step), self.n_neg,
-                       self.cells.n)
+        return self._ib_loss(b, step)(q, q.rsample())
+
+    def _ib_loss(self, b: Batch, step: int) -> Callable[[Gaussian, torch.Tensor], IBTerms]:
+        labels, beta = self.labels(b.context), self.beta_at(step)
+        return lambda q, z: ib_loss(q, z, labels, self.W, beta, self.n_neg, self.cells.n)
+
+    def ib_step(self, b: Batch, step: int) -> IBTerms:
+        """One inner step: ``FastIB`` (hand-written backbone backward), equal to ``ib_step_reference``."""
+        assert b.next_window is not None
+        return self.fast_ib.step(b.next_window, self._ib_loss(b, step))
+
+    def ib_step_reference(self, b: Batch, step: int) -> IBTerms:
+        """The same inner step through autograd (Alg. 1 "phi <- phi - eta_phi grad L_IB"), kept as the
+        readable reference that ``tests/test_fastib.py`` compares ``ib_step`` against."""
+        terms = self.ib_terms(b, step)
+        grads = torch.autograd.grad(terms.loss, self._ib_params)
+        with torch.no_grad():
+            torch.cat([g.reshape(-1) for g in grads[:-1]], out=self.fast_ib.flat.grad)
+            self.fast_ib.w_grad.copy_(grads[-1])
+            self.enc_opt.step()
+        return IBTerms(*(t.detach() for t in terms))
 
     def beta_at(self, step: int) -> float:
         return self.beta(step / self.cfg.steps)
@@ -332,10 +357,8 @@ class BCPOAgent:
         newest = max(int(self.p.recency * len(buffer)), self.p.min_recent) if recent else None
         acc: list[torch.Tensor] = []
         for _ in range(n):
-            terms = self.ib_terms(buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest), step)
-            self.enc_opt.zero_grad(set_to_none=True)
-            terms.loss.backward(inputs=self._ib_params)
-            self.enc_opt.step()
+            b = buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest, prev=False)
+            terms = self.ib_step(b, step)
             acc.append(torch.stack([terms.loss, terms.kl, terms.nce, terms.nce_acc, terms.valid]).detach())
         m = torch.stack(acc).mean(0).tolist()  # one host sync per inner phase
         if recent:

@@ -69,7 +69,7 @@ from ..buffer import Batch, ReplayBuffer, Window
 from ..config import ConfigError, RunConfig
 from ..encoders import WINDOW, Gaussian, backbone, encoder_shape, kl_to_standard_normal
 from ..envs import TaskSpec
-from ..sac import ActorLoss, CriticLoss, SACBatch, actor_loss, critic_loss, make_adam, polyak_
+from ..sac import SAC, ActorLoss, CriticLoss, SACBatch, actor_loss, critic_loss, make_adam, polyak_
 from . import register
 from .base import EpisodeInfo, SACAgent, discrete_train_set
 
@@ -147,6 +147,7 @@ class PEARLConfig:
 
 
 class PEARLAgent(SACAgent):
+    sac_class = SAC  # autograd: the critic loss also trains the encoder (fastsac has no encoder path)
     window = WINDOW
 
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: PEARLConfig) -> None:

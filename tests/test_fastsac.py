@@ -1,0 +1,179 @@
+"""The fast paths equal their plain references (issue 11): ``FastSAC.update`` against the autograd
+``SAC.update``, and BCPO's ``ib_step`` against ``ib_step_reference``, on fixed batches and noise.
+
+float64 checks the maths (agreement to rounding); float32 checks what training runs.  A sign, a missing
+factor or a swapped argument in a hand-written backward moves parameters by about the learning rate
+(3e-4) after one step, far outside these tolerances.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bcpo_cli.algos import ALGOS
+from bcpo_cli.buffer import ReplayBuffer
+from bcpo_cli.config import SACConfig
+from bcpo_cli.encoders import WINDOW
+from bcpo_cli.envs import TASKS
+from bcpo_cli.experiment import make_run_config
+from bcpo_cli.fastsac import FastSAC
+from bcpo_cli.sac import SAC, SACBatch
+
+
+@pytest.fixture
+def float64():
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
+
+
+def _batches(obs: int, act: int, n: int, bsz: int = 64) -> list[SACBatch]:
+    g = torch.Generator().manual_seed(1)
+    dt = torch.get_default_dtype()
+    return [SACBatch(torch.randn(bsz, obs, generator=g), torch.rand(bsz, act, generator=g) * 2 - 1,
+                     torch.randn(bsz, generator=g), torch.randn(bsz, obs, generator=g),
+                     (torch.rand(bsz, generator=g) < 0.2).to(dt)) for _ in range(n)]
+
+
+def _pair(obs: int, act: int, hidden: tuple[int, ...], **cfg) -> tuple[SAC, FastSAC]:
+    torch.manual_seed(0)
+    ref = SAC(obs, act, hidden, SACConfig(**cfg), torch.device("cpu"))
+    torch.manual_seed(0)
+    fast = FastSAC(obs, act, hidden, SACConfig(**cfg), torch.device("cpu"))
+    return ref, fast
+
+
+def _run(ref: SAC, fast: FastSAC, batches: list[SACBatch]) -> list[tuple]:
+    stats = []
+    for i, b in enumerate(batches):
+        torch.manual_seed(100 + i)  # the same noise for both (FastSAC draws it as one [2, B, act])
+        s1 = ref.update(b)
+        torch.manual_seed(100 + i)
+        s2 = fast.update(b)
+        stats.append((s1, s2))
+    return stats
+
+
+def _max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    return max(float((sa[k] - sb[k]).abs().max()) for k in sa)
+
+
+@pytest.mark.parametrize("hidden", [(32, 32), (24, 16, 8), (32,)])
+def test_fast_sac_equals_autograd_reference_float64(float64, hidden):
+    ref, fast = _pair(7, 3, hidden)
+    assert _max_diff(ref, fast) == 0.0  # same initialisation, same state-dict keys
+    stats = _run(ref, fast, _batches(7, 3, 8))
+    assert _max_diff(ref, fast) < 1e-12
+    for s1, s2 in stats:
+        for x, y in zip(s1, s2, strict=True):
+            assert torch.allclose(x, y, rtol=1e-10, atol=1e-12)
+    for name in ("exp_avg", "exp_avg_sq"):  # the Adam moments too
+        for opt_ref, opt_fast in ((ref.actor_opt, fast.actor_opt), (ref.critic_opt, fast.critic_opt)):
+            moments = torch.cat([opt_ref.state[p][name].reshape(-1) for p in opt_ref.param_groups[0]["params"]])
+            assert torch.allclose(moments, opt_fast.state_dict()[name][0], rtol=1e-9, atol=1e-15)
+
+
+def test_fast_sac_equals_reference_float32_and_with_target_interval():
+    ref, fast = _pair(11, 3, (64, 64), target_update_interval=2)
+    _run(ref, fast, _batches(11, 3, 10, bsz=128))
+    assert _max_diff(ref, fast) < 1e-5
+    assert fast.n_updates == ref.n_updates == 10
+
+
+def test_fast_sac_moves_parameters_like_one_adam_step():
+    # Tolerances above are meaningful: one update moves parameters by about lr.
+    ref, fast = _pair(7, 3, (32, 32))
+    before = {k: v.clone() for k, v in fast.state_dict().items()}
+    _run(ref, fast, _batches(7, 3, 1))
+    moved = max(float((fast.state_dict()[k] - before[k]).abs().max()) for k in before)
+    assert 1e-4 < moved < 1e-3
+
+
+def test_fast_sac_checkpoint_round_trip_continues_identically():
+    _, a = _pair(7, 3, (16, 16))
+    batches = _batches(7, 3, 6)
+    for b in batches[:3]:
+        a.update(b)
+    _, b_ = _pair(7, 3, (16, 16))
+    b_.load_state_dict(a.state_dict())
+    b_.load_optim_state(a.optim_state())
+    b_.n_updates = a.n_updates
+    for i, b in enumerate(batches[3:]):
+        torch.manual_seed(i)
+        a.update(b)
+        torch.manual_seed(i)
+        b_.update(b)
+    assert _max_diff(a, b_) == 0.0
+
+
+def test_fast_sac_is_independent_of_the_thread_count():
+    # `--threads` and the automatic core budget change torch's threads between runs and mid-run;
+    # a seeded run must not depend on them (tests/test_training.py checks the whole loop).
+    out = []
+    for t in (1, 2):
+        old = torch.get_num_threads()
+        torch.set_num_threads(t)
+        try:
+            _, fast = _pair(11, 3, (256, 256))
+            for i, b in enumerate(_batches(11, 3, 5, bsz=256)):
+                torch.manual_seed(i)
+                fast.update(b)
+            out.append(torch.cat([v.reshape(-1) for v in fast.state_dict().values()]))
+        finally:
+            torch.set_num_threads(old)
+    assert torch.equal(out[0], out[1])
+
+
+def _bcpo_pair(dtype: torch.dtype):
+    task = TASKS["hopper"]
+    cfg = make_run_config("bcpo", "hopper", 0, 100_000)
+    agents = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        agents.append(ALGOS["bcpo"].build(cfg, task, torch.device("cpu")))
+    buf = ReplayBuffer(5000, task.obs_dim, task.act_dim, task.context_dim, "cpu")
+    buf.data = buf.data.to(dtype)
+    rng = np.random.default_rng(0)
+    for i in range(2000):
+        kappa = float(rng.choice([0.5, 1.0, 1.5, 2.0]))
+        buf.add(rng.normal(size=task.obs_dim), rng.uniform(-1, 1, task.act_dim), rng.normal(),
+                rng.normal(size=task.obs_dim), False, np.full(task.context_dim, kappa), (i // 200) * 200)
+    return agents, buf
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fast_ib_step_equals_autograd_reference(dtype):
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(dtype)
+    try:
+        (fast, ref), buf = _bcpo_pair(dtype)
+        params = lambda ag: torch.cat([p.detach().reshape(-1) for p in [*ag.encoder.parameters(), ag.W]])  # noqa: E731
+        p0 = params(fast)
+        for k in range(5):
+            torch.manual_seed(k)
+            b = buf.sample(128, window=WINDOW)
+            torch.manual_seed(50 + k)
+            t1 = fast.ib_step(b, 1000)
+            torch.manual_seed(50 + k)
+            t2 = ref.ib_step_reference(b, 1000)
+            for x, y in zip(t1, t2, strict=True):
+                assert torch.allclose(x, y, rtol=1e-6, atol=1e-7)
+        tol = 1e-12 if dtype == torch.float64 else 1e-6
+        assert float((params(fast) - params(ref)).abs().max()) < tol
+        assert float((params(fast) - p0).abs().max()) > 1e-4  # they did move
+    finally:
+        torch.set_default_dtype(old)
+
+
+def test_bcpo_inner_step_uses_the_fast_step(monkeypatch):
+    (ag, _), buf = _bcpo_pair(torch.float32)
+    calls = []
+    real = ag.ib_step
+    monkeypatch.setattr(ag, "ib_step", lambda b, s: calls.append(b) or real(b, s))
+    ag._inner(buf, 3, 1000, "ib")
+    assert len(calls) == 3 and all(b.window is None and b.next_window is not None for b in calls)
