@@ -15,6 +15,8 @@ from typing import NamedTuple
 import gymnasium as gym
 import numpy as np
 import torch
+import torch.nn.functional as F
+from torch.overrides import TorchFunctionMode
 
 from .algos.base import Agent
 from .buffer import WindowTracker
@@ -61,20 +63,45 @@ class EvalEnvs:
         return self.envs[:n]
 
 
+class RowInvariant(TorchFunctionMode):
+    """Inside, every linear layer computes each row as its own ``[1, in] x [in, out]`` product (one
+    ``baddbmm`` over the rows), so a rollout's actions do not depend on how many rollouts share its batch.
+
+    BLAS picks its kernel, and with it the summation order, by batch size: on this CPU ``F.linear``
+    rounds differently for 1-10 rows than for more, and a chaotic MuJoCo rollout turns a last-bit
+    difference into a different return.  With this, one rollout at a time and all 50 together give the
+    same returns, bit for bit (``tests/test_contract.py``), at about 3x the cost of the policy forward,
+    which is small against the env steps.  Row-wise ops (activations, LayerNorm) are batch-invariant.
+    """
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
+        kwargs = kwargs or {}
+        if func is F.linear or func is torch._C._nn.linear:
+            x, w = args[0], args[1]
+            b = args[2] if len(args) > 2 else kwargs.get("bias")
+            rows = x.reshape(-1, 1, x.shape[-1])
+            wt = w.t().unsqueeze(0).expand(rows.shape[0], -1, -1)
+            out = (torch.bmm(rows, wt) if b is None
+                   else torch.baddbmm(b.view(1, 1, -1).expand(rows.shape[0], 1, -1), rows, wt))
+            return out.reshape(*x.shape[:-1], w.shape[0])
+        return func(*args, **kwargs)
+
+
 @torch.no_grad()
 def evaluate(
     agent: Agent, pool: EvalEnvs, kappas: np.ndarray, seed: int, split: str,
-    device: torch.device, on_done: Callable[[int], None] | None = None,
+    device: torch.device, on_done: Callable[[int], None] | None = None, first_index: int = 0,
 ) -> list[Rollout]:
     """Roll out ``len(kappas)`` deterministic episodes together; ``on_done(n)`` hears of episodes as
-    they finish (progress bars)."""
+    they finish (progress bars).  Rollout ``i`` is the split's rollout ``first_index + i`` (its env
+    seed), so rollouts done one at a time reproduce a batched evaluation exactly."""
     envs = pool.take(len(kappas))
     scale = ActionScaler(envs[0].action_space)
     n = len(kappas)
     obs = []
     for i, (env, k) in enumerate(zip(envs, kappas, strict=True)):
         env.set_kappa(float(k))
-        o, _ = env.reset(seed=derive_seed(seed, split_code(split), i))
+        o, _ = env.reset(seed=derive_seed(seed, split_code(split), first_index + i))
         obs.append(o)
     obs_np = np.stack(obs).astype(np.float32)
     returns = np.zeros(n)
@@ -87,7 +114,8 @@ def evaluate(
         rows = torch.as_tensor(idx, device=device)
         o = torch.as_tensor(obs_np[idx], device=device)
         window = tracker.get(rows) if agent.window else None
-        a = agent.act(o, window, True).cpu().numpy().astype(np.float64)
+        with RowInvariant():
+            a = agent.act(o, window, True).cpu().numpy().astype(np.float64)
         rew = np.zeros(len(idx), dtype=np.float32)
         finished = 0
         for j, i in enumerate(idx):

@@ -1,9 +1,11 @@
 """Running many runs: inline, in local worker processes, or on a Ray cluster.  Executors see runs as
 configs and results only; every run writes its own rows to the store.
 
-Local parallelism is one process per core with ``torch.set_num_threads(cores // workers)``: on this
-2-core box independent processes scale about 1.9x while vector envs and extra threads oversubscribe
-(shared/research/perf-anchors.md).  Processes are spawned (never forked) so torch and MuJoCo start clean.
+Local parallelism is one process per worker; each run takes ``cores // runs training on this host``
+threads unless ``threads`` fixes it (``bcpo_cli.cores``): on this 2-core box independent processes scale
+about 1.9x while vector envs and extra threads oversubscribe (shared/research/perf-anchors.md), and the
+last run of a batch gets the cores the finished ones freed.  Processes are spawned (never forked) so
+torch and MuJoCo start clean.
 """
 
 from __future__ import annotations
@@ -40,11 +42,11 @@ def default_workers(n_runs: int) -> int:
 
 def run_inline(
     cfgs: Sequence[RunConfig], url: str, device: str, progress: Progress | None,
-    on_result: ResultCallback | None = None,
+    on_result: ResultCallback | None = None, threads: int | None = None,
 ) -> list[RunResult]:
     out = []
     for cfg in cfgs:
-        r = run(cfg, url, device=device, progress=progress)
+        r = run(cfg, url, device=device, progress=progress, threads=threads)
         out.append(r)
         if on_result:
             on_result(r)
@@ -81,7 +83,7 @@ def _put(info: dict[str, Any]) -> None:
         pass
 
 
-def _work(cfg: RunConfig, url: str, device: str, threads: int) -> RunResult:
+def _work(cfg: RunConfig, url: str, device: str, threads: int | None) -> RunResult:
     if _ORPHANED.is_set():
         os._exit(0)  # nobody is left to take the result: do not start another run
     r = run(cfg, url, device=device, progress=_put, threads=threads)
@@ -92,14 +94,14 @@ def _work(cfg: RunConfig, url: str, device: str, threads: int) -> RunResult:
 
 def run_local(
     cfgs: Sequence[RunConfig], url: str, device: str, workers: int, progress: Progress | None,
-    on_result: ResultCallback | None = None,
+    on_result: ResultCallback | None = None, threads: int | None = None,
 ) -> list[RunResult]:
-    """Run ``cfgs`` on ``workers`` spawned processes; Ctrl-C / SIGTERM stop (and mark KILLED) them all."""
+    """Run ``cfgs`` on ``workers`` spawned processes; Ctrl-C / SIGTERM stop (and mark KILLED) them all.
+    ``threads``: torch threads per run, ``None`` = share the host's cores (``bcpo_cli.cores``)."""
     if workers <= 1:
-        return run_inline(cfgs, url, device, progress, on_result)
+        return run_inline(cfgs, url, device, progress, on_result, threads)
     ctx = mp.get_context("spawn")
     q = ctx.Queue(maxsize=10_000)
-    threads = max(1, (os.cpu_count() or 1) // workers)
     stop = threading.Event()
 
     def drain() -> None:

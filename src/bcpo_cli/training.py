@@ -38,6 +38,7 @@ from .algos import ALGOS
 from .algos.base import TEST_SET, Agent, ContextSet, EpisodeInfo
 from .buffer import ReplayBuffer, WindowTracker
 from .config import RunConfig, flatten
+from .cores import CoreShare
 from .envs import STRESS_RANGE, TASKS, make_env
 from .evaluation import ActionScaler, EvalEnvs, evaluate
 from .policy import save_policy
@@ -126,10 +127,9 @@ def run(
 ) -> RunResult:
     """Train ``cfg`` into the store at ``url``: skip if COMPLETED, resume if interrupted.
 
-    ``store`` replaces opening ``url`` (an object with ``ResultStore``'s methods: the Ray executor's proxy
-    to its single SQLite writer)."""
-    if threads:
-        torch.set_num_threads(threads)
+    ``threads``: torch threads for this run; ``None`` shares the host's cores with the other runs training
+    on it (``bcpo_cli.cores``).  ``store`` replaces opening ``url`` (an object with ``ResultStore``'s
+    methods: the Ray executor's proxy to its single SQLite writer)."""
     store = store if store is not None else ResultStore(url)
     try:
         h = cfg.config_hash()
@@ -140,7 +140,8 @@ def run(
                              done.steps_done if done else 0, skip)
         trainer = Trainer(cfg, store, run_id, artifacts_root(store) / h, torch.device(device),
                           progress)
-        with _StopOnSignal() as stop:
+        with _StopOnSignal() as stop, CoreShare(threads) as cores:
+            trainer.cores = cores
             trainer.stop = stop
             status, detail = trainer.train()
         return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
@@ -206,6 +207,7 @@ class Trainer:
         self.pending_evals: list[EvalRow] = []
         self.last_eval: dict[str, float] = {}
         self.stop: _StopOnSignal | None = None
+        self.cores: CoreShare | None = None
 
     # -- bookkeeping -------------------------------------------------------------------------------------
     def _metric(self, key: str, value: float, step: int | None = None) -> None:
@@ -419,6 +421,8 @@ class Trainer:
                         self._metric(k, v)
                     self.stats_sum, self.n_stats = {}, 0
                 self._report(sps)
+                if self.cores is not None:  # re-divide the host's cores (runs start and finish)
+                    self._metric("time/threads", self.cores.refresh())
                 t_log, s_log = time.perf_counter(), self.step
 
             if self.step % cfg.eval.interval == 0 or self.step == cfg.steps:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import ablate, evaluate, report, runs, sweep, train, window
+from . import ablate, bench, evaluate, report, runs, sweep, train, window
 
 app = typer.Typer(
     name="bcpo",
@@ -19,6 +19,7 @@ app.command("stress")(evaluate.stress_cmd)
 app.command("ablate")(ablate.ablate)
 app.command("report")(report.report)
 app.command("window")(window.window)
+app.command("bench")(bench.bench_cmd)
 app.add_typer(runs.app, name="runs")
 app.add_typer(sweep.app, name="sweep")
 

@@ -20,6 +20,7 @@ from .launch import (
     DryRunOption,
     ExecutorOption,
     LaunchOptions,
+    ThreadsOption,
     check_options,
     launch,
 )
@@ -45,6 +46,7 @@ def ablate(
     address: str | None = AddressOption,
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
+    threads: int | None = ThreadsOption,
 ) -> None:
     """Train the ablation's variants of BCPO (each a normal run, tagged ablation=beta:<name>)."""
     if not beta:
@@ -72,5 +74,5 @@ def ablate(
                 tags[cfg.config_hash()] = {TAG_KEY: v.tag}
     except ConfigError as e:
         bad_input(str(e))
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads))
     launch(cfgs, resolve_db(db), opts, tags)

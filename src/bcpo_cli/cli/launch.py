@@ -23,6 +23,9 @@ AddressOption = typer.Option(
     None, "--address", help="Ray cluster to join (default $RAY_ADDRESS, else start a local one).")
 CpusOption = typer.Option(1.0, "--cpus-per-run", help="CPUs each run asks Ray for (--executor ray).")
 DryRunOption = typer.Option(False, "--dry-run", help="List what would run; write nothing.")
+ThreadsOption = typer.Option(
+    None, "--threads", help="Torch threads per run (default: the host's cores divided among the runs "
+    "training on it, re-divided as runs finish).")
 
 
 def check_device(device: str) -> str:
@@ -46,6 +49,8 @@ class LaunchOptions:
     """Ray cluster to join (``ray://host:10001`` or ``host:6379``); default ``$RAY_ADDRESS`` or local."""
     cpus_per_run: float = 1.0
     dry_run: bool = False
+    threads: int | None = None
+    """Torch threads per run; ``None`` = share the host's cores (``bcpo_cli.cores``)."""
 
 
 def check_options(o: LaunchOptions) -> LaunchOptions:
@@ -57,6 +62,8 @@ def check_options(o: LaunchOptions) -> LaunchOptions:
         bad_input("--address names a Ray cluster; valid only with --executor ray")
     if not o.cpus_per_run > 0:
         bad_input(f"--cpus-per-run must be > 0, got {o.cpus_per_run}")
+    if o.threads is not None and o.threads < 1:
+        bad_input(f"--threads must be >= 1, got {o.threads}")
     return replace(o, device=check_device(o.device))
 
 
@@ -120,7 +127,7 @@ def launch(
                 results = executor.run_ray(todo, url, device, ui.update, ui.finish, opts.address, res)
             else:
                 n = workers or executor.default_workers(len(todo))
-                results = executor.run_local(todo, url, device, n, ui.update, ui.finish)
+                results = executor.run_local(todo, url, device, n, ui.update, ui.finish, opts.threads)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]: runs marked KILLED; re-run the same command to resume")
         raise typer.Exit(130) from None

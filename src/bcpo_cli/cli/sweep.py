@@ -17,6 +17,7 @@ from .launch import (
     DryRunOption,
     ExecutorOption,
     LaunchOptions,
+    ThreadsOption,
     check_options,
     launch,
 )
@@ -41,11 +42,12 @@ def run_sweep(
     address: str | None = AddressOption,
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
+    threads: int | None = ThreadsOption,
 ) -> None:
     """Run every cell of the sweep; cells already COMPLETED in the store are skipped."""
     sweep = _load(path)
     url = resolve_db(db)
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads))
     launch(sweep.configs(), url, opts)
 
 

@@ -17,6 +17,7 @@ from .launch import (
     DryRunOption,
     ExecutorOption,
     LaunchOptions,
+    ThreadsOption,
     check_options,
     launch,
 )
@@ -40,6 +41,7 @@ def train(
     address: str | None = AddressOption,
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
+    threads: int | None = ThreadsOption,
 ) -> None:
     """Train ALGO on ENV for N seeds; completed runs are skipped, interrupted ones resume."""
     if seeds < 1:
@@ -54,5 +56,5 @@ def train(
         ]
     except ConfigError as e:
         bad_input(str(e))
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads))
     launch(cfgs, resolve_db(db), opts)
