@@ -73,11 +73,85 @@ def test_agent_beta_is_table5_linear_over_training():
 def test_context_cells_discrete_and_continuous():
     d = ContextCells(ContextSet(0.75, 2.0, CARTPOLE_DISCRETE), 0.25)
     assert d.label(torch.tensor(CARTPOLE_DISCRETE)).tolist() == list(range(8))
+    assert not d.observe(1.3) and d.n == 8  # a discrete set never grows
     c = ContextCells(ContextSet(0.75, 2.0), 0.25)
-    assert c.n == 5
-    assert c.label(torch.tensor([0.75, 0.99, 1.01, 1.99, 2.0])).tolist() == [0, 0, 1, 4, 4]
+    assert c.n == 0  # nothing observed yet
+    # Scripted kappas: a new cell only farther than eps/2 = 0.125 from every centre; centres stay put.
+    opened = [c.observe(k) for k in (1.0, 1.1, 1.2, 0.8, 1.08, 1.9, 2.0)]
+    assert opened == [True, False, True, True, False, True, False]
+    assert c.centers.tolist() == [1.0, 1.2, 0.8, 1.9] and c.n == 4
+    # Nearest centre; indices are creation order (old labels never renumbered).
+    assert c.label(torch.tensor([0.75, 0.85, 0.95, 1.09, 1.11, 1.5, 2.0])).tolist() == [2, 2, 0, 0, 1, 1, 3]
+    # A draw stays in its cell: within eps/2 of the centre and inside its nearest-centre region.
+    assert c.bounds(1) == pytest.approx((1.1, 1.325)) and c.bounds(2) == pytest.approx((0.75, 0.9))
     rng = np.random.default_rng(0)
-    assert all(1.0 <= c.draw(1, rng) <= 1.25 for _ in range(20))
+    for cell in range(4):
+        ks = [c.draw(cell, rng) for _ in range(50)]
+        assert c.label(torch.tensor(ks, dtype=torch.float64)).tolist() == [cell] * 50
+        assert not any(c.observe(k) for k in ks)
+    back = ContextCells(ContextSet(0.75, 2.0), 0.25)
+    back.load_state_dict(c.state_dict())
+    assert back.centers.tolist() == c.centers.tolist()
+
+
+def _continuous_agent(**algo):
+    return _agent(discrete=False, **algo)[1]
+
+
+def test_continuous_cells_grow_from_observed_contexts_and_cover_the_range():
+    """N_bin(t) starts at 0, grows only through contexts the sampler actually draws, and ends as a cover
+    of the training range at resolution eps_ctx (centres > eps/2 apart, every kappa within eps/2)."""
+    ag = _continuous_agent(ctx_explore=0.3)
+    rng = np.random.default_rng(1)
+    assert ag.cells.n == 0 and len(ag.sampler.mean) == 0
+    drawn, n_bin = [], []
+    for _ in range(400):
+        drawn.append(ag.next_context(rng))
+        n_bin.append(ag.cells.n)
+    assert n_bin[0] == 1 and n_bin == sorted(n_bin) and n_bin[-1] > 5
+    assert len(ag.sampler.mean) == ag.cells.n == len(ag.sampler.visits)
+    cen = np.sort(ag.cells.centers)
+    assert np.diff(cen).min() > 0.125 and ag.cells.n <= 1.25 / 0.125 + 1
+    grid = np.linspace(0.75, 2.0, 501)
+    assert np.abs(grid[:, None] - cen[None]).min(1).max() <= 0.125 + 1e-9  # the range is covered
+    # Every drawn context is within eps/2 of its cell's centre, and each centre is a drawn context.
+    lab = ag.cells.label(torch.tensor(drawn, dtype=torch.float64)).numpy()
+    assert np.abs(np.array(drawn) - ag.cells.centers[lab]).max() <= 0.125
+    assert set(ag.cells.centers.tolist()) <= set(drawn)
+    assert all(0.75 <= k <= 2.0 for k in drawn)
+
+
+def test_continuous_sampler_draws_cells_in_proportion_to_their_running_mean_return():
+    ag = _continuous_agent(ctx_explore=1e-9, curriculum_floor=0.0, curriculum_ema=1.0)
+    for k in (1.0, 1.5):
+        assert ag.cells.observe(k)
+        ag.sampler.grow()
+    from bcpo_cli.algos.base import EpisodeInfo
+    for k, ret in ((1.0, 100.0), (1.5, 300.0)):  # the episode's return is recorded on its kappa's cell
+        out = ag.on_episode_end(EpisodeInfo(k, ret, 10, 1, np.zeros(4)), ReplayBuffer(10, 4, 1, 2, "cpu"))
+        assert out["curriculum/n_bin"] == 2.0
+    assert np.allclose(ag.sampler.probs(), [0.25, 0.75])
+    rng = np.random.default_rng(0)
+    ks = np.array([ag.next_context(rng) for _ in range(4000)])
+    lab = ag.cells.label(torch.tensor(ks)).numpy()
+    assert abs((lab == 1).mean() - 0.75) < 0.03 and ag.cells.n == 2
+    assert ks[lab == 0].min() >= 0.875 and ks[lab == 0].max() <= 1.125
+
+
+def test_continuous_cells_and_sampler_resume_exactly():
+    a = _continuous_agent(ctx_explore=0.5)
+    rng = np.random.default_rng(3)
+    for i in range(30):
+        k = a.next_context(rng)
+        a.sampler.record(int(a.cells.label(torch.tensor([k]))[0]), float(i))
+    b = _continuous_agent(ctx_explore=0.5)
+    b.load_state_dict(a.state_dict())
+    assert b.cells.centers.tolist() == a.cells.centers.tolist() and np.allclose(b.sampler.probs(),
+                                                                               a.sampler.probs())
+    state = rng.bit_generator.state
+    seq_a = [a.next_context(rng) for _ in range(50)]
+    rng.bit_generator.state = state
+    assert [b.next_context(rng) for _ in range(50)] == seq_a and b.cells.n == a.cells.n
 
 
 def test_easy_first_sampler():

@@ -23,6 +23,11 @@ the agent.  How Algorithm 1 maps onto the shared training loop:
   (``ib.sample_pairs``).  Alg. 1 orders the N_rl SAC steps after the inner step;
   here they are spread over the next episode's env steps, which is the same sequence of updates.
 * ``beta_{t+1} = beta_t + Delta_beta``: ``beta_schedule`` as a function of training progress.
+* **Context sampler** (Sec. 6): ``discrete = true`` (Table 5's sets) samples the discrete values; on the
+  continuous range the cells are clustered online from the observed contexts (``ContextCells``: N_bin(t)
+  grows, resolution ``eps_ctx``), a cell is drawn easy-first (``EasyFirst``) and a context uniformly from
+  it, and with probability ``ctx_explore`` a context is drawn from the whole range instead, which is how
+  new cells open.  ``curriculum/n_bin`` logs N_bin(t) at every episode end.
 """
 
 from __future__ import annotations
@@ -110,7 +115,17 @@ class BCPOConfig:
     discrete: bool = True
     """Train on the discrete context set (Table 5 "Number of context": 8 CartPole, 4 MuJoCo)."""
     eps_ctx: float = 0.25
-    """epsilon_ctx, cell width in kappa when training on the continuous range (Sec. 6; value ours)."""
+    """epsilon_ctx, the resolution of the context cells on the continuous range (Sec. 6 "Context sampler";
+    value ours): a cell spans at most eps_ctx, and an observed kappa farther than eps_ctx/2 from every cell
+    centre opens a new cell (``ContextCells``)."""
+    ctx_explore: float = 0.1
+    """Continuous range only (ours; the paper does not say how new contexts come to be observed): the
+    probability that an episode's kappa is drawn uniformly from the whole training range instead of from a
+    cell chosen by p_ctx; the first episode always explores.  Exploration is how N_bin(t) grows (a draw in
+    an uncovered part of the range opens a cell, so cells open at a rate proportional to the uncovered
+    length), and once a hard region's cell exists, easy-first exposes it more as its return improves.
+    0.1 = the share ``curriculum_floor`` gives to uniform-over-cells; 1 is uniform over the range (DR's
+    sampling, with cells only as labels)."""
     curriculum: bool = True
     """Easy-first sampler (Sec. 6 "Context sampler"); false = uniform over cells."""
     curriculum_ema: float = 0.1
@@ -136,6 +151,7 @@ class BCPOConfig:
               "algo.sac_latent / act_latent must be 'mean' or 'sample'")
         check(self.eps_ctx > 0 and 0 < self.curriculum_ema <= 1 and 0 <= self.curriculum_floor <= 1,
               "algo.eps_ctx > 0, curriculum_ema in (0, 1], curriculum_floor in [0, 1]")
+        check(0 < self.ctx_explore <= 1, "algo.ctx_explore must be in (0, 1]")
         check(self.diag_interval >= 0 and self.probe_per_context >= 2, "algo.diag_interval >= 0, "
               "probe_per_context >= 2")
         check(all(0 <= f <= 1 for f in self.snapshots), "algo.snapshots are fractions in [0, 1]")
@@ -166,31 +182,65 @@ BETA_SCHEDULES = ("linear", "constant", "cosine", "geometric")
 
 # -- contexts: cells (pseudo-labels) and the easy-first sampler -----------------------------------------
 class ContextCells:
-    """The discrete training values, or the continuous range cut into cells of width eps_ctx."""
+    """The sampler's alphabet and InfoNCE's pseudo-labels: the discrete training values, or, on a continuous
+    range, cells built from the contexts observed so far (Sec. 6 "Context sampler": "all observed contexts
+    are clustered into N_bin(t) cells with a user-defined resolution eps_ctx").
+
+    Clustering rule on a continuous range (ours; leader clustering, Hartigan 1975): cell i has a fixed
+    centre c_i, the kappa that opened it; an observed kappa farther than eps/2 from every centre opens cell
+    N_bin (appended, so the index of an existing cell never changes); a kappa belongs to its nearest centre
+    (ties: the older cell).  Every observed kappa is then within eps/2 of its cell's centre (a cell spans at
+    most eps_ctx, the resolution), centres are more than eps/2 apart (N_bin <= (high - low) / (eps/2) + 1),
+    and the cells are a deterministic function of the sequence of observed kappas: the centres are the whole
+    state (``state_dict``).  Labels are recomputed from each transition's stored context at sample time, so
+    a batch's labels always refer to the current cells (a new centre may take over old transitions nearer
+    to it than to their old centre; that is the clustering, not a relabelling bug)."""
 
     def __init__(self, train: ContextSet, eps: float) -> None:
-        self.train = train
-        if train.discrete:
-            self.centers = np.asarray(train.values, dtype=float)
-            self.edges = None
-        else:
-            n = max(1, math.ceil((train.high - train.low) / eps - 1e-9))
-            self.edges = np.linspace(train.low, train.high, n + 1)
-            self.centers = 0.5 * (self.edges[:-1] + self.edges[1:])
-        self.n = len(self.centers)
+        self.train, self.eps = train, eps
+        self.centers = np.asarray(train.values, dtype=float)  # empty on a continuous range: nothing observed
+
+    @property
+    def n(self) -> int:
+        """N_bin(t)."""
+        return len(self.centers)
+
+    def observe(self, kappa: float) -> bool:
+        """Cluster one observed context; True if it opened a new cell (never on a discrete set)."""
+        if self.train.discrete or (self.n and np.abs(self.centers - kappa).min() <= 0.5 * self.eps):
+            return False
+        self.centers = np.append(self.centers, float(kappa))
+        return True
 
     def label(self, kappa: torch.Tensor) -> torch.Tensor:
-        """Cell index of each kappa (nearest discrete value, or the bin)."""
+        """Cell index of each kappa: the nearest centre (the discrete value, or the cell)."""
+        if not self.n:
+            raise RuntimeError("no context observed yet: no cells to label with")
         c = torch.as_tensor(self.centers, dtype=kappa.dtype, device=kappa.device)
-        if self.edges is None:
-            return (kappa.unsqueeze(-1) - c).abs().argmin(-1)
-        e = torch.as_tensor(self.edges[1:-1], dtype=kappa.dtype, device=kappa.device)
-        return torch.bucketize(kappa, e, right=True)
+        return (kappa.unsqueeze(-1) - c).abs().argmin(-1)
+
+    def bounds(self, cell: int) -> tuple[float, float]:
+        """The interval ``draw`` samples: the cell's part of the training range (nearest-centre region)
+        within eps/2 of its centre, so a drawn context lands in this cell and opens none."""
+        c, others = self.centers[cell], np.delete(self.centers, cell)
+        lo, hi = max(self.train.low, c - 0.5 * self.eps), min(self.train.high, c + 0.5 * self.eps)
+        left, right = others[others < c], others[others > c]
+        if left.size:
+            lo = max(lo, 0.5 * (c + left.max()))
+        if right.size:
+            hi = min(hi, 0.5 * (c + right.min()))
+        return lo, hi
 
     def draw(self, cell: int, rng: np.random.Generator) -> float:
-        if self.edges is None:
+        if self.train.discrete:
             return float(self.centers[cell])
-        return float(rng.uniform(self.edges[cell], self.edges[cell + 1]))
+        return float(rng.uniform(*self.bounds(cell)))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"centers": self.centers.copy()}
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.centers = np.array(s["centers"], dtype=float)
 
 
 class EasyFirst:
@@ -206,6 +256,8 @@ class EasyFirst:
 
     def probs(self) -> np.ndarray:
         n = len(self.mean)
+        if n == 0:
+            return np.zeros(0)
         uniform = np.full(n, 1.0 / n)
         seen = self.visits > 0
         if not self.enabled or not seen.any():
@@ -214,6 +266,10 @@ class EasyFirst:
         w = m - min(0.0, m.min())
         w = uniform if w.sum() <= 0 else w / w.sum()
         return self.floor * uniform + (1.0 - self.floor) * w
+
+    def grow(self) -> None:
+        """A new (unvisited) cell, appended (ContextCells.observe)."""
+        self.mean, self.visits = np.append(self.mean, 0.0), np.append(self.visits, 0)
 
     def record(self, cell: int, ret: float) -> None:
         self.mean[cell] = ret if self.visits[cell] == 0 else (1 - self.ema) * self.mean[cell] + self.ema * ret
@@ -266,8 +322,18 @@ class BCPOAgent:
 
     # -- contexts -------------------------------------------------------------------------------------
     def next_context(self, rng: np.random.Generator) -> float:
-        cell = int(rng.choice(self.cells.n, p=self.sampler.probs()))
-        return self.cells.draw(cell, rng)
+        """Sec. 6 "Context sampler": a cell ~ p_ctx (easy-first), then a context from that cell.  On a
+        continuous range, with probability ``ctx_explore`` (always, before any context was observed) the
+        context is uniform on the whole range instead; every drawn context is observed (clustered) at once,
+        so each context in the buffer has its cell before any batch is labelled."""
+        train = self.train_set
+        if not train.discrete and (self.cells.n == 0 or rng.random() < self.p.ctx_explore):
+            kappa = float(rng.uniform(train.low, train.high))
+        else:
+            kappa = self.cells.draw(int(rng.choice(self.cells.n, p=self.sampler.probs())), rng)
+        if self.cells.observe(kappa):
+            self.sampler.grow()
+        return kappa
 
     def labels(self, context: torch.Tensor) -> torch.Tensor:
         return self.cells.label(context[:, 0] / self.ctx_scale)
@@ -350,6 +416,7 @@ class BCPOAgent:
         self.sampler.record(int(self.labels(torch.tensor([[ep.kappa * self.ctx_scale]]))[0]),
                             ep.episode_return)
         out, self._pending = self._pending, {}
+        out["curriculum/n_bin"] = float(self.cells.n)  # N_bin(t), = N_eff (Sec. 6)
         if self.pretrained:
             n_rl = self.sac.n_updates - self.last_sac_updates
             self.last_sac_updates = self.sac.n_updates
@@ -459,6 +526,7 @@ class BCPOAgent:
             "sac": self.sac.state_dict(), "optim": self.sac.optim_state(), "n_updates": self.sac.n_updates,
             "encoder": self.encoder.state_dict(), "W": self.W.detach().clone(),
             "enc_opt": self.enc_opt.state_dict(), "sampler": self.sampler.state_dict(),
+            "cells": self.cells.state_dict(),
             "pretrained": self.pretrained, "enc_steps": self.enc_steps,
             "last_sac_updates": self.last_sac_updates, "next_diag": self.next_diag,
             "next_snap": self.next_snap, "enc_seconds": self.enc_seconds, "nce_running": self.nce_running,
@@ -474,6 +542,7 @@ class BCPOAgent:
             self.W.copy_(s["W"])
         self.enc_opt.load_state_dict(s["enc_opt"])
         self.sampler.load_state_dict(s["sampler"])
+        self.cells.load_state_dict(s["cells"])
         self.pretrained, self.enc_steps = s["pretrained"], s["enc_steps"]
         self.last_sac_updates, self.next_diag = s["last_sac_updates"], s["next_diag"]
         self.next_snap, self.enc_seconds = s["next_snap"], s["enc_seconds"]
