@@ -399,3 +399,98 @@ def test_inner_step_runs_ratio_times_n_rl_on_the_newest_data():
     idx = torch.cat(drawn)
     assert int(idx.min()) >= buf.t - newest and int(idx.max()) < buf.t
     assert int(idx.min()) < buf.t - newest // 2  # the whole of D_rec, not a sliver
+
+
+# -- importance-weight clipping in the inner step (replay gap, issue 9) -----------------------------------
+def _acted_buffer(ag, episodes: int = 6, horizon: int = 40, warm: int = 60) -> ReplayBuffer:
+    """CartPole episodes as the training loop collects them: uniform actions (log-density -log 2) for
+    the first ``warm`` steps, then the agent's stochastic actions with its behaviour log-density."""
+    from bcpo_cli.buffer import WindowTracker
+    task = TASKS["cartpole"]
+    buf = ReplayBuffer(10_000, task.obs_dim, task.act_dim, task.context_dim, "cpu")
+    tracker = WindowTracker(1, WINDOW, buf.sar_dim, "cpu")
+    rng, e = np.random.default_rng(0), make_env("cartpole", max_episode_steps=horizon)
+    for ep in range(episodes):
+        e.set_kappa(task.discrete_train[ep % 8])
+        obs, _ = e.reset(seed=ep)
+        tracker.reset()
+        start, done = buf.t, False
+        while not done:
+            if buf.t < warm:
+                a, lp = rng.uniform(-1, 1, 1), -math.log(2.0)
+            else:
+                o = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+                a, lp = ag.act(o, tracker.get(), False)[0].numpy().astype(np.float64), ag.behaviour_log_prob
+            nxt, r, term, trunc, _ = e.step(a)
+            buf.add(obs, a, r, nxt, term, e.context, start, lp)
+            tracker.push(torch.as_tensor(np.concatenate([obs, a, [r]]), dtype=torch.float32).unsqueeze(0))
+            obs, done = nxt, term or trunc
+    return buf
+
+
+@torch.no_grad()
+def _reference_log_ratio(ag, buf: ReplayBuffer, t: int) -> float:
+    """sum_j log pi(a_j | s_j, mu(o_j)) - log pi_b_j over the steps j of o'_t, one step at a time."""
+    from bcpo_cli.algos.bcpo import action_log_prob
+    total = 0.0
+    for j in range(max(t - WINDOW + 1, int(buf.ep_start[t])), t + 1):
+        g = buf.get(torch.tensor([j]), window=WINDOW)
+        lp = action_log_prob(ag.sac.actor, torch.cat([g.obs, ag.posterior(g.window).mean], 1), g.act)
+        total += float(lp[0] - g.log_prob[0])
+    return total
+
+
+def test_importance_weight_known_answer_and_clip_bounds():
+    _, ag = _agent(iw_clip=0.2)
+    buf = _acted_buffer(ag)
+    idx = torch.arange(buf.t)
+    w = ag.iw_weights(buf, idx)
+    # The behaviour policy is the current one: w = 1 on every window made only of policy steps.
+    own = torch.tensor([int(t) - WINDOW + 1 >= 60 or int(buf.ep_start[t]) >= 60 for t in idx])
+    assert own.sum() > 50 and torch.allclose(w[own], torch.ones(int(own.sum())), atol=1e-4)
+    # A drifted actor: each weight is clip(exp(the per-step reference ratio)); both bounds are hit.
+    torch.manual_seed(5)
+    with torch.no_grad():
+        for p in ag.sac.actor.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    w = ag.iw_weights(buf, idx)
+    some = idx[::4]
+    ref = torch.tensor([_reference_log_ratio(ag, buf, int(t)) for t in some])
+    assert torch.allclose(w[some], ref.clamp(math.log(0.8), math.log(1.2)).exp(), atol=1e-5)
+    assert math.isclose(float(w.min()), 0.8, rel_tol=1e-6) and math.isclose(float(w.max()), 1.2, rel_tol=1e-6)
+    assert ((w > 0.8 + 1e-4) & (w < 1.2 - 1e-4)).sum() > 20  # and weights inside the clip
+
+
+def test_inner_step_weights_only_with_iw_clip_and_weights_move_the_encoder():
+    """iw_clip = 0 never computes weights (the old inner step exactly); > 0 weights the D_rec steps (not
+    the pre-training), and the weighted step moves the encoder differently."""
+    def run(iw_clip, recent=True):
+        _, ag = _agent(iw_clip=iw_clip, enc_batch=32, min_recent=50)
+        buf = _acted_buffer(ag)
+        with torch.no_grad():  # a drifted actor: weights far from 1
+            torch.manual_seed(5)
+            for p in ag.sac.actor.parameters():
+                p.add_(0.01 * torch.randn_like(p))
+        calls = []
+        real = ag.iw_weights
+        ag.iw_weights = lambda b, i: calls.append(i) or real(b, i)
+        torch.manual_seed(0)
+        out = ag._inner(buf, 3, 0, "ib", recent=recent)
+        return out, calls, [p.detach().clone() for p in ag.encoder.parameters()]
+    off, calls_off, enc_off = run(0.0)
+    assert not calls_off and "ib/iw_at_bound" not in off
+    _, calls_pre, enc_pre = run(0.2, recent=False)
+    assert not calls_pre
+    on, calls_on, enc_on = run(0.2)
+    assert len(calls_on) == 3 and 0 < on["ib/iw_at_bound"] <= 1
+    assert any(not torch.equal(a, b) for a, b in zip(enc_on, enc_off, strict=True))
+    # iw_clip = 0 is the same computation as the pre-training path (no weights): same encoder.
+    *_, enc_off_pre = run(0.0, recent=False)
+    assert all(torch.equal(a, b) for a, b in zip(enc_pre, enc_off_pre, strict=True))
+
+
+def test_iw_clip_config():
+    from bcpo_cli.config import ConfigError
+    assert make_run_config("bcpo", "cartpole", 0, 100).algo_params.iw_clip == 0.0  # off by default
+    with pytest.raises(ConfigError, match="iw_clip"):
+        make_run_config("bcpo", "cartpole", 0, 100, {"algo": {"iw_clip": 1.0}})

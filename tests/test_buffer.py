@@ -78,3 +78,33 @@ def test_window_tracker_rolls_and_resets():
     w = tr.get()
     assert w.mask[0].tolist() == [False, False, True] and w.sar[0, 2, 0] == 5
     assert w.mask[1].all()
+
+
+def test_log_prob_column_round_trips_and_old_chunks_import_with_zero():
+    buf = ReplayBuffer(50, 1, 1, 1, "cpu")
+    for t in range(6):
+        buf.add(np.array([t], float), np.array([0.1]), 1.0, np.array([t + 1], float), False, np.array([1.5]),
+                0, log_prob=-0.25 * t)
+    b = buf.get(torch.tensor([0, 5]), window=3)
+    assert b.log_prob.tolist() == [0.0, -1.25] and b.context.squeeze(-1).tolist() == [1.5, 1.5]
+    assert b.window.sar.shape[-1] == 3  # the window features stay the first obs+act+1 columns
+    other = ReplayBuffer(50, 1, 1, 1, "cpu")
+    other.import_rows(buf.export_rows(0))
+    assert torch.equal(other.get(torch.arange(6)).log_prob, buf.get(torch.arange(6)).log_prob)
+    old = buf.export_rows(0)
+    old["data"] = old["data"][:, :-1]  # a chunk saved before the column existed
+    legacy = ReplayBuffer(50, 1, 1, 1, "cpu")
+    legacy.import_rows(old)
+    assert legacy.get(torch.arange(6)).log_prob.tolist() == [0.0] * 6
+    assert torch.equal(legacy.get(torch.arange(6)).obs, buf.get(torch.arange(6)).obs)
+
+
+def test_history_rows_match_the_windows():
+    buf = ReplayBuffer(8, 1, 1, 1, "cpu")
+    _fill(buf, [4, 9])  # ring of 8: steps 5..12 kept; episode 2 is steps 4..12
+    idx = torch.tensor([12, 9, 6])
+    rows, mask = buf.history(idx, 4)
+    assert mask.tolist() == [[True] * 4, [True] * 4, [False, False, True, True]]  # 4 is overwritten
+    assert rows[:, :, 0].tolist() == [[9, 10, 11, 12], [6, 7, 8, 9], [0, 0, 5, 6]]
+    w = buf.get(idx, window=4).next_window  # o'_t = the k steps ending with t
+    assert torch.equal(rows[:, :, : buf.sar_dim], w.sar) and torch.equal(mask, w.mask)

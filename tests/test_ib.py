@@ -9,6 +9,7 @@ import torch
 from bcpo_cli.encoders import Gaussian, kl_to_standard_normal
 from bcpo_cli.ib import (
     bilinear_logits,
+    clipped_importance_weights,
     fano_threshold,
     ib_loss,
     info_nce,
@@ -153,3 +154,46 @@ def test_window_probe_error_sees_a_separable_window_and_not_noise():
     assert window_probe_error(x, labels, 4) < 0.15
     noise = window_probe_error(torch.randn(800, 20), labels, 4)
     assert 0.6 < noise < 0.9  # chance is 0.75
+
+
+# -- importance weights (replay gap, issue 9) -------------------------------------------------------------
+def test_clipped_importance_weights_known_values():
+    lr = torch.tensor([-5.0, math.log(0.9), 0.0, 0.05, math.log(1.3), 800.0])
+    w = clipped_importance_weights(lr, 0.2)
+    assert torch.allclose(w, torch.tensor([0.8, 0.9, 1.0, math.exp(0.05), 1.2, 1.2]))
+    assert torch.isfinite(w).all()  # a huge ratio is clipped in log space, never inf
+
+
+def _weighted_ib(weights, seed=0):
+    torch.manual_seed(seed)
+    mean = torch.randn(16, 2, requires_grad=True)
+    q = Gaussian(mean, torch.full((16, 2), -0.5))
+    W = torch.eye(2, requires_grad=True)
+    torch.manual_seed(1)  # the same pairs for every call
+    t = ib_loss(q, q.mean, torch.arange(16) % 4, W, 0.3, 3, weights=weights)
+    t.loss.backward()
+    return t, mean.grad, W.grad
+
+
+def test_ib_loss_weights_each_anchor_normalised_by_their_mean():
+    none, g0, w0 = _weighted_ib(None)
+    const, g1, w1 = _weighted_ib(torch.full((16,), 1.3))  # constant weights: the unweighted loss
+    assert torch.allclose(const.loss, none.loss) and torch.allclose(g1, g0) and torch.allclose(w1, w0)
+    w = torch.linspace(0.8, 1.2, 16)
+    t, g2, _ = _weighted_ib(w)
+    assert not torch.allclose(g2, g0)  # non-uniform weights change the gradient
+    torch.manual_seed(0)
+    mean = torch.randn(16, 2)
+    q = Gaussian(mean, torch.full((16, 2), -0.5))
+    assert torch.allclose(t.kl, (w * kl_to_standard_normal(q)).sum() / w.sum())
+    # The weight of anchor i is the weight of its term: doubling one anchor's weight moves only it.
+    one = torch.ones(16)
+    one[3] = 2.0
+    t3, *_ = _weighted_ib(one)
+    assert torch.allclose(t3.kl, (one * kl_to_standard_normal(q)).sum() / one.sum())
+
+
+def test_sample_pairs_on_a_batch_smaller_than_the_negatives():
+    """A diagnostic batch of 4 windows with 7 negatives (one continuous cell so far): no valid anchor."""
+    p = sample_pairs(torch.tensor([0, 0, 1, 1]), 7, 2)
+    assert p.neg.shape == (4, 7) and not p.valid.any()

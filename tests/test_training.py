@@ -332,3 +332,38 @@ def test_evaluation_acts_on_the_buffers_window(monkeypatch):
         for step, (_, _, sar, mask) in enumerate(rows):
             w = buf.get(torch.tensor([step]), window=10).window
             assert torch.equal(mask, w.mask[0]) and torch.allclose(sar, w.sar[0]), (i, step)
+
+
+def test_bcpo_continuous_cells_and_iw_clip_resume_exactly(db_url, monkeypatch):
+    """BCPO on the continuous range with the IW clip on: the online cells, the sampler and the replay
+    rows' behaviour log-densities survive a resume (every metric equals the uninterrupted run's)."""
+    import math
+
+    from bcpo_cli.algos.bcpo import BCPOAgent
+    from conftest import interrupted_and_resumed
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    buffers: list = []
+    real_end = BCPOAgent.on_episode_end
+
+    def on_end(self, ep, buffer):
+        if not buffers or buffers[-1] is not buffer:
+            buffers.append(buffer)
+        return real_end(self, ep, buffer)
+
+    monkeypatch.setattr(BCPOAgent, "on_episode_end", on_end)
+    ov = {**tiny_overrides(), "algo": {"n_pretrain": 5, "enc_ratio": 0.05, "enc_batch": 16, "min_recent": 50,
+                                       "probe_per_context": 4, "discrete": False, "ctx_explore": 0.5,
+                                       "iw_clip": 0.2}}
+    cfg = make_run_config("bcpo", "cartpole", 1, 600, ov)
+    ref_url, ref_id, run_id = interrupted_and_resumed(cfg, db_url)
+    assert ResultStore(db_url).evaluations(run_id) == ResultStore(ref_url).evaluations(ref_id)
+    assert _metric_rows(db_url, run_id) == _metric_rows(ref_url, ref_id)
+    n_bin = [v for k, _, v in _metric_rows(ref_url, ref_id) if k == "curriculum/n_bin"]
+    assert n_bin[0] == 1 and n_bin == sorted(n_bin) and n_bin[-1] > 1
+    assert any(k == "ib/iw_at_bound" for k, _, _ in _metric_rows(ref_url, ref_id))
+    ref, resumed = buffers[0], buffers[-1]  # the resumed buffer's early rows came from the checkpoint
+    col = ref.column("log_prob")
+    assert torch.equal(resumed.data[: resumed.t, col], ref.data[: ref.t, col])
+    lp = ref.data[: ref.t, col].squeeze(-1)
+    assert torch.allclose(lp[:100], torch.full((100,), -math.log(2.0)))  # warm-up: U[-1, 1]
+    assert bool((lp[100:] != 0).all()) and bool(torch.isfinite(lp).all())  # the policy's log-density

@@ -1,7 +1,9 @@
 """Replay buffer as one preallocated, packed tensor, with (s, a, r) windows rebuilt at sample time.
 
-Row layout ``[obs | act | rew | next_obs | terminated | context]``; the first ``obs+act+1`` columns are the
-window features, so a k-step window is one gather.  Only ``terminated`` is stored: a time-limit
+Row layout ``[obs | act | rew | next_obs | terminated | context | log_prob]``; the first ``obs+act+1``
+columns are the window features, so a k-step window is one gather.  ``log_prob`` is the behaviour policy's
+log-density of the stored action (BCPO's importance weights, paper Sec. 5 "Replay gap"; 0 for agents that
+do not report one).  Only ``terminated`` is stored: a time-limit
 truncation keeps its real ``next_obs`` and is bootstrapped (SB3 ``handle_timeout_termination``).
 
 Windows (BCPO Alg. 1, shared by MSE/ObsAug/PEARL): ``o_t`` is the k transitions of the current episode
@@ -35,6 +37,8 @@ class Batch(NamedTuple):
     next_window: Window | None = None
     index: torch.Tensor | None = None
     """Absolute step index of each sampled transition."""
+    log_prob: torch.Tensor | None = None
+    """Behaviour log-density of each stored action (the ``log_prob`` column)."""
 
 
 class ReplayBuffer:
@@ -54,8 +58,9 @@ class ReplayBuffer:
             "next_obs": slice(o + a + 1, 2 * o + a + 1),
             "terminated": slice(2 * o + a + 1, 2 * o + a + 2),
             "context": slice(2 * o + a + 2, 2 * o + a + 2 + ctx_dim),
+            "log_prob": slice(2 * o + a + 2 + ctx_dim, 2 * o + a + 3 + ctx_dim),
         }
-        self.row_dim = 2 * o + a + 2 + ctx_dim
+        self.row_dim = 2 * o + a + 3 + ctx_dim
         self.data = torch.zeros(capacity, self.row_dim, device=self.device)
         self.ep_start = torch.zeros(capacity, dtype=torch.long, device=self.device)
         self.t = 0  # transitions ever added; absolute index of the next one
@@ -73,8 +78,10 @@ class ReplayBuffer:
         terminated: bool,
         context: np.ndarray,
         episode_start: int,
+        log_prob: float = 0.0,
     ) -> None:
-        """Append one transition; ``episode_start`` is the absolute index of its episode's first step."""
+        """Append one transition; ``episode_start`` is the absolute index of its episode's first step,
+        ``log_prob`` the behaviour policy's log-density of ``act``."""
         row, c = self._row, self._cols
         row[c["obs"]] = obs
         row[c["act"]] = act
@@ -82,6 +89,7 @@ class ReplayBuffer:
         row[c["next_obs"]] = next_obs
         row[c["terminated"]] = float(terminated)
         row[c["context"]] = context
+        row[c["log_prob"]] = log_prob
         i = self.t % self.capacity
         self.data[i] = torch.from_numpy(row).to(self.device, non_blocking=False)
         self.ep_start[i] = episode_start
@@ -113,6 +121,7 @@ class ReplayBuffer:
             w,
             nw,
             index,
+            rows[:, c["log_prob"]].squeeze(-1),
         )
 
     def sample(self, batch_size: int, window: int = 0, newest: int | None = None) -> Batch:
@@ -131,6 +140,20 @@ class ReplayBuffer:
         sar = rows[:, : self.sar_dim].reshape(end.shape[0], k, self.sar_dim)
         return Window(sar * mask.unsqueeze(-1), mask)
 
+    def column(self, name: str) -> slice:
+        """Where field ``name`` (obs, act, rew, next_obs, terminated, context, log_prob) sits in a row."""
+        return self._cols[name]
+
+    def history(self, index: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Full rows of the ``n`` steps ending with each ``index`` (steps ``[index - n + 1, index]``),
+        [B, n, row_dim], zeroed where masked, and the mask [B, n]: as ``_window``, steps before the
+        episode start of ``index`` or already overwritten in the ring are masked."""
+        ep0 = self.ep_start.index_select(0, index % self.capacity)
+        steps = index.unsqueeze(1) - n + 1 + torch.arange(n, device=self.device).unsqueeze(0)
+        mask = (steps >= ep0.unsqueeze(1)) & (steps >= self.t - len(self))
+        rows = self.data.index_select(0, (steps.clamp_min(0) % self.capacity).reshape(-1))
+        return rows.reshape(index.shape[0], n, self.row_dim) * mask.unsqueeze(-1), mask
+
     # -- persistence (checkpoints append rows; nothing is rewritten) --------------------------------------
     def export_rows(self, start: int) -> dict[str, torch.Tensor | int]:
         """Rows with absolute index in ``[max(start, oldest), t)`` as CPU tensors."""
@@ -146,6 +169,8 @@ class ReplayBuffer:
         start = int(chunk["start"])  # type: ignore[arg-type]
         data = chunk["data"]
         assert isinstance(data, torch.Tensor) and start == self.t, "chunks must be imported in order"
+        if data.shape[1] == self.row_dim - 1:  # a chunk saved before the log_prob column: log_prob 0
+            data = torch.cat([data, data.new_zeros(data.shape[0], 1)], 1)
         n = data.shape[0]
         idx = torch.arange(start, start + n, device=self.device) % self.capacity
         self.data.index_copy_(0, idx, data.to(self.device))

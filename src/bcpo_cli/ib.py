@@ -13,6 +13,11 @@
 
       L_InfoNCE = mean_i CE(logits_i, target 0),        I_NCE = log K - L_InfoNCE   (<= log K).
 
+* Importance weights (Sec. 5 "Replay gap", Prop. "Replay gap bound under importance weights"; Sec. 6 gap
+  table: "clip importance weights to w in [1 - eps, 1 + eps]"): ``clipped_importance_weights`` turns a
+  window's log likelihood ratio into a clipped weight, and ``ib_loss(weights=...)`` weights each anchor's
+  KL and InfoNCE term, normalised by the weights' mean (self-normalised: ``sum_i w_i l_i / sum_i w_i``
+  over the anchors of the term), so the loss keeps its scale and constant weights change nothing.
 * Fano (Lemma 4.3 / Cor. 4.x): a context probe with Bayes error delta on N contexts needs
   ``I(Z; C) >= (1 - delta) log N - log 2`` (H(C) = log N for a uniform alphabet; the paper's "gap
   diagnostics": if the running I_NCE falls below this threshold, the window is too narrow).
@@ -64,7 +69,9 @@ def sample_pairs(labels: torch.Tensor, n_neg: int, n_classes: int | None = None)
     best = torch.full((b, n_cls), -1.0, device=labels.device).scatter_reduce(1, lab, r, "amax")
     rep = r == best.gather(1, lab)
     r2 = torch.rand(b, b, device=labels.device)
-    neg = torch.where(~same, r2 + 2.0 * rep, r2 - 4.0).topk(n_neg, 1).indices
+    neg = torch.where(~same, r2 + 2.0 * rep, r2 - 4.0).topk(min(n_neg, b), 1).indices
+    if neg.shape[1] < n_neg:  # a batch of <= n_neg windows (few context cells): no anchor is valid
+        neg = neg[:, torch.arange(n_neg, device=labels.device) % b]
     valid = pos_ok.any(1) & ((~same).sum(1) >= n_neg)
     return Pairs(pos, neg, valid)
 
@@ -87,9 +94,10 @@ def bilinear_logits(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.T
 
 
 def info_nce(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.Tensor, W: torch.Tensor,
-             valid: torch.Tensor | None = None) -> NCE:
+             valid: torch.Tensor | None = None, weights: torch.Tensor | None = None) -> NCE:
     """InfoNCE with a bilinear critic; ``z_negs`` is [B, n, d]. Anchors with ``valid = False`` are ignored
-    (an all-invalid batch gives loss 0 and estimate 0, i.e. no contrastive signal)."""
+    (an all-invalid batch gives loss 0 and estimate 0, i.e. no contrastive signal); ``weights`` [B] > 0
+    weight the valid anchors' cross-entropies (self-normalised mean)."""
     logits = bilinear_logits(z_anchor, z_pos, z_negs, W)
     logits = logits - logits.max(1, keepdim=True).values.detach()
     ce = -F.log_softmax(logits, 1)[:, 0]
@@ -100,7 +108,11 @@ def info_nce(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.Tensor, 
     w = valid.to(ce.dtype)
     n = w.sum()
     has = (n > 0).to(ce.dtype)
-    loss = (ce * w).sum() / n.clamp_min(1.0)
+    if weights is None:
+        loss = (ce * w).sum() / n.clamp_min(1.0)
+    else:
+        wv = w * weights
+        loss = (ce * wv).sum() / wv.sum().clamp_min(1e-12)
     return NCE(loss, has * (math.log(k) - loss), (hit * w).sum() / n.clamp_min(1.0), logits)
 
 
@@ -117,13 +129,22 @@ class IBTerms(NamedTuple):
 
 
 def ib_loss(q: Gaussian, z: torch.Tensor, labels: torch.Tensor, W: torch.Tensor, beta: float,
-            n_neg: int, n_classes: int | None = None) -> IBTerms:
-    """The IB loss of one labelled batch: ``z`` are reparameterised samples of ``q``."""
-    kl = kl_to_standard_normal(q).mean()
+            n_neg: int, n_classes: int | None = None, weights: torch.Tensor | None = None) -> IBTerms:
+    """The IB loss of one labelled batch: ``z`` are reparameterised samples of ``q``; ``weights`` [B]
+    (optional, > 0, no gradient) weight each anchor's KL and InfoNCE term, normalised by their mean."""
+    kl_i = kl_to_standard_normal(q)
+    kl = kl_i.mean() if weights is None else (weights * kl_i).sum() / weights.sum()
     pairs = sample_pairs(labels, n_neg, n_classes)
-    nce = info_nce(z, z[pairs.pos], z[pairs.neg], W, pairs.valid)
+    nce = info_nce(z, z[pairs.pos], z[pairs.neg], W, pairs.valid, weights)
     loss = beta * kl - nce.estimate
     return IBTerms(loss, kl, nce.estimate, nce.accuracy, pairs.valid.float().mean())
+
+
+def clipped_importance_weights(log_ratio: torch.Tensor, eps: float) -> torch.Tensor:
+    """``w = clip(exp(log_ratio), 1 - eps, 1 + eps)`` (Prop. "Replay gap bound under importance weights":
+    with w in [1 - eps, 1 + eps] the replay gap is at most (eps/2) log(N - 1) + h_2(eps/2)); clipped in
+    log space, so a large ratio cannot overflow.  ``0 < eps < 1``."""
+    return log_ratio.clamp(math.log1p(-eps), math.log1p(eps)).exp()
 
 
 def fano_threshold(delta: float, n: int) -> float:

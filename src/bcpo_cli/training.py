@@ -19,6 +19,7 @@ is about 1.4 GB, and a COMPLETED run is never resumed).
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
@@ -377,12 +378,14 @@ class Trainer:
                 raise KeyboardInterrupt if self.stop.signum == signal.SIGINT else RunKilled("SIGTERM")
             if self.step < cfg.sac.warmup_steps:
                 a = self.rng.uniform(-1.0, 1.0, act_dim)
+                log_prob = -act_dim * math.log(2.0)  # behaviour density of U[-1, 1]^d (BCPO's IW clip)
             else:
                 o = torch.as_tensor(obs, dtype=torch.float32, device=dev).unsqueeze(0)
                 w = tracker.get() if agent.window else None
                 a = agent.act(o, w, False)[0].cpu().numpy().astype(np.float64)
+                log_prob = getattr(agent, "behaviour_log_prob", 0.0)  # 0 where an agent keeps none
             nxt, r, term, trunc, _ = self.env.step(self.scale(a))
-            buf.add(obs, a, r, nxt, term, self.env.context, ep_start)
+            buf.add(obs, a, r, nxt, term, self.env.context, ep_start, log_prob)
             if agent.window:
                 sar = np.concatenate([obs, a, [r]]).astype(np.float32)
                 tracker.push(torch.as_tensor(sar, device=dev).unsqueeze(0))

@@ -61,6 +61,10 @@ def discrete_train_set(task: TaskSpec) -> ContextSet:
 
 
 class Agent(Protocol):
+    """Optional: ``behaviour_log_prob`` (float), the log-density of the last stochastic ``act`` under the
+    behaviour policy; the training loop stores it with the transition (BCPO's importance weights) and
+    stores 0 for agents without it."""
+
     window: int
     """Window length k the agent needs to act (0 = none)."""
     train_set: ContextSet

@@ -46,12 +46,14 @@ from ..encoders import WINDOW, Gaussian, WindowEncoder, encoder_shape, flatten_w
 from ..envs import TaskSpec, make_env
 from ..ib import (
     IBTerms,
+    clipped_importance_weights,
     fano_threshold,
     ib_loss,
     nearest_mean_probe,
     processing_gap_bound,
     window_probe_error,
 )
+from ..nets import TanhGaussianActor, tanh_gaussian_log_prob
 from ..sac import SAC, SACBatch, make_adam
 from . import register
 from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, discrete_train_set
@@ -103,6 +105,17 @@ class BCPOConfig:
     beta_schedule: str = "linear"
     """How beta moves from beta_start to beta_end over training progress: linear (Table 5 / Alg. 1
     "beta_{t+1} = beta_t + Delta_beta"), constant (= beta_start; the static ablation), geometric, cosine."""
+    iw_clip: float = 0.0
+    """epsilon of the importance-weight clip in the inner (IB) step; 0 = off, the default (ours).  Sec. 5
+    "Replay gap" (Prop. "Replay gap bound under importance weights") and the Sec. 6 gap table: "Clip
+    importance weights to w in [1-eps, 1+eps] and restrict gradients to the newest data".  When on, each
+    anchor's L_IB term is weighted by w(o'_t) = clip(prod_j pi_theta(a_j|s_j, mu_phi(o_j)) / pi_b(a_j|s_j,
+    mu_b(o_j)), 1-eps, 1+eps) over the steps j of its window (``iw_weights``), normalised by the weights'
+    mean.  Off by default because Alg. 1 itself only restricts to D_rec, the paper gives no epsilon, nothing
+    here has measured it yet, and it costs k = 10 extra no-grad encoder and actor passes per anchor (the
+    encoder is already most of BCPO's wall time, see ``enc_ratio``); a tight clip on a 10-step product of
+    ratios also makes most weights sit at a bound (``ib/iw_at_bound``).  0.2 (PPO's clip) is a natural first
+    value to study; it must be < 1."""
     negatives: int = 0
     """InfoNCE negatives per anchor; 0 = Table 5's task value (7 CartPole, 3 otherwise = N_contexts - 1)."""
     sac_latent: str = "sample"
@@ -147,6 +160,7 @@ class BCPOConfig:
         check(self.beta_schedule in BETA_SCHEDULES,
               f"algo.beta_schedule must be one of {', '.join(BETA_SCHEDULES)}")
         check(self.negatives >= 0, "algo.negatives must be >= 0")
+        check(0 <= self.iw_clip < 1, "algo.iw_clip must be in [0, 1) (0 = off)")
         check(self.sac_latent in ("mean", "sample") and self.act_latent in ("mean", "sample"),
               "algo.sac_latent / act_latent must be 'mean' or 'sample'")
         check(self.eps_ctx > 0 and 0 < self.curriculum_ema <= 1 and 0 <= self.curriculum_floor <= 1,
@@ -282,6 +296,15 @@ class EasyFirst:
         self.mean, self.visits = np.array(s["mean"], dtype=float), np.array(s["visits"], dtype=np.int64)
 
 
+# -- behaviour likelihoods (the replay gap's importance weights) --------------------------------------------
+def action_log_prob(actor: TanhGaussianActor, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """log pi(a | x) of given squashed actions ``a`` in [-1, 1] (u = atanh(a), with |a| clamped to 1 - 1e-6
+    where float32 tanh saturates).  Used for both sides of the ratio, on the stored float32 action, so an
+    unchanged policy gives ratio 1."""
+    mean, log_std = actor.dist(x)
+    return tanh_gaussian_log_prob(torch.atanh(a.clamp(-1 + 1e-6, 1 - 1e-6)), mean, log_std)
+
+
 # -- the agent --------------------------------------------------------------------------------------------
 class BCPOAgent:
     window = WINDOW
@@ -319,6 +342,8 @@ class BCPOAgent:
         self.wall_before = 0.0
         self._t0 = time.perf_counter()
         self._pending: dict[str, float] = {}
+        self.behaviour_log_prob = 0.0
+        """log pi_b(a | s, mu_phi(o)) of the last stochastic action (iw_clip > 0 only); the loop stores it."""
 
     # -- contexts -------------------------------------------------------------------------------------
     def next_context(self, rng: np.random.Generator) -> float:
@@ -357,8 +382,13 @@ class BCPOAgent:
     @torch.no_grad()
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
         assert window is not None
-        z = self._code(window, "mean" if deterministic else self.p.act_latent)
-        return self.sac.actor.act(torch.cat([obs, z], 1), deterministic)
+        q = self.posterior(window)
+        z = q.mean if deterministic or self.p.act_latent == "mean" else q.rsample()
+        a = self.sac.actor.act(torch.cat([obs, z], 1), deterministic)
+        if self.p.iw_clip and not deterministic:  # training acts on one env: its behaviour log-density
+            lp = action_log_prob(self.sac.actor, torch.cat([obs, q.mean], 1), a)
+            self.behaviour_log_prob = float(lp[0])
+        return a
 
     def update(self, buffer: ReplayBuffer, step: int) -> dict[str, torch.Tensor]:
         if not self.pretrained:  # Alg. 1: pre-train phi on the warm-up buffer before any RL step
@@ -378,37 +408,69 @@ class BCPOAgent:
                 "train/entropy": s.entropy}
 
     # -- the inner (IB) step --------------------------------------------------------------------------
-    def ib_terms(self, b: Batch, step: int) -> IBTerms:
+    def ib_terms(self, b: Batch, step: int, weights: torch.Tensor | None = None) -> IBTerms:
         """L_IB on one labelled batch, on the windows o'_t that end with each sampled transition (ours:
-        o_t is empty at an episode's first step and carries no context information)."""
+        o_t is empty at an episode's first step and carries no context information); ``weights``: the
+        anchors' importance weights (``iw_weights``), or None."""
         assert b.next_window is not None
         q = self.encoder(b.next_window)
         return ib_loss(q, q.rsample(), self.labels(b.context), self.W, self.beta_at(step), self.n_neg,
-                       self.cells.n)
+                       self.cells.n, weights)
+
+    @torch.no_grad()
+    def iw_weights(self, buffer: ReplayBuffer, index: torch.Tensor) -> torch.Tensor:
+        """Clipped importance weight of each sampled window o'_t (Sec. 5 "Replay gap"; ``iw_clip``).
+
+        The window's likelihood ratio is the product over its valid steps j (t-k+1..t) of
+        pi_theta(a_j | s_j, mu_phi(o_j)) / pi_b(a_j | s_j, mu_b(o_j)): the current actor and encoder
+        against the behaviour log-density stored with the transition (warm-up steps: the uniform density
+        2^-d on [-1, 1]^d).  The code is the posterior mean on both sides (ours: a deterministic plug-in for
+        the marginal E_z pi(a | s, z); the behaviour acted with a sampled z), so an unchanged actor and
+        encoder give w = 1.  o_j is the window before step j, the k rows preceding it."""
+        k, d = WINDOW, buffer.sar_dim
+        rows, mask = buffer.history(index, 2 * k)  # steps t-2k+1 .. t; o_j = rows [j-k, j)
+        n = index.shape[0]
+        sar = rows[:, :-1, :d].unfold(1, k, 1).transpose(2, 3).reshape(n * k, k, d)
+        wmask = mask[:, :-1].unfold(1, k, 1).reshape(n * k, k)
+        z = self.posterior(Window(sar, wmask)).mean.reshape(n, k, -1)
+        own = rows[:, k:]  # the k steps of o'_t
+        lp = action_log_prob(self.sac.actor, torch.cat([own[..., buffer.column("obs")], z], -1),
+                             own[..., buffer.column("act")])
+        log_ratio = ((lp - own[..., buffer.column("log_prob")].squeeze(-1)) * mask[:, k:]).sum(1)
+        return clipped_importance_weights(log_ratio, self.p.iw_clip)
 
     def beta_at(self, step: int) -> float:
         return self.beta(step / self.cfg.steps)
 
     def _inner(self, buffer: ReplayBuffer, n: int, step: int, prefix: str,
                recent: bool = True) -> dict[str, float]:
-        """n encoder steps on D_rec (or on all of D, for the pre-training); returns their mean stats."""
+        """n encoder steps on D_rec (or on all of D, for the pre-training); returns their mean stats.  With
+        ``iw_clip`` the D_rec steps (not the pre-training, which has neither replay-gap measure) weight each
+        anchor by its clipped importance weight."""
         if n <= 0:
             return {}
         t = time.perf_counter()
         newest = max(int(self.p.recency * len(buffer)), self.p.min_recent) if recent else None
+        use_iw = recent and self.p.iw_clip > 0
         acc: list[torch.Tensor] = []
         for _ in range(n):
-            terms = self.ib_terms(buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest), step)
+            b = buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest)
+            w = self.iw_weights(buffer, b.index) if use_iw else None
+            terms = self.ib_terms(b, step, w)
             self.enc_opt.zero_grad(set_to_none=True)
             terms.loss.backward(inputs=self._ib_params)
             self.enc_opt.step()
-            acc.append(torch.stack([terms.loss, terms.kl, terms.nce, terms.nce_acc, terms.valid]).detach())
+            stats = [terms.loss, terms.kl, terms.nce, terms.nce_acc, terms.valid]
+            if w is not None:  # share of windows whose ratio left [1 - eps, 1 + eps]
+                stats.append(((w - 1).abs() >= self.p.iw_clip * (1 - 1e-4)).float().mean())
+            acc.append(torch.stack(stats).detach())
         m = torch.stack(acc).mean(0).tolist()  # one host sync per inner phase
         if recent:
             self.nce_running = m[2] if self.nce_running is None else 0.9 * self.nce_running + 0.1 * m[2]
         self.enc_steps += n
         self.enc_seconds += time.perf_counter() - t
-        out = dict(zip(("loss", "kl", "nce", "nce_acc", "valid"), m, strict=True))
+        names = ("loss", "kl", "nce", "nce_acc", "valid") + (("iw_at_bound",) if use_iw else ())
+        out = dict(zip(names, m, strict=True))
         return {f"{prefix}/{k}": v for k, v in out.items()} | {
             f"{prefix}/beta": self.beta_at(step), f"{prefix}/steps": float(n)}
 
