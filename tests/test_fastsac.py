@@ -74,7 +74,8 @@ def test_fast_sac_equals_autograd_reference_float64(float64, hidden):
             assert torch.allclose(x, y, rtol=1e-10, atol=1e-12)
     for name in ("exp_avg", "exp_avg_sq"):  # the Adam moments too
         for opt_ref, opt_fast in ((ref.actor_opt, fast.actor_opt), (ref.critic_opt, fast.critic_opt)):
-            moments = torch.cat([opt_ref.state[p][name].reshape(-1) for p in opt_ref.param_groups[0]["params"]])
+            params = opt_ref.param_groups[0]["params"]
+            moments = torch.cat([opt_ref.state[p][name].reshape(-1) for p in params])
             assert torch.allclose(moments, opt_fast.state_dict()[name][0], rtol=1e-9, atol=1e-15)
 
 

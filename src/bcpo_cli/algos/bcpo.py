@@ -23,6 +23,11 @@ the agent.  How Algorithm 1 maps onto the shared training loop:
   (``ib.sample_pairs``).  Alg. 1 orders the N_rl SAC steps after the inner step;
   here they are spread over the next episode's env steps, which is the same sequence of updates.
 * ``beta_{t+1} = beta_t + Delta_beta``: ``beta_schedule`` as a function of training progress.
+* **Context sampler** (Sec. 6): ``discrete = true`` (Table 5's sets) samples the discrete values; on the
+  continuous range the cells are clustered online from the observed contexts (``ContextCells``: N_bin(t)
+  grows, resolution ``eps_ctx``), a cell is drawn easy-first (``EasyFirst``) and a context uniformly from
+  it, and with probability ``ctx_explore`` a context is drawn from the whole range instead, which is how
+  new cells open.  ``curriculum/n_bin`` logs N_bin(t) at every episode end.
 """
 
 from __future__ import annotations
@@ -44,12 +49,14 @@ from ..fastib import FastIB
 from ..fastsac import FastSAC
 from ..ib import (
     IBTerms,
+    clipped_importance_weights,
     fano_threshold,
     ib_loss,
     nearest_mean_probe,
     processing_gap_bound,
     window_probe_error,
 )
+from ..nets import TanhGaussianActor, tanh_gaussian_log_prob
 from ..sac import SACBatch
 from . import register
 from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, discrete_train_set
@@ -101,6 +108,17 @@ class BCPOConfig:
     beta_schedule: str = "linear"
     """How beta moves from beta_start to beta_end over training progress: linear (Table 5 / Alg. 1
     "beta_{t+1} = beta_t + Delta_beta"), constant (= beta_start; the static ablation), geometric, cosine."""
+    iw_clip: float = 0.0
+    """epsilon of the importance-weight clip in the inner (IB) step; 0 = off, the default (ours).  Sec. 5
+    "Replay gap" (Prop. "Replay gap bound under importance weights") and the Sec. 6 gap table: "Clip
+    importance weights to w in [1-eps, 1+eps] and restrict gradients to the newest data".  When on, each
+    anchor's L_IB term is weighted by w(o'_t) = clip(prod_j pi_theta(a_j|s_j, mu_phi(o_j)) / pi_b(a_j|s_j,
+    mu_b(o_j)), 1-eps, 1+eps) over the steps j of its window (``iw_weights``), normalised by the weights'
+    mean.  Off by default because Alg. 1 itself only restricts to D_rec, the paper gives no epsilon, nothing
+    here has measured it yet, and it costs k = 10 extra no-grad encoder and actor passes per anchor (the
+    encoder is already most of BCPO's wall time, see ``enc_ratio``); a tight clip on a 10-step product of
+    ratios also makes most weights sit at a bound (``ib/iw_at_bound``).  0.2 (PPO's clip) is a natural first
+    value to study; it must be < 1."""
     negatives: int = 0
     """InfoNCE negatives per anchor; 0 = Table 5's task value (7 CartPole, 3 otherwise = N_contexts - 1)."""
     sac_latent: str = "sample"
@@ -113,7 +131,17 @@ class BCPOConfig:
     discrete: bool = True
     """Train on the discrete context set (Table 5 "Number of context": 8 CartPole, 4 MuJoCo)."""
     eps_ctx: float = 0.25
-    """epsilon_ctx, cell width in kappa when training on the continuous range (Sec. 6; value ours)."""
+    """epsilon_ctx, the resolution of the context cells on the continuous range (Sec. 6 "Context sampler";
+    value ours): a cell spans at most eps_ctx, and an observed kappa farther than eps_ctx/2 from every cell
+    centre opens a new cell (``ContextCells``)."""
+    ctx_explore: float = 0.1
+    """Continuous range only (ours; the paper does not say how new contexts come to be observed): the
+    probability that an episode's kappa is drawn uniformly from the whole training range instead of from a
+    cell chosen by p_ctx; the first episode always explores.  Exploration is how N_bin(t) grows (a draw in
+    an uncovered part of the range opens a cell, so cells open at a rate proportional to the uncovered
+    length), and once a hard region's cell exists, easy-first exposes it more as its return improves.
+    0.1 = the share ``curriculum_floor`` gives to uniform-over-cells; 1 is uniform over the range (DR's
+    sampling, with cells only as labels)."""
     curriculum: bool = True
     """Easy-first sampler (Sec. 6 "Context sampler"); false = uniform over cells."""
     curriculum_ema: float = 0.1
@@ -135,10 +163,12 @@ class BCPOConfig:
         check(self.beta_schedule in BETA_SCHEDULES,
               f"algo.beta_schedule must be one of {', '.join(BETA_SCHEDULES)}")
         check(self.negatives >= 0, "algo.negatives must be >= 0")
+        check(0 <= self.iw_clip < 1, "algo.iw_clip must be in [0, 1) (0 = off)")
         check(self.sac_latent in ("mean", "sample") and self.act_latent in ("mean", "sample"),
               "algo.sac_latent / act_latent must be 'mean' or 'sample'")
         check(self.eps_ctx > 0 and 0 < self.curriculum_ema <= 1 and 0 <= self.curriculum_floor <= 1,
               "algo.eps_ctx > 0, curriculum_ema in (0, 1], curriculum_floor in [0, 1]")
+        check(0 < self.ctx_explore <= 1, "algo.ctx_explore must be in (0, 1]")
         check(self.diag_interval >= 0 and self.probe_per_context >= 2, "algo.diag_interval >= 0, "
               "probe_per_context >= 2")
         check(all(0 <= f <= 1 for f in self.snapshots), "algo.snapshots are fractions in [0, 1]")
@@ -169,31 +199,65 @@ BETA_SCHEDULES = ("linear", "constant", "cosine", "geometric")
 
 # -- contexts: cells (pseudo-labels) and the easy-first sampler -----------------------------------------
 class ContextCells:
-    """The discrete training values, or the continuous range cut into cells of width eps_ctx."""
+    """The sampler's alphabet and InfoNCE's pseudo-labels: the discrete training values, or, on a continuous
+    range, cells built from the contexts observed so far (Sec. 6 "Context sampler": "all observed contexts
+    are clustered into N_bin(t) cells with a user-defined resolution eps_ctx").
+
+    Clustering rule on a continuous range (ours; leader clustering, Hartigan 1975): cell i has a fixed
+    centre c_i, the kappa that opened it; an observed kappa farther than eps/2 from every centre opens cell
+    N_bin (appended, so the index of an existing cell never changes); a kappa belongs to its nearest centre
+    (ties: the older cell).  Every observed kappa is then within eps/2 of its cell's centre (a cell spans at
+    most eps_ctx, the resolution), centres are more than eps/2 apart (N_bin <= (high - low) / (eps/2) + 1),
+    and the cells are a deterministic function of the sequence of observed kappas: the centres are the whole
+    state (``state_dict``).  Labels are recomputed from each transition's stored context at sample time, so
+    a batch's labels always refer to the current cells (a new centre may take over old transitions nearer
+    to it than to their old centre; that is the clustering, not a relabelling bug)."""
 
     def __init__(self, train: ContextSet, eps: float) -> None:
-        self.train = train
-        if train.discrete:
-            self.centers = np.asarray(train.values, dtype=float)
-            self.edges = None
-        else:
-            n = max(1, math.ceil((train.high - train.low) / eps - 1e-9))
-            self.edges = np.linspace(train.low, train.high, n + 1)
-            self.centers = 0.5 * (self.edges[:-1] + self.edges[1:])
-        self.n = len(self.centers)
+        self.train, self.eps = train, eps
+        self.centers = np.asarray(train.values, dtype=float)  # empty on a continuous range: nothing observed
+
+    @property
+    def n(self) -> int:
+        """N_bin(t)."""
+        return len(self.centers)
+
+    def observe(self, kappa: float) -> bool:
+        """Cluster one observed context; True if it opened a new cell (never on a discrete set)."""
+        if self.train.discrete or (self.n and np.abs(self.centers - kappa).min() <= 0.5 * self.eps):
+            return False
+        self.centers = np.append(self.centers, float(kappa))
+        return True
 
     def label(self, kappa: torch.Tensor) -> torch.Tensor:
-        """Cell index of each kappa (nearest discrete value, or the bin)."""
+        """Cell index of each kappa: the nearest centre (the discrete value, or the cell)."""
+        if not self.n:
+            raise RuntimeError("no context observed yet: no cells to label with")
         c = torch.as_tensor(self.centers, dtype=kappa.dtype, device=kappa.device)
-        if self.edges is None:
-            return (kappa.unsqueeze(-1) - c).abs().argmin(-1)
-        e = torch.as_tensor(self.edges[1:-1], dtype=kappa.dtype, device=kappa.device)
-        return torch.bucketize(kappa, e, right=True)
+        return (kappa.unsqueeze(-1) - c).abs().argmin(-1)
+
+    def bounds(self, cell: int) -> tuple[float, float]:
+        """The interval ``draw`` samples: the cell's part of the training range (nearest-centre region)
+        within eps/2 of its centre, so a drawn context lands in this cell and opens none."""
+        c, others = self.centers[cell], np.delete(self.centers, cell)
+        lo, hi = max(self.train.low, c - 0.5 * self.eps), min(self.train.high, c + 0.5 * self.eps)
+        left, right = others[others < c], others[others > c]
+        if left.size:
+            lo = max(lo, 0.5 * (c + left.max()))
+        if right.size:
+            hi = min(hi, 0.5 * (c + right.min()))
+        return lo, hi
 
     def draw(self, cell: int, rng: np.random.Generator) -> float:
-        if self.edges is None:
+        if self.train.discrete:
             return float(self.centers[cell])
-        return float(rng.uniform(self.edges[cell], self.edges[cell + 1]))
+        return float(rng.uniform(*self.bounds(cell)))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"centers": self.centers.copy()}
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.centers = np.array(s["centers"], dtype=float)
 
 
 class EasyFirst:
@@ -209,6 +273,8 @@ class EasyFirst:
 
     def probs(self) -> np.ndarray:
         n = len(self.mean)
+        if n == 0:
+            return np.zeros(0)
         uniform = np.full(n, 1.0 / n)
         seen = self.visits > 0
         if not self.enabled or not seen.any():
@@ -217,6 +283,10 @@ class EasyFirst:
         w = m - min(0.0, m.min())
         w = uniform if w.sum() <= 0 else w / w.sum()
         return self.floor * uniform + (1.0 - self.floor) * w
+
+    def grow(self) -> None:
+        """A new (unvisited) cell, appended (ContextCells.observe)."""
+        self.mean, self.visits = np.append(self.mean, 0.0), np.append(self.visits, 0)
 
     def record(self, cell: int, ret: float) -> None:
         self.mean[cell] = ret if self.visits[cell] == 0 else (1 - self.ema) * self.mean[cell] + self.ema * ret
@@ -227,6 +297,15 @@ class EasyFirst:
 
     def load_state_dict(self, s: dict[str, Any]) -> None:
         self.mean, self.visits = np.array(s["mean"], dtype=float), np.array(s["visits"], dtype=np.int64)
+
+
+# -- behaviour likelihoods (the replay gap's importance weights) --------------------------------------------
+def action_log_prob(actor: TanhGaussianActor, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """log pi(a | x) of given squashed actions ``a`` in [-1, 1] (u = atanh(a), with |a| clamped to 1 - 1e-6
+    where float32 tanh saturates).  Used for both sides of the ratio, on the stored float32 action, so an
+    unchanged policy gives ratio 1."""
+    mean, log_std = actor.dist(x)
+    return tanh_gaussian_log_prob(torch.atanh(a.clamp(-1 + 1e-6, 1 - 1e-6)), mean, log_std)
 
 
 # -- the agent --------------------------------------------------------------------------------------------
@@ -269,11 +348,23 @@ class BCPOAgent:
         self.wall_before = 0.0
         self._t0 = time.perf_counter()
         self._pending: dict[str, float] = {}
+        self.behaviour_log_prob = 0.0
+        """log pi_b(a | s, mu_phi(o)) of the last stochastic action (iw_clip > 0 only); the loop stores it."""
 
     # -- contexts -------------------------------------------------------------------------------------
     def next_context(self, rng: np.random.Generator) -> float:
-        cell = int(rng.choice(self.cells.n, p=self.sampler.probs()))
-        return self.cells.draw(cell, rng)
+        """Sec. 6 "Context sampler": a cell ~ p_ctx (easy-first), then a context from that cell.  On a
+        continuous range, with probability ``ctx_explore`` (always, before any context was observed) the
+        context is uniform on the whole range instead; every drawn context is observed (clustered) at once,
+        so each context in the buffer has its cell before any batch is labelled."""
+        train = self.train_set
+        if not train.discrete and (self.cells.n == 0 or rng.random() < self.p.ctx_explore):
+            kappa = float(rng.uniform(train.low, train.high))
+        else:
+            kappa = self.cells.draw(int(rng.choice(self.cells.n, p=self.sampler.probs())), rng)
+        if self.cells.observe(kappa):
+            self.sampler.grow()
+        return kappa
 
     def labels(self, context: torch.Tensor) -> torch.Tensor:
         return self.cells.label(context[:, 0] / self.ctx_scale)
@@ -297,8 +388,13 @@ class BCPOAgent:
     @torch.no_grad()
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
         assert window is not None
-        z = self._code(window, "mean" if deterministic else self.p.act_latent)
-        return self.sac.actor.act(torch.cat([obs, z], 1), deterministic)
+        q = self.posterior(window)
+        z = q.mean if deterministic or self.p.act_latent == "mean" else q.rsample()
+        a = self.sac.actor.act(torch.cat([obs, z], 1), deterministic)
+        if self.p.iw_clip and not deterministic:  # training acts on one env: its behaviour log-density
+            lp = action_log_prob(self.sac.actor, torch.cat([obs, q.mean], 1), a)
+            self.behaviour_log_prob = float(lp[0])
+        return a
 
     def update(self, buffer: ReplayBuffer, step: int) -> dict[str, torch.Tensor]:
         if not self.pretrained:  # Alg. 1: pre-train phi on the warm-up buffer before any RL step
@@ -318,26 +414,28 @@ class BCPOAgent:
                 "train/entropy": s.entropy}
 
     # -- the inner (IB) step --------------------------------------------------------------------------
-    def ib_terms(self, b: Batch, step: int) -> IBTerms:
+    def ib_terms(self, b: Batch, step: int, weights: torch.Tensor | None = None) -> IBTerms:
         """L_IB on one labelled batch, on the windows o'_t that end with each sampled transition (ours:
-        o_t is empty at an episode's first step and carries no context information)."""
+        o_t is empty at an episode's first step and carries no context information); ``weights``: the
+        anchors' importance weights (``iw_weights``), or None."""
         assert b.next_window is not None
         q = self.encoder(b.next_window)
-        return self._ib_loss(b, step)(q, q.rsample())
+        return self._ib_loss(b, step, weights)(q, q.rsample())
 
-    def _ib_loss(self, b: Batch, step: int) -> Callable[[Gaussian, torch.Tensor], IBTerms]:
+    def _ib_loss(self, b: Batch, step: int, weights: torch.Tensor | None = None,
+                 ) -> Callable[[Gaussian, torch.Tensor], IBTerms]:
         labels, beta = self.labels(b.context), self.beta_at(step)
-        return lambda q, z: ib_loss(q, z, labels, self.W, beta, self.n_neg, self.cells.n)
+        return lambda q, z: ib_loss(q, z, labels, self.W, beta, self.n_neg, self.cells.n, weights)
 
-    def ib_step(self, b: Batch, step: int) -> IBTerms:
+    def ib_step(self, b: Batch, step: int, weights: torch.Tensor | None = None) -> IBTerms:
         """One inner step: ``FastIB`` (hand-written backbone backward), equal to ``ib_step_reference``."""
         assert b.next_window is not None
-        return self.fast_ib.step(b.next_window, self._ib_loss(b, step))
+        return self.fast_ib.step(b.next_window, self._ib_loss(b, step, weights))
 
-    def ib_step_reference(self, b: Batch, step: int) -> IBTerms:
+    def ib_step_reference(self, b: Batch, step: int, weights: torch.Tensor | None = None) -> IBTerms:
         """The same inner step through autograd (Alg. 1 "phi <- phi - eta_phi grad L_IB"), kept as the
-        readable reference that ``tests/test_fastib.py`` compares ``ib_step`` against."""
-        terms = self.ib_terms(b, step)
+        readable reference that ``tests/test_fastsac.py`` compares ``ib_step`` against."""
+        terms = self.ib_terms(b, step, weights)
         grads = torch.autograd.grad(terms.loss, self._ib_params)
         with torch.no_grad():
             torch.cat([g.reshape(-1) for g in grads[:-1]], out=self.fast_ib.flat.grad)
@@ -345,27 +443,57 @@ class BCPOAgent:
             self.enc_opt.step()
         return IBTerms(*(t.detach() for t in terms))
 
+    @torch.no_grad()
+    def iw_weights(self, buffer: ReplayBuffer, index: torch.Tensor) -> torch.Tensor:
+        """Clipped importance weight of each sampled window o'_t (Sec. 5 "Replay gap"; ``iw_clip``).
+
+        The window's likelihood ratio is the product over its valid steps j (t-k+1..t) of
+        pi_theta(a_j | s_j, mu_phi(o_j)) / pi_b(a_j | s_j, mu_b(o_j)): the current actor and encoder
+        against the behaviour log-density stored with the transition (warm-up steps: the uniform density
+        2^-d on [-1, 1]^d).  The code is the posterior mean on both sides (ours: a deterministic plug-in for
+        the marginal E_z pi(a | s, z); the behaviour acted with a sampled z), so an unchanged actor and
+        encoder give w = 1.  o_j is the window before step j, the k rows preceding it."""
+        k, d = WINDOW, buffer.sar_dim
+        rows, mask = buffer.history(index, 2 * k)  # steps t-2k+1 .. t; o_j = rows [j-k, j)
+        n = index.shape[0]
+        sar = rows[:, :-1, :d].unfold(1, k, 1).transpose(2, 3).reshape(n * k, k, d)
+        wmask = mask[:, :-1].unfold(1, k, 1).reshape(n * k, k)
+        z = self.posterior(Window(sar, wmask)).mean.reshape(n, k, -1)
+        own = rows[:, k:]  # the k steps of o'_t
+        lp = action_log_prob(self.sac.actor, torch.cat([own[..., buffer.column("obs")], z], -1),
+                             own[..., buffer.column("act")])
+        log_ratio = ((lp - own[..., buffer.column("log_prob")].squeeze(-1)) * mask[:, k:]).sum(1)
+        return clipped_importance_weights(log_ratio, self.p.iw_clip)
+
     def beta_at(self, step: int) -> float:
         return self.beta(step / self.cfg.steps)
 
     def _inner(self, buffer: ReplayBuffer, n: int, step: int, prefix: str,
                recent: bool = True) -> dict[str, float]:
-        """n encoder steps on D_rec (or on all of D, for the pre-training); returns their mean stats."""
+        """n encoder steps on D_rec (or on all of D, for the pre-training); returns their mean stats.  With
+        ``iw_clip`` the D_rec steps (not the pre-training, which has neither replay-gap measure) weight each
+        anchor by its clipped importance weight."""
         if n <= 0:
             return {}
         t = time.perf_counter()
         newest = max(int(self.p.recency * len(buffer)), self.p.min_recent) if recent else None
+        use_iw = recent and self.p.iw_clip > 0
         acc: list[torch.Tensor] = []
         for _ in range(n):
             b = buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest, prev=False)
-            terms = self.ib_step(b, step)
-            acc.append(torch.stack([terms.loss, terms.kl, terms.nce, terms.nce_acc, terms.valid]).detach())
+            w = self.iw_weights(buffer, b.index) if use_iw else None
+            terms = self.ib_step(b, step, w)
+            stats = [terms.loss, terms.kl, terms.nce, terms.nce_acc, terms.valid]
+            if w is not None:  # share of windows whose ratio left [1 - eps, 1 + eps]
+                stats.append(((w - 1).abs() >= self.p.iw_clip * (1 - 1e-4)).float().mean())
+            acc.append(torch.stack(stats))
         m = torch.stack(acc).mean(0).tolist()  # one host sync per inner phase
         if recent:
             self.nce_running = m[2] if self.nce_running is None else 0.9 * self.nce_running + 0.1 * m[2]
         self.enc_steps += n
         self.enc_seconds += time.perf_counter() - t
-        out = dict(zip(("loss", "kl", "nce", "nce_acc", "valid"), m, strict=True))
+        names = ("loss", "kl", "nce", "nce_acc", "valid") + (("iw_at_bound",) if use_iw else ())
+        out = dict(zip(names, m, strict=True))
         return {f"{prefix}/{k}": v for k, v in out.items()} | {
             f"{prefix}/beta": self.beta_at(step), f"{prefix}/steps": float(n)}
 
@@ -373,6 +501,7 @@ class BCPOAgent:
         self.sampler.record(int(self.labels(torch.tensor([[ep.kappa * self.ctx_scale]]))[0]),
                             ep.episode_return)
         out, self._pending = self._pending, {}
+        out["curriculum/n_bin"] = float(self.cells.n)  # N_bin(t), = N_eff (Sec. 6)
         if self.pretrained:
             n_rl = self.sac.n_updates - self.last_sac_updates
             self.last_sac_updates = self.sac.n_updates
@@ -482,6 +611,7 @@ class BCPOAgent:
             "sac": self.sac.state_dict(), "optim": self.sac.optim_state(), "n_updates": self.sac.n_updates,
             "encoder": self.encoder.state_dict(), "W": self.W.detach().clone(),
             "enc_opt": self.enc_opt.state_dict(), "sampler": self.sampler.state_dict(),
+            "cells": self.cells.state_dict(),
             "pretrained": self.pretrained, "enc_steps": self.enc_steps,
             "last_sac_updates": self.last_sac_updates, "next_diag": self.next_diag,
             "next_snap": self.next_snap, "enc_seconds": self.enc_seconds, "nce_running": self.nce_running,
@@ -497,6 +627,7 @@ class BCPOAgent:
             self.W.copy_(s["W"])
         self.enc_opt.load_state_dict(s["enc_opt"])
         self.sampler.load_state_dict(s["sampler"])
+        self.cells.load_state_dict(s["cells"])
         self.pretrained, self.enc_steps = s["pretrained"], s["enc_steps"]
         self.last_sac_updates, self.next_diag = s["last_sac_updates"], s["next_diag"]
         self.next_snap, self.enc_seconds = s["next_snap"], s["enc_seconds"]
