@@ -387,9 +387,9 @@ def test_inner_step_runs_ratio_times_n_rl_on_the_newest_data():
     drawn: list[torch.Tensor] = []
     real = buf.get
 
-    def spy(index, window=0):
+    def spy(index, window=0, prev=True):
         drawn.append(index)
-        return real(index, window)
+        return real(index, window, prev)
 
     buf.get = spy
     out = ag.on_episode_end(EpisodeInfo(kappa=1.0, episode_return=10.0, length=10, step=900,

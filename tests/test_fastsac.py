@@ -175,6 +175,6 @@ def test_bcpo_inner_step_uses_the_fast_step(monkeypatch):
     (ag, _), buf = _bcpo_pair(torch.float32)
     calls = []
     real = ag.ib_step
-    monkeypatch.setattr(ag, "ib_step", lambda b, s: calls.append(b) or real(b, s))
+    monkeypatch.setattr(ag, "ib_step", lambda b, s, w=None: calls.append(b) or real(b, s, w))
     ag._inner(buf, 3, 1000, "ib")
     assert len(calls) == 3 and all(b.window is None and b.next_window is not None for b in calls)

@@ -158,19 +158,24 @@ def update_speed(algo: str, env: str, device: str, seconds: float = 6.0, episode
     return UpdateSpeed(algo, flop, n * episode / (time.perf_counter() - t0))
 
 
-def matmul_gflops(device: str, n: int = 256, seconds: float = 1.0) -> float:
+def matmul_gflops(device: str, n: int = 256, windows: int = 5, seconds: float = 0.4) -> float:
+    """Best of ``windows`` timed windows of an n x n x n float32 matmul (the best is the machine's rate;
+    lower windows are other load or clock ramp-up)."""
     a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
     out = torch.empty(n, n, device=device)
-    for _ in range(20):
+    for _ in range(200):
         torch.mm(a, b, out=out)
-    _sync(device)
-    k, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for _ in range(50):
-            torch.mm(a, b, out=out)
-        k += 50
-    _sync(device)
-    return 2 * n**3 * k / (time.perf_counter() - t0) / 1e9
+    best = 0.0
+    for _ in range(windows):
+        _sync(device)
+        k, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            for _ in range(50):
+                torch.mm(a, b, out=out)
+            k += 50
+        _sync(device)
+        best = max(best, 2 * n**3 * k / (time.perf_counter() - t0) / 1e9)
+    return best
 
 
 def _sync(device: str) -> None:
