@@ -178,3 +178,16 @@ def test_bcpo_inner_step_uses_the_fast_step(monkeypatch):
     monkeypatch.setattr(ag, "ib_step", lambda b, s, w=None: calls.append(b) or real(b, s, w))
     ag._inner(buf, 3, 1000, "ib")
     assert len(calls) == 3 and all(b.window is None and b.next_window is not None for b in calls)
+
+
+def test_fast_sac_exploration_equals_the_actor_module():
+    _, fast = _pair(7, 3, (32, 32))
+    obs = torch.randn(1, 7)
+    torch.manual_seed(3)
+    a = fast.act(obs, False)
+    torch.manual_seed(3)
+    b = fast.actor.act(obs, False)
+    torch.manual_seed(3)
+    c = fast.actor(obs).action  # the reparameterised sample the losses use
+    assert torch.equal(a, b) and torch.equal(b, c)
+    assert torch.equal(fast.act(obs, True), torch.tanh(fast.actor.dist(obs)[0]))

@@ -136,6 +136,7 @@ class UpdateSpeed:
 def update_speed(algo: str, env: str, device: str, seconds: float = 6.0, episode: int = 100,
                  ) -> UpdateSpeed:
     """The update loop alone (no env): cycles of ``episode`` updates and one episode-end hook."""
+    torch.set_flush_denormal(True)  # as training.Trainer does
     agent, buf = _filled_agent(algo, env, device)
     kappa = float(agent.train_set.values[0] if agent.train_set.values else 1.0)
     info = EpisodeInfo(kappa, 0.0, episode, 1000, np.zeros(TASKS[env].obs_dim))
@@ -244,12 +245,14 @@ def seeds_wall(algo: str, env: str, seeds: int, timed_steps: int, device: str,
     """Wall seconds of ``seeds`` runs through the local executor, as ``bcpo train --seeds N`` runs them
     (workers = min(N, cores), threads shared unless fixed)."""
     from .executor import default_workers, run_local
+    from .store import ResultStore
 
     cfgs = [bench_config(algo, env, s, timed_steps) for s in range(seeds)]
     with tempfile.TemporaryDirectory() as d:
+        url = f"sqlite:///{Path(d) / 'seeds.db'}"
         t0 = time.perf_counter()
-        res = run_local(cfgs, f"sqlite:///{Path(d) / 'seeds.db'}", device, default_workers(seeds),
-                        None, None, threads)
+        ResultStore(url).close()  # create and migrate once, as `bcpo train` does before its workers
+        res = run_local(cfgs, url, device, default_workers(seeds), None, None, threads)
         wall = time.perf_counter() - t0
     bad = [r for r in res if r.status != "COMPLETED"]
     if bad:

@@ -10,6 +10,7 @@ torch and MuJoCo start clean.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import queue
@@ -24,6 +25,7 @@ from typing import Any
 from sqlalchemy.engine import make_url
 
 from .config import RunConfig
+from .cores import host_cores
 from .store import ResultStore, validate_url
 from .training import Progress, RunResult, run
 
@@ -36,8 +38,32 @@ def sqlite_file(url: str) -> bool:
     return u.get_backend_name() == "sqlite" and u.database not in (None, "", ":memory:")
 
 
-def default_workers(n_runs: int) -> int:
-    return max(1, min(n_runs, os.cpu_count() or 1))
+TWO_THREAD_SPEEDUP = 1.3
+"""One run on two threads against one thread (a training loop on this 2-core CPU: ~250 vs ~190
+env-steps/s on Hopper, issue 11), the model behind ``default_workers``."""
+
+
+def makespan(n_runs: int, workers: int, cores: int, speedup: float = TWO_THREAD_SPEEDUP) -> float:
+    """Time, in single-thread run lengths, of ``n_runs`` equal runs on ``workers`` processes sharing
+    ``cores`` (``bcpo_cli.cores``): a round of k >= cores runs takes k / cores; a final round of fewer
+    runs than cores gives each the spare threads, worth ``speedup`` per doubling."""
+    t, left = 0.0, n_runs
+    while left > 0:
+        k = min(workers, left)
+        t += k / cores if k >= cores else 1.0 / speedup ** math.log2(cores // k)
+        left -= k
+    return t
+
+
+def default_workers(n_runs: int, cores: int | None = None) -> int:
+    """Worker processes for ``n_runs`` runs: the count between ``cores`` and ``2 cores`` whose
+    ``makespan`` is least (the fewest on a tie, for memory).  Five seeds on two cores take 3 workers:
+    rounds of 3 then 2 keep both cores busy to the end, where 2 workers leave the fifth run alone
+    (2 x 1 + 1 / 1.3 = 2.77 run lengths against 1.5 + 1 = 2.5)."""
+    c = cores or host_cores()
+    if n_runs <= c:
+        return max(1, n_runs)
+    return min(range(c, min(n_runs, 2 * c) + 1), key=lambda w: (makespan(n_runs, w, c), w))
 
 
 def run_inline(

@@ -182,6 +182,18 @@ class FastSAC(SAC):
                     - 2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
         return a, log_prob, t, std
 
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """Exploration samples straight from the flat views: the same kernels and the same random draw
+        as ``TanhGaussianActor.act`` (bitwise equal, tested) without six module calls per env step.
+        Deterministic acting keeps the module path (evaluation's ``RowInvariant`` hooks ``F.linear``)."""
+        if deterministic:
+            return self.actor.act(obs, True)
+        _, head = self._actor_forward(obs)
+        mean, raw = head.chunk(2, -1)
+        log_std = self.cfg.log_std_min + self._std_scale * (torch.tanh(raw) + 1)
+        return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
+
     # -- the update --------------------------------------------------------------------------------------
     def update(self, b: SACBatch) -> SACStats:
         cfg = self.cfg

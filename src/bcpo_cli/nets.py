@@ -100,6 +100,8 @@ class TanhGaussianActor(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """tanh(mean), or a sample drawn as ``forward`` draws it (without its unused log-probability)."""
+        mean, log_std = self.dist(obs)
         if deterministic:
-            return torch.tanh(self.dist(obs)[0])
-        return self(obs).action
+            return torch.tanh(mean)
+        return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))

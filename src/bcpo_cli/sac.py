@@ -136,6 +136,10 @@ class SAC(nn.Module):
             lc.loss.detach(), la.loss.detach(), lc.q.detach().mean(), -la.log_prob.detach().mean()
         )
 
+    def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """The actor's action (``TanhGaussianActor.act``); ``FastSAC`` explores without module overhead."""
+        return self.actor.act(obs, deterministic)
+
     def optim_state(self) -> dict:
         return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
 

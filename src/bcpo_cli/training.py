@@ -189,6 +189,9 @@ class Trainer:
         self.horizon = cfg.task.max_episode_steps or self.task.max_episode_steps
         self.bodies = cfg.task.scaled_bodies or None
         seed_everything(cfg.seed)
+        # Denormal floats (|x| < 1.2e-38, e.g. in Adam's second moments) run ~3x slower through the
+        # optimizer on x86; flush them to zero, as XLA does on CPU (issue 11: fused Adam 165 -> 49 us).
+        torch.set_flush_denormal(True)
         self.rng = np.random.default_rng(cfg.seed)
         self.agent: Agent = ALGOS[cfg.algo].build(cfg, self.task, device)
         self.buffer = ReplayBuffer(
@@ -396,8 +399,12 @@ class Trainer:
 
             if self.step > cfg.sac.warmup_steps:
                 for _ in range(cfg.sac.updates_per_step):
-                    for k, v in agent.update(buf, self.step).items():
-                        self.stats_sum[k] = self.stats_sum[k] + v if k in self.stats_sum else v
+                    stats = agent.update(buf, self.step)
+                    if list(self.stats_sum) == list(stats):  # one fused add, no new tensors
+                        torch._foreach_add_(list(self.stats_sum.values()), list(stats.values()))
+                    else:
+                        for k, v in stats.items():
+                            self.stats_sum[k] = self.stats_sum[k] + v if k in self.stats_sum else v.clone()
                     self.n_stats += 1
 
             episode_over = term or trunc

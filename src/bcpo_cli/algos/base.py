@@ -112,7 +112,7 @@ class SACAgent:
         return float(rng.uniform(self.train_set.low, self.train_set.high))
 
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
-        return self.sac.actor.act(obs, deterministic)
+        return self.sac.act(obs, deterministic)
 
     def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
         b = buffer.sample(self.cfg.sac.batch_size)

@@ -390,7 +390,7 @@ class BCPOAgent:
         assert window is not None
         q = self.posterior(window)
         z = q.mean if deterministic or self.p.act_latent == "mean" else q.rsample()
-        a = self.sac.actor.act(torch.cat([obs, z], 1), deterministic)
+        a = self.sac.act(torch.cat([obs, z], 1), deterministic)
         if self.p.iw_clip and not deterministic:  # training acts on one env: its behaviour log-density
             lp = action_log_prob(self.sac.actor, torch.cat([obs, q.mean], 1), a)
             self.behaviour_log_prob = float(lp[0])

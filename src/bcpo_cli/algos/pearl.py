@@ -244,7 +244,7 @@ class PEARLAgent(SACAgent):
         assert window is not None, "PEARL needs its window to act"
         q = self.encoder(self.factors(window, obs))  # o_t's newest step was followed by obs
         z = q.mean if deterministic else q.rsample()
-        return self.sac.actor.act(torch.cat([obs, z], -1), deterministic)
+        return self.sac.act(torch.cat([obs, z], -1), deterministic)
 
     def critic_loss(self, b: Batch, z: torch.Tensor) -> CriticLoss:
         """The Bellman error on ((s, z), a) with z carrying gradient; the target uses (s', z.detach())."""

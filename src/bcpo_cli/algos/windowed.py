@@ -60,7 +60,7 @@ class WindowedSACAgent(SACAgent):
 
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
         assert window is not None, "a windowed agent needs its window to act"
-        return self.sac.actor.act(self.augment(obs, window), deterministic)
+        return self.sac.act(self.augment(obs, window), deterministic)
 
     def update(self, buffer: ReplayBuffer, step: int) -> Mapping[str, torch.Tensor]:
         b = buffer.sample(self.cfg.sac.batch_size, window=self.window)

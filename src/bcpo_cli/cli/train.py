@@ -35,7 +35,8 @@ def train(
     db: str | None = DBOption,
     device: str = typer.Option("cpu", "--device", help="Torch device: cpu or cuda."),
     workers: int | None = typer.Option(
-        None, "--workers", help="Parallel local processes (default: min(seeds, cores))."
+        None, "--workers",
+        help="Parallel local processes (default: cores to 2x cores, to keep every core busy to the end)."
     ),
     executor: str = ExecutorOption,
     address: str | None = AddressOption,
