@@ -242,3 +242,113 @@ def test_a_run_without_params_can_be_created(db_url):
                            params={}, provenance={})
     assert store.params(rid) == {}
     store.close()
+
+
+def test_0004_adds_attempt_to_an_existing_0003_database(db_url):
+    """A database made before 0004 keeps its runs (attempt 0, so they can still be claimed once)."""
+    from bcpo_cli.store import migrations
+
+    eng = create_engine(db_url)
+    with eng.begin() as c:
+        assert migrations.migrate(c, stop_before="0004_run_attempt")[-1] == "0003_run_pid"
+        c.execute(text("INSERT INTO runs (config_hash, algo, env, seed, status, steps, steps_done, "
+                       "config_json, created_at) VALUES ('old', 'dr', 'hopper', 0, 'KILLED', 10, 5, "
+                       "'{}', '2026-01-01 00:00:00')"))
+    eng.dispose()
+    store = ResultStore(db_url)
+    rec = store.get_run("old")
+    assert rec.status == "KILLED" and rec.attempt == 0
+    assert store.claim_run(rec, {"host": "h", "pid": 1}) and store.get_run("old").attempt == 1
+    store.close()
+
+
+def _dead_pid() -> int:
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    return dead.pid
+
+
+def test_claim_is_a_compare_and_set_on_what_the_claimer_read(db_url, monkeypatch):
+    """Each case is a claim whose WHERE condition must refuse it (the row changed since it was read);
+    dropping any part of the condition lets one of them through."""
+    here = socket.gethostname()
+    store = ResultStore(db_url)
+    rid = _new_run(store)
+    get = lambda: store.get_run(str(rid))  # noqa: E731
+
+    queued = get()
+    assert queued.attempt == 0 and store.claim_run(queued, {"host": "a", "pid": 1})
+    won = get()
+    assert (won.status, won.attempt, won.host, won.pid) == ("RUNNING", 1, "a", 1)
+    assert not store.claim_run(queued, {"host": "b", "pid": 2})  # read QUEUED, RUNNING now
+    assert get() == won  # the loser changed nothing
+
+    # Stale (its process on this host exited): of two claimers that read it, only the first wins.
+    store.start_run(rid, {"host": here, "pid": _dead_pid()})
+    dead = get()
+    assert dead.stale and store.claim_run(dead, {"host": here, "pid": os.getpid()})
+    won = get()
+    assert not store.claim_run(dead, {"host": "b", "pid": 2})  # the attempt it read is gone
+    assert get() == won and won.attempt == dead.attempt + 1
+
+    # Stale by its heartbeat when read, but the process was only paused and wrote one since: kept.
+    _backdate_heartbeat(store, rid, 121)
+    hung = get()
+    assert hung.stale
+    store.heartbeat(rid, 7)
+    assert not store.claim_run(hung, {"host": "b", "pid": 2})
+    assert get().pid == os.getpid() and get().attempt == won.attempt
+
+    # Stale when read, then its process finished it: a COMPLETED run is never claimed.
+    _backdate_heartbeat(store, rid, 121)
+    hung = get()
+    store.finish_run(rid, "COMPLETED")
+    assert not store.claim_run(hung, {"host": "b", "pid": 2})
+    assert get().status == "COMPLETED"
+
+    # A RUNNING run that is alive is refused without a write.
+    store.start_run(rid, {"host": here, "pid": os.getpid()})
+    assert not store.claim_run(get(), {"host": "b", "pid": 2}) and get().host == here
+    store.close()
+
+
+CLAIMERS = 6
+
+
+def _claimer(url: str, rid: int, barrier, out) -> None:
+    """One process resuming a run: read it, wait until every claimer has read it, then claim."""
+    store = ResultStore(url)
+    seen = store.get_run(str(rid))
+    barrier.wait(120)
+    out.put((os.getpid(), store.claim_run(seen, {"host": socket.gethostname(), "pid": os.getpid()})))
+    store.close()
+
+
+@pytest.mark.parametrize("state", ["QUEUED", "KILLED", "FAILED", "dead pid", "old heartbeat"])
+def test_processes_racing_to_claim_one_run_exactly_one_wins(db_url, state):
+    store = ResultStore(db_url)
+    rid = _new_run(store)
+    if state in ("KILLED", "FAILED"):
+        store.start_run(rid, {"host": "h", "pid": 1})
+        store.finish_run(rid, state, "earlier")
+    elif state == "dead pid":
+        store.start_run(rid, {"host": socket.gethostname(), "pid": _dead_pid()})
+    elif state == "old heartbeat":
+        store.start_run(rid, {"host": "some-other-node", "pid": 1})
+        _backdate_heartbeat(store, rid, 600)
+    before = store.get_run(str(rid))
+    assert before.status != "RUNNING" or before.stale
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(CLAIMERS), ctx.Queue()
+    procs = [ctx.Process(target=_claimer, args=(db_url, rid, barrier, out)) for _ in range(CLAIMERS)]
+    for p in procs:
+        p.start()
+    results = [out.get(timeout=90) for _ in procs]
+    for p in procs:
+        p.join(60)
+    assert [p.exitcode for p in procs] == [0] * CLAIMERS
+    winners = [pid for pid, won in results if won]
+    assert len(winners) == 1, results
+    after = store.get_run(str(rid))
+    assert after.status == "RUNNING" and after.pid == winners[0] and after.attempt == before.attempt + 1
+    store.close()

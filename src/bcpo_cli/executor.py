@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy.engine import make_url
@@ -40,11 +41,11 @@ def default_workers(n_runs: int) -> int:
 
 def run_inline(
     cfgs: Sequence[RunConfig], url: str, device: str, progress: Progress | None,
-    on_result: ResultCallback | None = None,
+    on_result: ResultCallback | None = None, *, artifacts: Path,
 ) -> list[RunResult]:
     out = []
     for cfg in cfgs:
-        r = run(cfg, url, device=device, progress=progress)
+        r = run(cfg, url, device=device, progress=progress, artifacts=artifacts)
         out.append(r)
         if on_result:
             on_result(r)
@@ -81,10 +82,10 @@ def _put(info: dict[str, Any]) -> None:
         pass
 
 
-def _work(cfg: RunConfig, url: str, device: str, threads: int) -> RunResult:
+def _work(cfg: RunConfig, url: str, device: str, threads: int, artifacts: Path) -> RunResult:
     if _ORPHANED.is_set():
         os._exit(0)  # nobody is left to take the result: do not start another run
-    r = run(cfg, url, device=device, progress=_put, threads=threads)
+    r = run(cfg, url, device=device, progress=_put, threads=threads, artifacts=artifacts)
     if _ORPHANED.is_set():
         os._exit(0)
     return r
@@ -92,11 +93,12 @@ def _work(cfg: RunConfig, url: str, device: str, threads: int) -> RunResult:
 
 def run_local(
     cfgs: Sequence[RunConfig], url: str, device: str, workers: int, progress: Progress | None,
-    on_result: ResultCallback | None = None,
+    on_result: ResultCallback | None = None, *, artifacts: Path,
 ) -> list[RunResult]:
-    """Run ``cfgs`` on ``workers`` spawned processes; Ctrl-C / SIGTERM stop (and mark KILLED) them all."""
+    """Run ``cfgs`` on ``workers`` spawned processes; Ctrl-C / SIGTERM stop (and mark KILLED) them all.
+    ``artifacts``: the absolute artifacts root every run writes under (``training.resolve_artifacts``)."""
     if workers <= 1:
-        return run_inline(cfgs, url, device, progress, on_result)
+        return run_inline(cfgs, url, device, progress, on_result, artifacts=artifacts)
     ctx = mp.get_context("spawn")
     q = ctx.Queue(maxsize=10_000)
     threads = max(1, (os.cpu_count() or 1) // workers)
@@ -127,7 +129,7 @@ def run_local(
         signal.signal(signal.SIGTERM, on_term)
     futures: dict[Future, RunConfig] = {}
     try:
-        futures = {pool.submit(_work, c, url, device, threads): c for c in cfgs}
+        futures = {pool.submit(_work, c, url, device, threads, artifacts): c for c in cfgs}
         pending = set(futures)
         while pending:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -165,7 +167,7 @@ class RayResources:
 def run_ray(
     cfgs: Sequence[RunConfig], url: str, device: str, progress: Progress | None,
     on_result: ResultCallback | None = None, address: str | None = None,
-    resources: RayResources | None = None,
+    resources: RayResources | None = None, *, artifacts: Path,
 ) -> list[RunResult]:
     """Fan runs out on Ray: ``ray.init(address)`` joins an existing cluster (``--address``, else
     ``$RAY_ADDRESS``), or starts a local one.  Each run is one task asking for ``resources``.
@@ -174,6 +176,9 @@ def run_ray(
     SQLite file the workers never open it: they send their writes to one ``StoreWriter`` actor pinned to
     the driver's node, the single writer of the file (SQLite must not be shared over a network
     filesystem).  Progress is read back from the store's ``steps_done`` column.
+
+    Checkpoints and final policies go under ``artifacts``, the driver's absolute path (a task inherits
+    neither the driver's environment nor its working directory); on several nodes, a shared filesystem.
     """
     try:
         import ray
@@ -190,7 +195,7 @@ def run_ray(
         writer = ray.remote(num_cpus=0)(StoreWriter).options(
             scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote(url)
     task = ray.remote(num_cpus=res.num_cpus, num_gpus=res.num_gpus)(_ray_work)
-    refs = {task.remote(c, url, device, writer): c for c in cfgs}
+    refs = {task.remote(c, url, device, artifacts, writer): c for c in cfgs}
     store = ResultStore(url)
     hashes = {c.config_hash(): c for c in cfgs}
     results: list[RunResult] = []
@@ -253,6 +258,6 @@ class RemoteStore:
         pass  # the actor's store outlives every run
 
 
-def _ray_work(cfg: RunConfig, url: str, device: str, writer: Any = None) -> RunResult:
+def _ray_work(cfg: RunConfig, url: str, device: str, artifacts: Path, writer: Any = None) -> RunResult:
     store = RemoteStore(writer) if writer is not None else None
-    return run(cfg, url, device=device, threads=1, store=store)
+    return run(cfg, url, device=device, threads=1, store=store, artifacts=artifacts)

@@ -43,7 +43,7 @@ from .evaluation import ActionScaler, EvalEnvs, evaluate
 from .policy import save_policy
 from .provenance import provenance
 from .seeding import derive_seed, seed_everything
-from .store import EvalRow, MetricRow, ResultStore
+from .store import EvalRow, MetricRow, ResultStore, RunRecord
 
 LOG_INTERVAL = 1000
 """Env steps between loss/throughput log rows."""
@@ -67,7 +67,7 @@ class ArtifactWriteError(RuntimeError):
     def __init__(self, where: Path, err: OSError) -> None:
         super().__init__(
             f"cannot write checkpoints in {str(where)!r}: {err.strerror or err} "
-            "(free space or fix permissions there, or set $BCPO_ARTIFACTS; then re-run to resume)"
+            "(free space or fix permissions there, or pass --artifacts DIR; then re-run to resume)"
         )
 
 
@@ -89,13 +89,28 @@ class RunResult:
     detail: str = ""
 
 
-def artifacts_root(store: ResultStore) -> Path:
-    """Where checkpoints live: ``$BCPO_ARTIFACTS``, else ``<db>.artifacts/`` beside a SQLite file."""
-    env = os.environ.get("BCPO_ARTIFACTS")
-    if env:
-        return Path(env)
-    p = store.sqlite_path
-    return p.with_suffix(".artifacts") if p is not None else Path("bcpo-artifacts")
+ARTIFACTS_ENV = "BCPO_ARTIFACTS"
+DEFAULT_ARTIFACTS = "bcpo-artifacts"
+"""The artifacts folder (in the current directory) of a database that is not a SQLite file."""
+
+
+def resolve_artifacts(option: str | Path | None, sqlite_path: Path | None) -> Path:
+    """The artifacts root, as an absolute path: ``option`` (``--artifacts``), else ``$BCPO_ARTIFACTS``,
+    else ``<db>.artifacts/`` beside a SQLite file, else ``./bcpo-artifacts``.
+
+    The driver resolves it once and hands it to every run, so a worker (a Ray task on another node, with
+    its own environment and working directory) writes where the driver said, never somewhere of its own."""
+    raw = option or os.environ.get(ARTIFACTS_ENV)
+    if raw:
+        return Path(raw).expanduser().resolve()
+    if sqlite_path is not None:
+        return sqlite_path.expanduser().resolve().with_suffix(".artifacts")
+    return Path(DEFAULT_ARTIFACTS).resolve()
+
+
+def artifacts_root(store: ResultStore, option: str | Path | None = None) -> Path:
+    """``resolve_artifacts`` for ``store``'s database."""
+    return resolve_artifacts(option, store.sqlite_path)
 
 
 def register(
@@ -103,47 +118,64 @@ def register(
 ) -> tuple[int, str | None]:
     """Find or create (QUEUED) the run of ``cfg`` and attach ``tags``; return its id and why it would be
     skipped, if so."""
+    rec, skip = _register(cfg, store, device, tags)
+    return rec.id, skip
+
+
+def _register(
+    cfg: RunConfig, store: ResultStore, device: str, tags: dict[str, str] | None = None,
+) -> tuple[RunRecord, str | None]:
+    """``register``, returning the run's record as read (what ``ResultStore.claim_run`` compares)."""
     rec = store.find_run(cfg.config_hash())
     if rec is None:
-        rid = store.create_run(
+        store.create_run(
             config_hash=cfg.config_hash(), algo=cfg.algo, env=cfg.env, seed=cfg.seed,
             steps=cfg.steps, config=cfg.to_dict(), params=flatten(cfg.to_dict()),
             provenance=provenance(device),
         )
-        store.set_tags(rid, tags or {})
-        return rid, None
+        # Read back rather than assume: another process may have created and claimed it meanwhile.
+        rec = store.find_run(cfg.config_hash())
+        assert rec is not None
     store.set_tags(rec.id, tags or {})
     if rec.status == "COMPLETED":
-        return rec.id, "already completed"
+        return rec, "already completed"
     if rec.status == "RUNNING" and not rec.stale:
-        return rec.id, "running in another process"
-    return rec.id, None
+        return rec, RUNNING_ELSEWHERE
+    return rec, None
+
+
+RUNNING_ELSEWHERE = "running in another process"
 
 
 def run(
     cfg: RunConfig, url: str, *, device: str = "cpu", progress: Progress | None = None,
-    threads: int | None = None, store: Any = None,
+    threads: int | None = None, store: Any = None, artifacts: Path | None = None,
 ) -> RunResult:
     """Train ``cfg`` into the store at ``url``: skip if COMPLETED, resume if interrupted.
 
     ``store`` replaces opening ``url`` (an object with ``ResultStore``'s methods: the Ray executor's proxy
-    to its single SQLite writer)."""
+    to its single SQLite writer).  ``artifacts`` is the artifacts root the driver resolved (see
+    ``resolve_artifacts``); without it this process resolves the default itself."""
     if threads:
         torch.set_num_threads(threads)
     store = store if store is not None else ResultStore(url)
     try:
         h = cfg.config_hash()
-        run_id, skip = register(cfg, store, device)
+        seen, skip = _register(cfg, store, device)
+        # Claim before anything else touches the run (its checkpoint load rewinds the store): a process
+        # that loses the race to another one resuming the same stale run leaves everything as it was.
+        if skip is None and not store.claim_run(seen, {"host": socket.gethostname(), "pid": os.getpid()}):
+            skip = RUNNING_ELSEWHERE
         if skip:
-            done = store.get_run(str(run_id))
-            return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",
-                             done.steps_done if done else 0, skip)
-        trainer = Trainer(cfg, store, run_id, artifacts_root(store) / h, torch.device(device),
-                          progress)
+            now = store.get_run(str(seen.id))
+            return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",
+                             now.steps_done if now else 0, skip)
+        root = artifacts if artifacts is not None else artifacts_root(store)
+        trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress)
         with _StopOnSignal() as stop:
             trainer.stop = stop
             status, detail = trainer.train()
-        return RunResult(run_id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
+        return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
     finally:
         store.close()
 
@@ -319,9 +351,10 @@ class Trainer:
 
     # -- the loop ----------------------------------------------------------------------------------------
     def train(self) -> tuple[str, str]:
-        self._load_checkpoint()
-        self.store.start_run(self.run_id, {"host": socket.gethostname(), "pid": os.getpid()})
+        """Resume (or start) and train the run, which the caller has claimed (``ResultStore.claim_run``):
+        only the claim's winner may load the checkpoint, as loading rewinds the store."""
         try:
+            self._load_checkpoint()
             self._check_artifacts_writable()
             self._loop()
         except (KeyboardInterrupt, RunKilled) as e:

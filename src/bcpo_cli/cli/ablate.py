@@ -13,7 +13,7 @@ from ..ablation import BETA_VARIANTS, TAG_KEY
 from ..config import ConfigError
 from ..envs import TASKS
 from ..experiment import load_config_file, make_run_config
-from .common import DBOption, bad_input, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -45,6 +45,7 @@ def ablate(
     address: str | None = AddressOption,
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """Train the ablation's variants of BCPO (each a normal run, tagged ablation=beta:<name>)."""
     if not beta:
@@ -72,5 +73,5 @@ def ablate(
                 tags[cfg.config_hash()] = {TAG_KEY: v.tag}
     except ConfigError as e:
         bad_input(str(e))
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, artifacts))
     launch(cfgs, resolve_db(db), opts, tags)

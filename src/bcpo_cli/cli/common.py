@@ -1,4 +1,4 @@
-"""Shared CLI pieces: the ``--db`` option, input errors (exit 2), and the progress display."""
+"""Shared CLI pieces: the ``--db`` and ``--artifacts`` options, input errors (exit 2), progress display."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from rich.text import Text
 from sqlalchemy.engine import make_url
 
 from ..store import ResultStore, StoreOpenError, StoreURLError, heartbeat_limit, validate_url
+from ..training import ARTIFACTS_ENV, resolve_artifacts
 
 DEFAULT_DB = "sqlite:///results.db"
 console = Console(stderr=True)
@@ -30,6 +31,13 @@ DBOption = typer.Option(
     None, "--db",
     help="SQLAlchemy database URL (or a path to a SQLite file). "
     "Default: $BCPO_DB, else sqlite:///results.db in the current directory.",
+)
+
+ArtifactsOption = typer.Option(
+    None, "--artifacts", metavar="DIR",
+    help="Directory for checkpoints and final policies (created if missing; on a cluster, a path on a "
+    "filesystem shared by every node). Default: $BCPO_ARTIFACTS, else <db>.artifacts/ beside a SQLite "
+    "file, else ./bcpo-artifacts.",
 )
 
 
@@ -47,6 +55,19 @@ def resolve_db(db: str | None) -> str:
         return validate_url(url)
     except StoreURLError as e:
         bad_input(str(e))
+
+
+def resolve_artifacts_dir(option: str | None, url: str) -> Path:
+    """The absolute artifacts root for the database ``url`` (exit 2 if it cannot be a directory)."""
+    root = resolve_artifacts(option, sqlite_file(url))
+    given = "--artifacts" if option else f"${ARTIFACTS_ENV}" if os.environ.get(ARTIFACTS_ENV) else None
+    # The nearest existing ancestor must be a directory, or the directory can never be created.
+    existing = next(p for p in (root, *root.parents) if p.exists())
+    if not existing.is_dir():
+        what = f"{given} {str(root)!r}" if given else f"artifacts directory {str(root)!r}"
+        bad_input(f"{what}: {str(existing)!r} is not a directory; valid: a directory path (created if "
+                  "missing; on a cluster, on a filesystem shared by every node)")
+    return root
 
 
 def open_store(db: str | None, *, write: bool = False) -> ResultStore:

@@ -22,8 +22,16 @@ from ..posthoc import (
     load_run_policy,
 )
 from ..store import ResultStore, RunRecord
-from ..training import artifacts_root
-from .common import DBOption, bad_input, console, open_existing_store, out
+from .common import (
+    ArtifactsOption,
+    DBOption,
+    bad_input,
+    console,
+    open_existing_store,
+    out,
+    resolve_artifacts_dir,
+    resolve_db,
+)
 from .launch import check_device
 
 RunOption = typer.Option(None, "--run", help="Run id or config-hash prefix (repeatable).")
@@ -53,6 +61,7 @@ def eval_cmd(
     ),
     db: str | None = DBOption,
     device: str = DeviceOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """Evaluate final policies of COMPLETED runs and store the rollouts at each run's final step.
 
@@ -68,7 +77,7 @@ def eval_cmd(
             plan = EvalPlan(label or ctx, contexts=ctx, episodes=50 if episodes is None else episodes)
     except ConfigError as e:
         bad_input(str(e))
-    _run_plan(plan, run, algo, env, tag, db, device)
+    _run_plan(plan, run, algo, env, tag, db, device, artifacts)
 
 
 def stress_cmd(
@@ -84,6 +93,7 @@ def stress_cmd(
     tag: str | None = TagOption,
     db: str | None = DBOption,
     device: str = DeviceOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """The stress test of Fig. 5: every finished run (or those matching the filters) on a kappa grid far
     beyond training, stored as split 'stress'."""
@@ -91,7 +101,7 @@ def stress_cmd(
         plan = EvalPlan("stress", grid=KappaGrid.parse(kappa), episodes=episodes)
     except ConfigError as e:
         bad_input(str(e))
-    _run_plan(plan, run, algo, env, tag, db, device)
+    _run_plan(plan, run, algo, env, tag, db, device, artifacts)
 
 
 def select_runs(
@@ -118,16 +128,16 @@ def select_runs(
 
 def _run_plan(
     plan: EvalPlan, refs: list[str] | None, algo: str | None, env: str | None, tag: str | None,
-    db: str | None, device: str,
+    db: str | None, device: str, artifacts: str | None,
 ) -> None:
     dev = torch.device(check_device(device))
+    root = resolve_artifacts_dir(artifacts, resolve_db(db))  # where a policy is looked for if moved
     store = open_existing_store(db)
     try:
         recs = select_runs(store, refs, algo, env, tag)
         if not recs:
             console.print("no COMPLETED run matches; nothing to evaluate")
             return
-        root = artifacts_root(store)
         for rec in recs:  # every policy must load before anything is written
             try:
                 load_run_policy(store, rec, root, dev)

@@ -14,7 +14,7 @@ from sqlalchemy.engine import make_url
 from .. import executor
 from ..config import RunConfig
 from ..training import RunResult, register
-from .common import RunProgress, bad_input, console, open_store, out
+from .common import RunProgress, bad_input, console, open_store, out, resolve_artifacts_dir
 
 EXECUTORS = ("local", "ray")
 
@@ -46,6 +46,8 @@ class LaunchOptions:
     """Ray cluster to join (``ray://host:10001`` or ``host:6379``); default ``$RAY_ADDRESS`` or local."""
     cpus_per_run: float = 1.0
     dry_run: bool = False
+    artifacts: str | None = None
+    """``--artifacts``; ``launch`` resolves it (with the database) to one absolute path for every run."""
 
 
 def check_options(o: LaunchOptions) -> LaunchOptions:
@@ -60,7 +62,7 @@ def check_options(o: LaunchOptions) -> LaunchOptions:
     return replace(o, device=check_device(o.device))
 
 
-def dry_run(cfgs: Sequence[RunConfig], url: str) -> None:
+def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path) -> None:
     """List what ``launch`` would do with each run, writing nothing (a missing SQLite file stays missing)."""
     path = Path(make_url(url).database or "") if make_url(url).get_backend_name() == "sqlite" else None
     store = open_store(url) if path is None or (path.name and path.exists()) else None
@@ -83,6 +85,7 @@ def dry_run(cfgs: Sequence[RunConfig], url: str) -> None:
         n += not would.startswith("skip")
         t.add_row(cfg.algo, cfg.env, str(cfg.seed), cfg.config_hash(), str(rec.id) if rec else "-", would)
     out.print(t)
+    console.print(f"artifacts directory: {artifacts}")
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
 
 
@@ -93,8 +96,9 @@ def launch(
     """Run ``cfgs`` (skipping completed ones) and exit 0 / 1 (a run failed) / 130 (interrupted).
     ``tags`` maps a config hash to the labels its run gets (skipped runs too)."""
     device, workers, executor_name = opts.device, opts.workers, opts.executor
+    artifacts = resolve_artifacts_dir(opts.artifacts, url)
     if opts.dry_run:
-        dry_run(cfgs, url)
+        dry_run(cfgs, url, artifacts)
         return
     store = open_store(url, write=True)
     todo: list[RunConfig] = []
@@ -117,10 +121,12 @@ def launch(
         with RunProgress(labels, totals) as ui:
             if executor_name == "ray":
                 res = executor.RayResources(opts.cpus_per_run, 1.0 if device.startswith("cuda") else 0.0)
-                results = executor.run_ray(todo, url, device, ui.update, ui.finish, opts.address, res)
+                results = executor.run_ray(todo, url, device, ui.update, ui.finish, opts.address, res,
+                                           artifacts=artifacts)
             else:
                 n = workers or executor.default_workers(len(todo))
-                results = executor.run_local(todo, url, device, n, ui.update, ui.finish)
+                results = executor.run_local(todo, url, device, n, ui.update, ui.finish,
+                                             artifacts=artifacts)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]: runs marked KILLED; re-run the same command to resume")
         raise typer.Exit(130) from None

@@ -10,7 +10,7 @@ from rich.table import Table
 
 from ..config import ConfigError
 from ..experiment import load_sweep
-from .common import DBOption, bad_input, open_store, out, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, open_store, out, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -41,11 +41,12 @@ def run_sweep(
     address: str | None = AddressOption,
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """Run every cell of the sweep; cells already COMPLETED in the store are skipped."""
     sweep = _load(path)
     url = resolve_db(db)
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, artifacts))
     launch(sweep.configs(), url, opts)
 
 

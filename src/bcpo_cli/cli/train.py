@@ -10,7 +10,7 @@ from ..algos import ALGOS
 from ..config import ConfigError
 from ..envs import TASKS
 from ..experiment import load_config_file, make_run_config
-from .common import DBOption, bad_input, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -40,6 +40,7 @@ def train(
     address: str | None = AddressOption,
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """Train ALGO on ENV for N seeds; completed runs are skipped, interrupted ones resume."""
     if seeds < 1:
@@ -54,5 +55,5 @@ def train(
         ]
     except ConfigError as e:
         bad_input(str(e))
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, artifacts))
     launch(cfgs, resolve_db(db), opts)

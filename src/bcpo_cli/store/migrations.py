@@ -119,10 +119,17 @@ def _m0003_run_pid(conn: Connection) -> None:
     conn.execute(text("ALTER TABLE runs ADD COLUMN pid INTEGER"))
 
 
+def _m0004_run_attempt(conn: Connection) -> None:
+    # How many times a process has claimed the run (first start = 1, each resume + 1).  Claiming compares
+    # it with the value the claimer read, so of two processes resuming one stale run only one wins.
+    conn.execute(text("ALTER TABLE runs ADD COLUMN attempt INTEGER NOT NULL DEFAULT 0"))
+
+
 MIGRATIONS: list[Migration] = [
     ("0001_initial", _m0001_initial),
     ("0002_tags", _m0002_tags),
     ("0003_run_pid", _m0003_run_pid),
+    ("0004_run_attempt", _m0004_run_attempt),
 ]
 
 

@@ -39,6 +39,8 @@ class Run(Base):
     device: Mapped[str | None] = mapped_column(String(32), nullable=True)
     failure_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    attempt: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    """Times a process claimed the run (``ResultStore.claim_run``): the compare-and-set token."""
 
 
 class Param(Base):

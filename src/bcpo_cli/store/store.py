@@ -20,7 +20,18 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Connection, Engine, create_engine, delete, event, func, insert, select, update
+from sqlalchemy import (
+    Connection,
+    Engine,
+    create_engine,
+    delete,
+    event,
+    func,
+    insert,
+    select,
+    true,
+    update,
+)
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, DatabaseError, NoSuchModuleError, OperationalError
 
@@ -32,6 +43,8 @@ STALE_AFTER = timedelta(seconds=120)
 """Default heartbeat limit: a RUNNING run of another host whose heartbeat is older is considered dead."""
 STALE_ENV = "BCPO_STALE_AFTER"
 """Environment variable overriding the heartbeat limit, in seconds (e.g. ``600`` for slow shared DBs)."""
+RESUMABLE = ("QUEUED", "KILLED", "FAILED")
+"""Statuses a process may claim a run from without further checks (a RUNNING one must be stale)."""
 
 
 class StoreURLError(ValueError):
@@ -122,17 +135,24 @@ class RunRecord:
     versions: str | None
     config_json: str
     pid: int | None = None
+    attempt: int = 0
 
     @property
     def stale(self) -> bool:
         return self.stale_reason() is not None
+
+    @property
+    def process_exited(self) -> bool:
+        """A RUNNING run whose process on this host no longer exists (it can never write again)."""
+        return (self.status == "RUNNING" and self.host == socket.gethostname() and self.pid is not None
+                and not pid_alive(self.pid))
 
     def stale_reason(self) -> str | None:
         """Why a RUNNING run is dead (resumable), or None while it may still be alive: on this host its
         process has exited; anywhere, its heartbeat is older than ``heartbeat_limit()``."""
         if self.status != "RUNNING":
             return None
-        if self.host == socket.gethostname() and self.pid is not None and not pid_alive(self.pid):
+        if self.process_exited:
             return f"process {self.pid} on this host has exited"
         if self.heartbeat_at is None:
             return "no heartbeat"
@@ -257,13 +277,40 @@ class ResultStore:
                 )
         return int(rid)
 
+    def claim_run(self, seen: RunRecord, provenance: dict[str, Any] | None = None) -> bool:
+        """Mark the run RUNNING for the calling process (``provenance``: its host and pid) if it is still
+        as the caller saw it in ``seen`` and resumable then: QUEUED, KILLED or FAILED, or a stale RUNNING.
+        Returns whether this process won the run; ``False`` changes nothing.
+
+        A compare-and-set: the UPDATE's WHERE clause requires the ``attempt`` the caller read (every
+        claim increments it), so of several processes racing for one run exactly one row update succeeds
+        (SQLite serialises the writes; PostgreSQL re-checks the WHERE clause on the row it waited for).
+        A run that was stale by its heartbeat must still be (its process may have been only paused); one
+        whose process exited on this host cannot have written since."""
+        if seen.status == "COMPLETED" or (seen.status == "RUNNING" and not seen.stale):
+            return False
+        now = utcnow()
+        still_stale = (true() if seen.process_exited else
+                       Run.heartbeat_at.is_(None) | (Run.heartbeat_at < now - heartbeat_limit()))
+        resumable = Run.status.in_(RESUMABLE) | ((Run.status == "RUNNING") & still_stale)
+        with self._write() as c:
+            won = c.execute(
+                update(Run).where(Run.id == seen.id, Run.attempt == seen.attempt, resumable).values(
+                    status="RUNNING", started_at=now, heartbeat_at=now, ended_at=None,
+                    failure_reason=None, attempt=Run.attempt + 1, **(provenance or {}),
+                )
+            ).rowcount
+        return won == 1
+
     def start_run(self, run_id: int, provenance: dict[str, Any] | None = None) -> None:
+        """Mark a run RUNNING unconditionally (tests and tools faking a training process); training
+        itself starts with ``claim_run``, which never takes a run from a live process."""
         now = utcnow()
         with self._write() as c:
             c.execute(
                 update(Run).where(Run.id == run_id).values(
                     status="RUNNING", started_at=now, heartbeat_at=now, ended_at=None,
-                    failure_reason=None, **(provenance or {}),
+                    failure_reason=None, attempt=Run.attempt + 1, **(provenance or {}),
                 )
             )
 
