@@ -129,6 +129,13 @@ CASES = [
     Case("ablation not chosen", ("ablate", "--db", "{db}"), "valid: --beta"),
     Case("unknown ablation variant", ("ablate", "--beta", "--variant", "huge", "--db", "{db}"),
          "valid: static-0.1"),
+    Case("--artifacts inside a file", (*T, "--artifacts", "afile/ckpts"), "valid: a directory path",
+         files={"afile": "not a directory"}),
+    Case("$BCPO_ARTIFACTS that is a file (sweep run)", ("sweep", "run", "s.toml", "--db", "{db}"),
+         "valid: a directory path", files={"s.toml": SWEEP_OK, "afile": "x"},
+         env={"BCPO_ARTIFACTS": "afile"}),
+    Case("--artifacts that is a file (eval)", ("eval", "--artifacts", "afile", "--db", "{db}"),
+         "valid: a directory path", files={"afile": "x"}),
 ]
 
 

@@ -41,12 +41,22 @@ def _short_smoke_sweep(tmp_path: Path) -> Path:
 
 @pytest.mark.both_databases
 def test_smoke_sweep_on_ray(ray_cluster, db_url, tmp_path):
+    """Artifacts go where the driver says: ``--artifacts`` (SQLite case), or ``$BCPO_ARTIFACTS`` (the
+    postgres case: conftest sets it after ``ray.init``, so only the driver has it, as on a cluster)."""
     sweep = _short_smoke_sweep(tmp_path)
-    r = CliRunner().invoke(app, ["sweep", "run", str(sweep), "--executor", "ray", "--db", db_url],
-                           catch_exceptions=False)
+    args = ["sweep", "run", str(sweep), "--executor", "ray", "--db", db_url]
+    if db_url.startswith("sqlite"):
+        root = tmp_path / "ray-artifacts"
+        args += ["--artifacts", str(root)]
+    else:
+        root = Path(os.environ["BCPO_ARTIFACTS"])
+    r = CliRunner().invoke(app, args, catch_exceptions=False)
     assert r.exit_code == 0, r.output
     store = ResultStore(db_url)
     recs = store.list_runs()
+    for x in recs:
+        path, _ = store.artifact(x.id, "policy")
+        assert Path(path) == root / x.config_hash / "policy.pt" and Path(path).is_file()
     assert len(recs) == 16 and {x.status for x in recs} == {"COMPLETED"}
     assert {(x.algo, x.env) for x in recs} == {(a, e) for a in tomllib.loads(sweep.read_text())["algos"]
                                                for e in ("cartpole", "hopper")}

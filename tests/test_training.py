@@ -196,6 +196,61 @@ def test_running_run_is_skipped_unless_its_heartbeat_is_stale(db_url):
     assert res.status == "COMPLETED" and res.run_id == rid
 
 
+RACERS = 3
+
+
+def _racer(cfg, url: str, artifacts, barrier, out) -> None:
+    """A process resuming ``cfg``'s run: it registers (reads the run), waits until every racer has, then
+    claims; it reports its result and how often it loaded a checkpoint or rewound the store."""
+    touched = {"n": 0}
+    real_claim, real_rewind = ResultStore.claim_run, ResultStore.rewind
+
+    def claim_run(self, seen, provenance=None):
+        barrier.wait(120)
+        return real_claim(self, seen, provenance)
+
+    def rewind(self, run_id, step):
+        touched["n"] += 1
+        return real_rewind(self, run_id, step)
+
+    ResultStore.claim_run, ResultStore.rewind = claim_run, rewind  # type: ignore[method-assign]
+    res = training.run(cfg, url, artifacts=artifacts)
+    out.put((res.status, res.detail, touched["n"]))
+
+
+@pytest.mark.both_databases
+def test_processes_racing_to_resume_one_killed_run_one_resumes_the_others_touch_nothing(
+        db_url, other_db_url, tmp_path):
+    """Three processes resume the same KILLED run at once: one wins the claim and completes it exactly as
+    an uninterrupted run; the others return SKIPPED without loading its checkpoint or rewinding it."""
+    import multiprocessing as mp
+
+    cfg = make_run_config("dr", "cartpole", 5, 450, tiny_overrides())
+    ref = training.run(cfg, other_db_url)
+    art = tmp_path / "race-artifacts"
+
+    def stop(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    killed = training.run(cfg, db_url, progress=stop, artifacts=art)
+    store = ResultStore(db_url)
+    assert killed.status == "KILLED" and store.artifact(killed.run_id, "checkpoint") is not None
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(RACERS), ctx.Queue()
+    procs = [ctx.Process(target=_racer, args=(cfg, db_url, art, barrier, out)) for _ in range(RACERS)]
+    for p in procs:
+        p.start()
+    results = sorted(out.get(timeout=300) for _ in procs)
+    for p in procs:
+        p.join(60)
+    assert results == [("COMPLETED", "", 1)] + [("SKIPPED", training.RUNNING_ELSEWHERE, 0)] * (RACERS - 1)
+    assert store.get_run(str(killed.run_id)).attempt == 2  # the first run, then one resume
+    assert store.evaluations(killed.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
+    assert _metric_rows(db_url, killed.run_id) == _metric_rows(other_db_url, ref.run_id)
+    store.close()
+
+
 def test_resume_is_exact_when_the_replay_ring_wrapped(db_url, monkeypatch, tmp_path):
     """Buffer smaller than the run: old chunks are dropped, the resumed ring matches the reference, and
     completion deletes the checkpoint."""
