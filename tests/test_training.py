@@ -196,6 +196,20 @@ def test_running_run_is_skipped_unless_its_heartbeat_is_stale(db_url):
     assert res.status == "COMPLETED" and res.run_id == rid
 
 
+def test_artifacts_root_is_resolved_to_an_absolute_path_in_order(tmp_path, monkeypatch):
+    """--artifacts, else $BCPO_ARTIFACTS, else <db>.artifacts beside a SQLite file, else ./bcpo-artifacts;
+    always absolute (it is handed to workers whose working directory differs)."""
+    from pathlib import Path
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("BCPO_ARTIFACTS", raising=False)
+    assert training.resolve_artifacts(None, None) == tmp_path / "bcpo-artifacts"
+    assert training.resolve_artifacts(None, Path("r.db")) == tmp_path / "r.artifacts"
+    monkeypatch.setenv("BCPO_ARTIFACTS", "from-env")
+    assert training.resolve_artifacts(None, Path("r.db")) == tmp_path / "from-env"
+    assert training.resolve_artifacts("opt", Path("r.db")) == tmp_path / "opt"
+
+
 RACERS = 3
 
 
