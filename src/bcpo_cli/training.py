@@ -133,8 +133,7 @@ def _register(
             steps=cfg.steps, config=cfg.to_dict(), params=flatten(cfg.to_dict()),
             provenance=provenance(device),
         )
-        # Read back rather than assume: another process may have created and claimed it meanwhile.
-        rec = store.find_run(cfg.config_hash())
+        rec = store.find_run(cfg.config_hash())  # the row as stored: what a claim compares
         assert rec is not None
     store.set_tags(rec.id, tags or {})
     if rec.status == "COMPLETED":
@@ -167,9 +166,9 @@ def run(
         if skip is None and not store.claim_run(seen, {"host": socket.gethostname(), "pid": os.getpid()}):
             skip = RUNNING_ELSEWHERE
         if skip:
-            now = store.get_run(str(seen.id))
+            current = store.get_run(str(seen.id))
             return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",
-                             now.steps_done if now else 0, skip)
+                             current.steps_done if current else 0, skip)
         root = artifacts if artifacts is not None else artifacts_root(store)
         trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress)
         with _StopOnSignal() as stop:
