@@ -320,7 +320,11 @@ def _claimer(url: str, rid: int, barrier, out) -> None:
     store = ResultStore(url)
     seen = store.get_run(str(rid))
     barrier.wait(120)
-    out.put((os.getpid(), store.claim_run(seen, {"host": socket.gethostname(), "pid": os.getpid()})))
+    try:
+        out.put((os.getpid(), store.claim_run(seen, {"host": socket.gethostname(), "pid": os.getpid()})))
+    except BaseException as e:  # reported, so the test fails at once with the reason
+        out.put((os.getpid(), repr(e)))
+        raise
     store.close()
 
 
@@ -347,7 +351,7 @@ def test_processes_racing_to_claim_one_run_exactly_one_wins(db_url, state):
     for p in procs:
         p.join(60)
     assert [p.exitcode for p in procs] == [0] * CLAIMERS
-    winners = [pid for pid, won in results if won]
+    winners = [pid for pid, won in results if won is True]
     assert len(winners) == 1, results
     after = store.get_run(str(rid))
     assert after.status == "RUNNING" and after.pid == winners[0] and after.attempt == before.attempt + 1

@@ -228,7 +228,11 @@ def _racer(cfg, url: str, artifacts, barrier, out) -> None:
         return real_rewind(self, run_id, step)
 
     ResultStore.claim_run, ResultStore.rewind = claim_run, rewind  # type: ignore[method-assign]
-    res = training.run(cfg, url, artifacts=artifacts)
+    try:
+        res = training.run(cfg, url, artifacts=artifacts)
+    except BaseException as e:  # reported, so the test fails at once with the reason
+        out.put(("ERROR", repr(e), touched["n"]))
+        raise
     out.put((res.status, res.detail, touched["n"]))
 
 
