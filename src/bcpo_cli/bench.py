@@ -252,7 +252,8 @@ def seeds_wall(algo: str, env: str, seeds: int, timed_steps: int, device: str,
         url = f"sqlite:///{Path(d) / 'seeds.db'}"
         t0 = time.perf_counter()
         ResultStore(url).close()  # create and migrate once, as `bcpo train` does before its workers
-        res = run_local(cfgs, url, device, default_workers(seeds), None, None, threads)
+        res = run_local(cfgs, url, device, default_workers(seeds), None, None,
+                        artifacts=Path(d) / "artifacts", threads=threads)
         wall = time.perf_counter() - t0
     bad = [r for r in res if r.status != "COMPLETED"]
     if bad:

@@ -14,7 +14,7 @@ from sqlalchemy.engine import make_url
 from .. import executor
 from ..config import RunConfig
 from ..training import RunResult, register
-from .common import RunProgress, bad_input, console, open_store, out
+from .common import RunProgress, bad_input, console, open_store, out, resolve_artifacts_dir
 
 EXECUTORS = ("local", "ray")
 
@@ -51,6 +51,8 @@ class LaunchOptions:
     dry_run: bool = False
     threads: int | None = None
     """Torch threads per run; ``None`` = share the host's cores (``bcpo_cli.cores``)."""
+    artifacts: str | None = None
+    """``--artifacts``; ``launch`` resolves it (with the database) to one absolute path for every run."""
 
 
 def check_options(o: LaunchOptions) -> LaunchOptions:
@@ -67,7 +69,7 @@ def check_options(o: LaunchOptions) -> LaunchOptions:
     return replace(o, device=check_device(o.device))
 
 
-def dry_run(cfgs: Sequence[RunConfig], url: str) -> None:
+def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path) -> None:
     """List what ``launch`` would do with each run, writing nothing (a missing SQLite file stays missing)."""
     path = Path(make_url(url).database or "") if make_url(url).get_backend_name() == "sqlite" else None
     store = open_store(url) if path is None or (path.name and path.exists()) else None
@@ -90,6 +92,7 @@ def dry_run(cfgs: Sequence[RunConfig], url: str) -> None:
         n += not would.startswith("skip")
         t.add_row(cfg.algo, cfg.env, str(cfg.seed), cfg.config_hash(), str(rec.id) if rec else "-", would)
     out.print(t)
+    console.print(f"artifacts directory: {artifacts}")
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
 
 
@@ -100,8 +103,9 @@ def launch(
     """Run ``cfgs`` (skipping completed ones) and exit 0 / 1 (a run failed) / 130 (interrupted).
     ``tags`` maps a config hash to the labels its run gets (skipped runs too)."""
     device, workers, executor_name = opts.device, opts.workers, opts.executor
+    artifacts = resolve_artifacts_dir(opts.artifacts, url)
     if opts.dry_run:
-        dry_run(cfgs, url)
+        dry_run(cfgs, url, artifacts)
         return
     store = open_store(url, write=True)
     todo: list[RunConfig] = []
@@ -124,10 +128,12 @@ def launch(
         with RunProgress(labels, totals) as ui:
             if executor_name == "ray":
                 res = executor.RayResources(opts.cpus_per_run, 1.0 if device.startswith("cuda") else 0.0)
-                results = executor.run_ray(todo, url, device, ui.update, ui.finish, opts.address, res)
+                results = executor.run_ray(todo, url, device, ui.update, ui.finish, opts.address, res,
+                                           artifacts=artifacts)
             else:
                 n = workers or executor.default_workers(len(todo))
-                results = executor.run_local(todo, url, device, n, ui.update, ui.finish, opts.threads)
+                results = executor.run_local(todo, url, device, n, ui.update, ui.finish,
+                                             artifacts=artifacts, threads=opts.threads)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]: runs marked KILLED; re-run the same command to resume")
         raise typer.Exit(130) from None

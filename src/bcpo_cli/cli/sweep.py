@@ -10,7 +10,7 @@ from rich.table import Table
 
 from ..config import ConfigError
 from ..experiment import load_sweep
-from .common import DBOption, bad_input, open_store, out, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, open_store, out, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -43,11 +43,13 @@ def run_sweep(
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
     threads: int | None = ThreadsOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """Run every cell of the sweep; cells already COMPLETED in the store are skipped."""
     sweep = _load(path)
     url = resolve_db(db)
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads,
+                                       artifacts))
     launch(sweep.configs(), url, opts)
 
 

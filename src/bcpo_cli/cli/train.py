@@ -10,7 +10,7 @@ from ..algos import ALGOS
 from ..config import ConfigError
 from ..envs import TASKS
 from ..experiment import load_config_file, make_run_config
-from .common import DBOption, bad_input, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -43,6 +43,7 @@ def train(
     cpus_per_run: float = CpusOption,
     dry_run: bool = DryRunOption,
     threads: int | None = ThreadsOption,
+    artifacts: str | None = ArtifactsOption,
 ) -> None:
     """Train ALGO on ENV for N seeds; completed runs are skipped, interrupted ones resume."""
     if seeds < 1:
@@ -57,5 +58,6 @@ def train(
         ]
     except ConfigError as e:
         bad_input(str(e))
-    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads))
+    opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads,
+                                       artifacts))
     launch(cfgs, resolve_db(db), opts)
