@@ -191,3 +191,21 @@ def test_fast_sac_exploration_equals_the_actor_module():
     c = fast.actor(obs).action  # the reparameterised sample the losses use
     assert torch.equal(a, b) and torch.equal(b, c)
     assert torch.equal(fast.act(obs, True), torch.tanh(fast.actor.dist(obs)[0]))
+
+
+def test_flat_adam_resumes_a_torch_adam_checkpoint():
+    # Runs checkpointed before FlatAdam hold torch.optim.Adam states: they resume as if never converted.
+    ref, fast = _pair(7, 3, (16, 16))
+    batches = _batches(7, 3, 5)
+    for i, b in enumerate(batches[:3]):
+        torch.manual_seed(i)
+        ref.update(b)
+    fast.load_state_dict(ref.state_dict())
+    fast.load_optim_state(ref.optim_state())  # torch.optim.Adam format
+    fast.n_updates = ref.n_updates
+    for i, b in enumerate(batches[3:]):
+        torch.manual_seed(10 + i)
+        ref.update(b)
+        torch.manual_seed(10 + i)
+        fast.update(b)
+    assert _max_diff(ref, fast) < 1e-6

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -92,10 +93,27 @@ class FlatAdam:
     def state_dict(self) -> dict[str, list[torch.Tensor]]:
         return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "step": self.steps}
 
-    def load_state_dict(self, s: dict[str, list[torch.Tensor]]) -> None:
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        if "param_groups" in s:  # a torch.optim.Adam state from a checkpoint written before FlatAdam
+            s = _from_torch_adam(s, [p.numel() for p in self.params])
         for mine, theirs in zip([*self.exp_avg, *self.exp_avg_sq, *self.steps],
                                 [*s["exp_avg"], *s["exp_avg_sq"], *s["step"]], strict=True):
-            mine.copy_(theirs)
+            mine.copy_(theirs.reshape(mine.shape))
+
+
+def _from_torch_adam(s: dict[str, Any], sizes: list[int]) -> dict[str, list[torch.Tensor]]:
+    """``torch.optim.Adam.state_dict()`` (one state per parameter, in module order: the order
+    ``FlatParams`` lays them out) as FlatAdam's moments, so runs checkpointed by older versions resume."""
+    per = [s["state"][i] for i in sorted(s["state"])]
+    if not per:  # never stepped
+        zeros = [torch.zeros(n) for n in sizes]
+        return {"exp_avg": zeros, "exp_avg_sq": zeros, "step": [torch.zeros(()) for _ in sizes]}
+    out: dict[str, list[torch.Tensor]] = {}
+    for key in ("exp_avg", "exp_avg_sq"):
+        flat = torch.cat([st[key].reshape(-1) for st in per])
+        out[key] = list(flat.split(sizes))
+    out["step"] = [torch.as_tensor(per[0]["step"], dtype=torch.float32).reshape(()) for _ in sizes]
+    return out
 
 
 class FastSAC(SAC):
