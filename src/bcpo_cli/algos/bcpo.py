@@ -85,6 +85,7 @@ class BCPOConfig:
         5 | 0.991 ± 0.008 | 1.88 ± 0.06 | 48.1 ± 15.6 | 0.65 | 3
        10 | 0.994 ± 0.010 | 1.89 ± 0.11 | 52.7 ± 6.7  | 0.78 | 3
        20 | 1.000 ± 0.000 | 2.00 ± 0.04 | 44.5 ± 4.5  | 0.89 | 2 (seed 2 stopped for time)
+       20 | 1.000         | 2.02        | 52.6        | 0.88 | seed 2, run later on the issue-11 code
 
     Probe accuracy is at its ceiling for every ratio at this budget and test return is noise-dominated
     after 2,000 SAC steps; I_NCE, the encoder's own objective, rises with the ratio (1.80, 1.88, 1.89,
