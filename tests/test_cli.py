@@ -141,6 +141,17 @@ def test_repo_paper_sweep_is_the_full_grid_and_dry_run_writes_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("name, n", [("cartpole-small", 45), ("hopper-small", 27)])
+def test_repo_reduced_budget_sweeps(tmp_path, name, n):
+    """Issue 12's sweeps: 9 algorithms x 5 seeds (CartPole, 30k steps) or x 3 seeds (Hopper, 60k)."""
+    from bcpo_cli.experiment import load_sweep
+
+    cfgs = load_sweep(ROOT / "sweeps" / f"{name}.toml").configs()
+    assert len(cfgs) == n and len({c.algo for c in cfgs}) == 9
+    assert {c.steps for c in cfgs} == {30_000 if name.startswith("cartpole") else 60_000}
+    assert {(c.eval.interval, c.eval.episodes) for c in cfgs} == {(5000, 50)}  # Table 4
+
+
 def test_dry_run_and_sweep_show_mark_stale_runs(db_url, tmp_path):
     import socket
     import subprocess
