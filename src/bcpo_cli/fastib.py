@@ -2,8 +2,10 @@
 
 The reference is the autograd step in ``algos/bcpo.py`` (``BCPOAgent.ib_step_reference``): encoder
 forward, ``ib.ib_loss``, ``backward``, Adam.  At Alg. 1's inner-first ratio (``enc_ratio`` = 20 encoder
-steps per SAC step) this step is most of BCPO's time, and most of *its* time is op overhead, not
-arithmetic.  ``FastIB`` computes the same gradients with a third of the ops:
+steps per SAC step) this step is most of BCPO's time.  ``FastIB`` computes the same gradients with far
+fewer ops, but measured on the 2-core CPU it is no faster than autograd (255 vs 250 steps/s): the step is
+bound by its matmuls (~1.1 of ~3.3 ms, at the machine's rate) and by elementwise work (GELU, LayerNorm,
+Adam, InfoNCE pair sampling), not by op count (issue 11).  What it does:
 
 * the backbone (``encoders.backbone``: Linear -> LayerNorm -> GELU per hidden layer, then a Linear) runs
   forward with the same aten kernels the modules use (``addmm``, ``native_layer_norm``, ``gelu``),
@@ -15,7 +17,7 @@ arithmetic.  ``FastIB`` computes the same gradients with a third of the ops:
 * one fused Adam over the encoder's flat parameters and W (``fastsac.FlatAdam``).
 
 The random draws (the reparameterisation noise, ``ib.sample_pairs``) happen in the same order as in the
-reference, so both steps are the same step (``tests/test_fastib.py``).
+reference, so both steps are the same step (``tests/test_fastsac.py``).
 """
 
 from __future__ import annotations
