@@ -42,11 +42,15 @@ def _wait_running(url: str, n: int, timeout: float = 120) -> None:
 
 
 @pytest.mark.parametrize("sig, seeds, workers", [(signal.SIGTERM, 1, 1), (signal.SIGTERM, 2, 2),
-                                                 (signal.SIGINT, 2, 2)])
+                                                 (signal.SIGINT, 2, 2), (signal.SIGTERM, 4, 2),
+                                                 (signal.SIGINT, 4, 2)])
 def test_signal_marks_killed(tmp_path, sig, seeds, workers):
+    """With more runs than workers, the runs not yet started stay QUEUED: a worker whose run was
+    interrupted takes no further run (the pool has already queued one for it)."""
     p, url = _start(tmp_path, seeds, workers)
+    started = min(seeds, workers)
     try:
-        _wait_running(url, seeds)
+        _wait_running(url, started)
         if sig == signal.SIGINT:
             os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
         else:
@@ -56,9 +60,9 @@ def test_signal_marks_killed(tmp_path, sig, seeds, workers):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode == 130, out.decode()
-    recs = ResultStore(url).list_runs()
-    assert [r.status for r in recs] == ["KILLED"] * seeds
-    assert all("interrupted" in (r.failure_reason or "") for r in recs)
+    recs = sorted(ResultStore(url).list_runs(), key=lambda r: r.id)
+    assert [r.status for r in recs] == ["KILLED"] * started + ["QUEUED"] * (seeds - started)
+    assert all("interrupted" in (r.failure_reason or "") for r in recs[:started])
 
 
 def test_kill9_of_the_parent_leaves_no_orphans_and_the_runs_resume(tmp_path):

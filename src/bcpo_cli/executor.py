@@ -88,9 +88,9 @@ PARENT_POLL_SECONDS = 0.5
 """How often a worker checks that the ``bcpo`` process that started it is still alive."""
 
 
-def _init_worker(q: Any, parent_pid: int) -> None:
-    global _QUEUE
-    _QUEUE = q
+def _init_worker(q: Any, parent_pid: int, stopping: Any = None) -> None:
+    global _QUEUE, _STOPPING
+    _QUEUE, _STOPPING = q, stopping
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
 
 
@@ -110,12 +110,35 @@ def _put(info: dict[str, Any]) -> None:
         pass
 
 
+class BatchInterrupted(RuntimeError):
+    """A worker whose run was interrupted refuses the runs the pool had already queued for it."""
+
+
+_INTERRUPTED = threading.Event()
+_STOPPING: Any = None
+"""The parent's ``multiprocessing.Event``: set once the batch is being stopped (Ctrl-C, SIGTERM)."""
+
+
+def _batch_stopping() -> bool:
+    if _STOPPING is None:
+        return False
+    # After its own run was interrupted, a worker waits briefly for the parent's verdict: a Ctrl-C
+    # reaches worker and parent at once, while a signal sent to this worker alone stops only its run.
+    return bool(_STOPPING.is_set() or (_INTERRUPTED.is_set() and _STOPPING.wait(2.0)))
+
+
 def _work(cfg: RunConfig, url: str, device: str, threads: int | None, artifacts: Path) -> RunResult:
     if _ORPHANED.is_set():
         os._exit(0)  # nobody is left to take the result: do not start another run
+    if _batch_stopping():
+        # ProcessPoolExecutor queues a call per worker beyond the running ones, and ``cancel_futures``
+        # cannot take those back: refuse them, so the runs stay QUEUED and the batch stops at once.
+        raise BatchInterrupted(f"not started: the batch was interrupted ({cfg.algo}/{cfg.env}/{cfg.seed})")
     r = run(cfg, url, device=device, progress=_put, threads=threads, artifacts=artifacts)
     if _ORPHANED.is_set():
         os._exit(0)
+    if r.status == "KILLED":  # SIGINT / SIGTERM reached this run
+        _INTERRUPTED.set()
     return r
 
 
@@ -130,6 +153,7 @@ def run_local(
         return run_inline(cfgs, url, device, progress, on_result, artifacts=artifacts, threads=threads)
     ctx = mp.get_context("spawn")
     q = ctx.Queue(maxsize=10_000)
+    stopping = ctx.Event()
     stop = threading.Event()
 
     def drain() -> None:
@@ -147,7 +171,7 @@ def run_local(
     pump.start()
     results: list[RunResult] = []
     pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                               initargs=(q, os.getpid()))
+                               initargs=(q, os.getpid(), stopping))
     old = signal.getsignal(signal.SIGTERM)
 
     def on_term(signum: int, frame: Any) -> None:
@@ -162,11 +186,15 @@ def run_local(
         while pending:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             for f in done:
-                r = f.result()
+                try:
+                    r = f.result()
+                except BatchInterrupted:
+                    continue
                 results.append(r)
                 if on_result:
                     on_result(r)
     except KeyboardInterrupt:
+        stopping.set()  # first: workers finishing an interrupted run then take no queued one
         # Workers in the foreground process group got SIGINT themselves; on SIGTERM forward it.
         for p in list(getattr(pool, "_processes", {}).values()):
             try:
