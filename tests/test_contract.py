@@ -75,3 +75,14 @@ def test_resume_after_interrupt_is_exact(db_url, algo, monkeypatch):
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)
     ref_url, ref_id, run_id = interrupted_and_resumed(_cfg(algo, seed=2, steps=600), db_url)
     assert ResultStore(db_url).evaluations(run_id) == ResultStore(ref_url).evaluations(ref_id)
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
+@pytest.mark.parametrize("env", ["cartpole", "hopper"])
+def test_batched_evaluation_equals_one_rollout_at_a_time(algo, env):
+    """evaluation.RowInvariant: a rollout's return does not depend on how many rollouts share its batch
+    (without it, BLAS rounds F.linear differently for 1-10 rows, and the returns drift apart)."""
+    from bcpo_cli.bench import eval_speed
+
+    torch.manual_seed(0)
+    assert eval_speed(algo, env, "cpu", episodes=12, horizon=60).identical

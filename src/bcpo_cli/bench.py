@@ -15,7 +15,6 @@ invocation, never bare times.
 
 from __future__ import annotations
 
-import math
 import statistics
 import tempfile
 import time
@@ -43,9 +42,6 @@ WARMUP = 3000
 BURN = 1000
 """Learning steps left out of the timed window (the first log step of ours; SB3 the same)."""
 NO_EVAL = {"eval": {"interval": 10**9, "episodes": 1, "splits": []}}
-
-Say = Callable[[str], None]
-
 
 def bench_config(algo: str, env: str, seed: int, timed_steps: int) -> RunConfig:
     return make_run_config(algo, env, seed, WARMUP + BURN + timed_steps, NO_EVAL)
@@ -281,7 +277,3 @@ def median_spread(xs: list[float]) -> str:
 def gflop_line(u: UpdateSpeed) -> str:
     return (f"{u.algo}: {u.flop_per_step / 1e9:.2f} GFLOP per env step, {u.steps_per_s:.1f} steps/s "
             f"-> {u.gflops:.0f} GFLOP/s")
-
-
-def ceil_div(a: int, b: int) -> int:
-    return math.ceil(a / b)
