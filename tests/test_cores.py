@@ -72,3 +72,40 @@ def test_run_results_do_not_depend_on_threads(tmp_path):
         assert r.status == "COMPLETED"
         rows.append(_metric_rows(url, r.run_id))
     assert rows[0] == rows[1]
+
+
+def test_long_inner_phases_keep_the_heartbeat_and_the_core_share_current(tmp_path, registry, monkeypatch):
+    """BCPO's inner loop (minutes per episode end at 20 encoder steps per update) calls the loop's
+    keepalive: the heartbeat is written and the cores re-divided while it runs, not only at log steps
+    (a run that kept 2 threads after a second run started beside it ran ~10x slower)."""
+    from bcpo_cli.algos import bcpo as bcpo_mod
+    from bcpo_cli.store import ResultStore
+
+    monkeypatch.setattr(bcpo_mod, "KEEPALIVE_EVERY", 5)
+    monkeypatch.setattr(training, "FLUSH_SECONDS", 0.0)  # every keepalive is due
+    beats, refreshes, in_inner = [], [], []
+    real_inner, real_beat = bcpo_mod.BCPOAgent._inner, ResultStore.heartbeat
+    real_refresh = cores.CoreShare.refresh
+
+    def inner(self, *a, **k):
+        in_inner.append(True)
+        try:
+            return real_inner(self, *a, **k)
+        finally:
+            in_inner.pop()
+
+    def beat(self, run_id, steps_done):
+        beats.append(bool(in_inner))
+        return real_beat(self, run_id, steps_done)
+
+    def refresh(self):
+        refreshes.append(bool(in_inner))
+        return real_refresh(self)
+
+    monkeypatch.setattr(bcpo_mod.BCPOAgent, "_inner", inner)
+    monkeypatch.setattr(ResultStore, "heartbeat", beat)
+    monkeypatch.setattr(cores.CoreShare, "refresh", refresh)
+    cfg = make_run_config("bcpo", "cartpole", 0, 400, {**tiny_overrides(), "algo": {"enc_ratio": 2.0}})
+    r = training.run(cfg, f"sqlite:///{tmp_path}/k.db")
+    assert r.status == "COMPLETED"
+    assert sum(beats) >= 10 and sum(refreshes) >= 10  # inside inner phases, not just at log steps

@@ -243,6 +243,9 @@ class Trainer:
         self.last_eval: dict[str, float] = {}
         self.stop: _StopOnSignal | None = None
         self.cores: CoreShare | None = None
+        self._last_beat = self._last_flush = time.monotonic()
+        if hasattr(self.agent, "keepalive"):
+            self.agent.keepalive = self._keepalive
 
     # -- bookkeeping -------------------------------------------------------------------------------------
     def _metric(self, key: str, value: float, step: int | None = None) -> None:
@@ -254,6 +257,19 @@ class Trainer:
         self.store.record(self.run_id, self.pending_metrics, self.pending_evals, self.step)
         self.pending_metrics, self.pending_evals = [], []
         self._last_flush = time.monotonic()
+
+    def _keepalive(self) -> None:
+        """Called by an agent inside a long phase between env steps (BCPO's inner loop: 20 encoder steps
+        per SAC update, minutes per episode end): keeps the heartbeat fresh (another host must not take
+        the run for dead) and re-divides the cores (a run that kept 2 threads after a second run started
+        beside it fell from ~130 to ~14 encoder steps/s).  Neither changes what the run computes."""
+        now = time.monotonic()
+        if now - max(self._last_beat, self._last_flush) < FLUSH_SECONDS:
+            return
+        self._last_beat = now
+        self.store.heartbeat(self.run_id, self.step)
+        if self.cores is not None:
+            self.cores.refresh()
 
     def _report(self, sps: float) -> None:
         if self.progress is not None:

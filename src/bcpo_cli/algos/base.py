@@ -64,7 +64,9 @@ def discrete_train_set(task: TaskSpec) -> ContextSet:
 class Agent(Protocol):
     """Optional: ``behaviour_log_prob`` (float), the log-density of the last stochastic ``act`` under the
     behaviour policy; the training loop stores it with the transition (BCPO's importance weights) and
-    stores 0 for agents without it."""
+    stores 0 for agents without it.  Optional: ``keepalive`` (a no-argument callable attribute), which
+    the training loop replaces with its own; an agent with long phases inside one hook (BCPO's inner
+    loop) calls it every few steps so the run's heartbeat and thread share stay current."""
 
     window: int
     """Window length k the agent needs to act (0 = none)."""

@@ -196,6 +196,9 @@ class BetaSchedule:
 
 
 BETA_SCHEDULES = ("linear", "constant", "cosine", "geometric")
+KEEPALIVE_EVERY = 50
+"""Encoder steps between calls of the training loop's keepalive (heartbeat, thread share) in an inner
+phase: ~0.2-0.4 s of work on a CPU, so the call's cost (a clock read) is nothing."""
 
 
 # -- contexts: cells (pseudo-labels) and the easy-first sampler -----------------------------------------
@@ -340,6 +343,8 @@ class BCPOAgent:
         self.snap_steps = sorted(round(f * cfg.steps) for f in p.snapshots)
         # Progress counters (all in state_dict).
         self.pretrained = False
+        self.keepalive: Callable[[], None] = lambda: None
+        """Set by the training loop; called every KEEPALIVE_EVERY encoder steps of a long inner phase."""
         self.enc_steps = 0
         self.last_sac_updates = 0
         self.next_diag = self.diag_every
@@ -480,7 +485,9 @@ class BCPOAgent:
         newest = max(int(self.p.recency * len(buffer)), self.p.min_recent) if recent else None
         use_iw = recent and self.p.iw_clip > 0
         acc: list[torch.Tensor] = []
-        for _ in range(n):
+        for i in range(n):
+            if i % KEEPALIVE_EVERY == KEEPALIVE_EVERY - 1:
+                self.keepalive()
             b = buffer.sample(self.p.enc_batch, window=WINDOW, newest=newest, prev=False)
             w = self.iw_weights(buffer, b.index) if use_iw else None
             terms = self.ib_step(b, step, w)

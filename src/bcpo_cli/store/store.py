@@ -198,7 +198,9 @@ class ResultStore:
         path = self.sqlite_path
         self.read_only = path is not None and path.exists() and not _writable(path)
         """A SQLite file without write permission: opened read-only, so listing works and writing refuses."""
-        self.engine: Engine = _make_engine(self.url, self.read_only)
+        # A reader (migrate=False: reports, prune) leaves the file's journal mode alone: switching it to
+        # WAL rewrites the header, which would dirty a committed example database just by reading it.
+        self.engine: Engine = _make_engine(self.url, self.read_only, wal=migrate)
         try:
             if self.read_only:
                 with self._read() as conn:
@@ -539,7 +541,7 @@ def _open_error(name: str, e: DatabaseError) -> str:
     return f"cannot use {name} ({msg})"
 
 
-def _make_engine(url: str, read_only: bool = False) -> Engine:
+def _make_engine(url: str, read_only: bool = False, wal: bool = True) -> Engine:
     if make_url(url).get_backend_name() != "sqlite":
         return create_engine(url, pool_pre_ping=True, hide_parameters=True)
     if read_only:
@@ -552,7 +554,7 @@ def _make_engine(url: str, read_only: bool = False) -> Engine:
         dbapi_conn.isolation_level = None  # let the "begin" hook below emit BEGIN itself
         cur = dbapi_conn.cursor()
         cur.execute("PRAGMA busy_timeout=60000")
-        if make_url(url).database not in (None, "", ":memory:") and not read_only:
+        if make_url(url).database not in (None, "", ":memory:") and not read_only and wal:
             cur.execute("PRAGMA journal_mode=WAL")
         cur.execute("PRAGMA synchronous=NORMAL")
         cur.execute("PRAGMA foreign_keys=ON")
