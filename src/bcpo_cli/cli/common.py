@@ -144,3 +144,22 @@ class RunProgress:
             tid, completed=info["step"], sps=f"{sps:.0f}" if sps else "-",
             ev=f"eval {ev}" if ev else "",
         )
+
+
+def open_for_reading(db: str | None) -> ResultStore:
+    """Open the store read-only in spirit (reports, prune): never create a database file, never migrate."""
+    from sqlalchemy import inspect
+
+    url = resolve_db(db)
+    path = sqlite_file(url)
+    if make_url(url).get_backend_name() == "sqlite":
+        if path is None:
+            bad_input("this command needs a database with runs, not an in-memory SQLite")
+        if not path.is_file():
+            bad_input(f"no database at {make_url(url).database!r}; pass --db (a SQLite path or "
+                      "SQLAlchemy URL) or set $BCPO_DB")
+    store = ResultStore(url, migrate=False)
+    if not inspect(store.engine).has_table("runs"):
+        store.close()
+        bad_input(f"{url} is not a bcpo result database (no runs table)")
+    return store

@@ -8,9 +8,10 @@ import typer
 
 from ..reports.tables import LAST_K
 from ..store import ResultStore
-from .common import DBOption, bad_input, console, out, resolve_db, sqlite_file
+from .common import DBOption, bad_input, console, open_for_reading, out
 
-TABLES = ("testing", "training", "sample-efficiency")
+TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
+"""Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
 STATS = ("rliable",)
 
 
@@ -72,7 +73,7 @@ def report(
     if table is not None and out_path is not None:
         bad_input("--out goes with --figure or --all; tables print to stdout (redirect them)")
 
-    store = _open_existing(db)
+    store = open_for_reading(db)
     _check_filters(store, algo, env)
     sel = Selection(algo, env, tag)
     url = store.url
@@ -109,27 +110,6 @@ def report(
         raise typer.Exit(1) from None
     finally:
         store.close()
-
-
-def _open_existing(db: str | None) -> ResultStore:
-    """Open the store read-only in spirit: never create a database file, never migrate."""
-    from sqlalchemy.engine import make_url
-
-    url = resolve_db(db)
-    path = sqlite_file(url)
-    if make_url(url).get_backend_name() == "sqlite":
-        if path is None:
-            bad_input("a report needs a database with runs, not an in-memory SQLite")
-        if not path.is_file():
-            bad_input(f"no database at {make_url(url).database!r}; pass --db (a SQLite path or "
-                      "SQLAlchemy URL) or set $BCPO_DB")
-    from sqlalchemy import inspect
-
-    store = ResultStore(url, migrate=False)
-    if not inspect(store.engine).has_table("runs"):
-        store.close()
-        bad_input(f"{url} is not a bcpo result database (no runs table)")
-    return store
 
 
 def _check_filters(store: ResultStore, algo: str | None, env: str | None) -> None:

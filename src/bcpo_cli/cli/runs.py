@@ -1,4 +1,4 @@
-"""``bcpo runs``: list and inspect stored runs."""
+"""``bcpo runs``: list and inspect stored runs; ``prune`` writes a small copy for sharing."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from .common import DBOption, bad_input, open_store, out
+from .common import DBOption, bad_input, console, open_for_reading, open_store, out
 
-app = typer.Typer(help="List and inspect stored runs.", no_args_is_help=True)
+app = typer.Typer(help="List and inspect stored runs; write a pruned copy.", no_args_is_help=True)
 
 STATUSES = ("QUEUED", "RUNNING", "COMPLETED", "FAILED", "KILLED")
 
@@ -104,6 +104,35 @@ def show_run(
         e.add_row(str(r["step"]), r["split"], _fmt(r["mean_return"]), _fmt(r["min_return"]),
                   _fmt(r["max_return"]), str(r["episodes"]))
     out.print(e)
+
+
+@app.command("prune")
+def prune(
+    out_path: Path = typer.Option(..., "--out", help="The new SQLite file to write (must not exist)."),
+    db: str | None = DBOption,
+) -> None:
+    """Write a copy of the store with only what `bcpo report` reads: COMPLETED runs with their params and
+    tags, the metrics the reports use, and the stress evaluations (the source is not changed)."""
+    from ..reports.data import REPORT_METRICS, REPORT_SPLITS
+    from ..store.prune import prune_copy
+
+    if out_path.exists():
+        bad_input(f"--out {str(out_path)!r} exists; valid: a path that does not exist yet")
+    if not out_path.parent.resolve().is_dir():
+        bad_input(f"directory {str(out_path.parent)!r} of --out does not exist")
+    store = open_for_reading(db)
+    try:
+        with console.status("copying"):
+            st = prune_copy(store, out_path, REPORT_METRICS, REPORT_SPLITS)
+    except BaseException:
+        out_path.unlink(missing_ok=True)  # no half-written copy left behind (Ctrl-C included)
+        raise
+    finally:
+        store.close()
+    console.print(f"wrote {out_path} ({_human(st.bytes)}): {st.runs} COMPLETED runs, {st.metrics} metric "
+                  f"rows, {st.evaluations} evaluation rows; left out {st.dropped_runs} unfinished runs, "
+                  f"{st.dropped_metrics} metric rows, {st.dropped_evaluations} evaluation rows",
+                  highlight=False)
 
 
 def _size(p: Path) -> int | None:

@@ -14,6 +14,7 @@ import pandas as pd
 from rich.console import Console
 
 from ..store import ResultStore
+from . import claims as C
 from . import figures as F
 from . import formats as fm
 from . import plots as P
@@ -21,7 +22,7 @@ from . import stats as S
 from . import tables as T
 from .data import NoData, Selection
 
-TABLES = ("testing", "training", "sample-efficiency")
+TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
 SPLITS = {"testing": "test", "training": "train"}
 
 
@@ -52,6 +53,26 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
     if name == "sample-efficiency":
         t = T.sample_efficiency(store, sel, k)
         return [fm.sample_efficiency_grid(t)], t.drop(columns="has_runs")
+    if name == "vs-paper":
+        grids, tidy = [], []
+        for split in ("test", "train"):
+            try:
+                v = C.vs_paper(store, split, sel, k)
+            except NoData:
+                continue
+            grids.append(fm.vs_paper_grid(v, split))
+            tidy.append(v.assign(split=split))
+        if not grids:
+            raise NoData("no COMPLETED run of the paper's algorithms and tasks has evaluations")
+        try:
+            eff = C.efficiency_vs_paper(store, sel, k)
+            grids.append(fm.efficiency_vs_paper_grid(eff))
+        except NoData:
+            pass
+        return grids, pd.concat(tidy, ignore_index=True)
+    if name == "claims":
+        t = C.claims(store, sel, k)
+        return [fm.claims_grid(t)], t.drop(columns="env_label")
     split = SPLITS[name]
     t = T.results_table(store, split, sel, k)
     if name == "testing":

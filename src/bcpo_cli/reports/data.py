@@ -31,6 +31,29 @@ ENV_LABELS: dict[str, str] = {
 }
 
 
+REPORT_METRICS: tuple[str, ...] = (
+    "eval/train_return", "eval/test_return",  # Tables 2/6, sample efficiency, Figs. 3/4/6/8, claims
+    "ib/beta",  # Fig. 6a
+    "ib/nce_eval", "ib/log_n", "ib/probe_acc",  # the Î_NCE / probe claim
+    "latent/%",  # Fig. 7, the cluster claim
+)
+"""Every metric key a report reads (SQL LIKE patterns).  ``metric_frame`` refuses any other key, so a
+report that starts reading a new key must add it here, and ``bcpo runs prune`` (which keeps only these)
+stays in step with the reports."""
+REPORT_SPLITS: tuple[str, ...] = ("stress",)
+"""The evaluation-row splits a report reads (Fig. 5, the stress claim); the others are summarised by the
+``eval/{split}_return`` metrics."""
+
+
+def _reported(key: str, like: bool) -> bool:
+    """Whether ``key`` (a LIKE pattern when ``like``) is covered by REPORT_METRICS."""
+    import fnmatch
+
+    glob = key.replace("%", "*").replace("_", "?") if like else key
+    pats = [p.replace("%", "*").replace("_", "?") for p in REPORT_METRICS]
+    return any(fnmatch.fnmatchcase(glob, p) or glob == p for p in pats)
+
+
 class NoData(LookupError):
     """The store holds nothing a report can be made of (message says what is missing and how to get it)."""
 
@@ -123,9 +146,12 @@ def metric_frame(store: ResultStore, runs: pd.DataFrame, keys: list[str] | str, 
     """Metric rows ``run_id, algo, env, seed, key, step, value`` of ``runs`` for ``keys`` (SQL LIKE
     patterns when ``like``), NULL (non-finite) values dropped."""
     cols = ["run_id", "algo", "env", "seed", "key", "step", "value"]
+    keys = [keys] if isinstance(keys, str) else keys
+    unlisted = [k for k in keys if not _reported(k, like)]
+    if unlisted:
+        raise ValueError(f"metric keys {unlisted} are not in REPORT_METRICS; add them there")
     if runs.empty:
         return pd.DataFrame(columns=cols)
-    keys = [keys] if isinstance(keys, str) else keys
     cond = Metric.key.like(keys[0]) if like else Metric.key.in_(keys)
     for k in keys[1:] if like else []:
         cond = cond | Metric.key.like(k)
@@ -149,6 +175,8 @@ def evaluation_rows(store: ResultStore, runs: pd.DataFrame, split: str) -> pd.Da
     """Every rollout of ``split`` at each run's last step of that split:
     ``run_id, algo, env, seed, step, kappa, episode_return``."""
     cols = ["run_id", "algo", "env", "seed", "step", "kappa", "episode_return"]
+    if split not in REPORT_SPLITS:
+        raise ValueError(f"evaluation split {split!r} is not in REPORT_SPLITS; add it there")
     if runs.empty:
         return pd.DataFrame(columns=cols)
     q = select(Evaluation.run_id, Evaluation.step, Evaluation.kappa, Evaluation.episode_return).where(

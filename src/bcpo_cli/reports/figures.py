@@ -121,13 +121,16 @@ def variant_label(name: str) -> str:
 _LATENT = re.compile(r"^latent/c(\d+)/(mean(\d+)|cov(\d+)_(\d+)|kappa|n)$")
 
 
-def embedding_frame(store: ResultStore, sel: Selection = Selection()) -> tuple[pd.DataFrame, dict]:
-    """Fig. 7 for one BCPO run (the lowest seed on --env, else CartPole, else the first task):
-    ``step, progress, context, kappa, n, mean, cov`` (``mean`` a length-D array, ``cov`` D x D) and
-    the run's info (run_id, env, seed, steps, dim)."""
+def embedding_frame(store: ResultStore, sel: Selection = Selection(),
+                    run_id: int | None = None) -> tuple[pd.DataFrame, dict]:
+    """Fig. 7 for one BCPO run (``run_id``, else the lowest seed on --env, else CartPole, else the first
+    task): ``step, progress, context, kappa, n, mean, cov`` (``mean`` a length-D array, ``cov`` D x D)
+    and the run's info (run_id, env, seed, steps, dim)."""
     if sel.algo and sel.algo != "bcpo":
         raise NoData("the embedding figure shows BCPO's latent snapshots only (--algo bcpo)")
     runs = completed(load_runs(store, Selection("bcpo", sel.env, sel.tag)))
+    if run_id is not None:
+        runs = runs[runs.run_id == run_id]
     m = metric_frame(store, runs, "latent/%", like=True)
     if m.empty:
         raise NoData("no COMPLETED BCPO run stored latent/ snapshots" + _hint(sel))

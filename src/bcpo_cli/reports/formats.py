@@ -49,6 +49,8 @@ class Grid:
     groups: list[tuple[str, int]] = field(default_factory=list)
     """LaTeX header groups (text, column span) over the value columns (Table 6)."""
     ranked: bool = True
+    wrap: bool = False
+    """Let rich wrap the value columns (long text cells, e.g. the claims)."""
 
 
 def _num(x: float) -> str:
@@ -170,6 +172,73 @@ def rliable_grids(iqm: pd.DataFrame, poi: pd.DataFrame, tasks: list[str], split:
     return [g1, g2]
 
 
+def vs_paper_grid(t: pd.DataFrame, split: str) -> Grid:
+    """Ours beside Table 2 (``test``) or Table 6 (``train``): ``ours / paper (ratio)`` and both ranks."""
+    envs, algos = order_envs(t.env), order_algos(t.algo)
+    rows = []
+    for a in algos:
+        sub = t[t.algo == a].set_index("env")
+        cells = []
+        for e in envs:
+            if e not in sub.index:
+                cells.append(Cell("N/A", "N/A"))
+                continue
+            r = sub.loc[e]
+            txt = (f"{r['mean']:.1f} / {r.paper_mean:.1f} (×{r.ratio:.2f}), "
+                   f"rank {int(r['rank'])} / {int(r.paper_rank)}")
+            cells.append(Cell(txt, _latex_escape(txt)))
+        rows.append((algo_label(a), cells))
+    seeds = sorted({int(n) for n in t.n})
+    table = "Table 6" if split == "train" else "Table 2"
+    notes = [f"Ours (seed mean of the asymptotic {split} return, last {LAST_K} evaluations, at our budget) / "
+             f"the paper's {table} (5 seeds, ~5e5 steps), the ratio, and the rank in the column among the "
+             "paper's algorithms present here / in the paper's table. "
+             f"Seeds per cell here: {', '.join(map(str, seeds))}."]
+    return Grid(f"Ours beside the paper: {split} return ({table})", f"tab:vs-paper-{split}",
+                ["Method", *[env_label(e) for e in envs]], rows, notes, ranked=False)
+
+
+def efficiency_vs_paper_grid(t: pd.DataFrame) -> Grid:
+    envs = list(t.env)
+    r = t.set_index("env")
+
+    def steps(v: float) -> Cell:
+        return Cell(_steps(int(v)), _steps(int(v))) if math.isfinite(v) else Cell("—", "---")
+
+    def mult(v: float) -> Cell:
+        return Cell(f"{v:.2f}×", f"${v:.2f}\\times$") if math.isfinite(v) else Cell("—", "---")
+
+    rows = [("target (80 % of our BCPO final)",
+             [Cell(_num(r.target[e]), f"${_num(r.target[e])}$") for e in envs]),
+            ("BCPO's step to target, ours", [steps(r.bcpo_step[e]) for e in envs]),
+            ("BCPO's step to target, paper", [steps(r.paper_bcpo_step[e]) for e in envs]),
+            ("DR's step / BCPO's, ours", [mult(r.dr_multiple[e]) for e in envs]),
+            ("DR's step / BCPO's, paper", [Cell("2–3×", "2--3$\\times$") for _ in envs])]
+    notes = ["Sec. 7.2: steps at which the seed-mean test curve first reaches 80 % of BCPO's final "
+             "score. Our final score is taken at our (reduced) budget, the paper's at ~5e5 steps, so the "
+             "two targets differ. —: never reached (or no DR run)."]
+    return Grid("Sample efficiency beside the paper (Sec. 7.2)", "tab:vs-paper-efficiency",
+                ["", *[env_label(e) for e in envs]], rows, notes, ranked=False)
+
+
+def claims_grid(t: pd.DataFrame) -> Grid:
+    from .claims import CLAIMS
+
+    rows = []
+    for r in t.itertuples():
+        val = (f"{r.value:.3g} [{r.lo:.3g}, {r.hi:.3g}]" if math.isfinite(r.value) else "—")
+        thr = f"{r.threshold:.3g}" if math.isfinite(r.threshold) else "—"
+        cells = [env_label(r.env), r.statistic or "—", r.n, val, thr, r.verdict, r.detail]
+        rows.append((CLAIMS.get(r.claim, r.claim), [Cell(c, _latex_escape(c)) for c in cells]))
+    notes = ["Value: the statistic with its 95 % stratified-bootstrap CI over runs (rliable; IQM of a "
+             "per-run score, or the probability of improvement P(X > Y)). n: runs (X/Y for a comparison). "
+             "Verdict: holds / does not hold when the CI lies wholly above / below the threshold, "
+             "not resolved when it straddles it (docs/reports.md)."]
+    return Grid("The paper's claims, measured", "tab:claims",
+                ["Claim", "Task", "Statistic", "n", "Value [95 % CI]", "Threshold", "Verdict", "Detail"],
+                rows, notes, ranked=False, wrap=True)
+
+
 # -- renderers ------------------------------------------------------------------------------------------
 def to_markdown(g: Grid) -> str:
     def cell(c: Cell) -> str:
@@ -190,7 +259,7 @@ def _latex_escape(s: str) -> str:
             .replace("_", "\\_").replace("#", "\\#").replace("κ", "$\\kappa$").replace("±", "$\\pm$")
             .replace("†", "$^\\dagger$").replace("—", "---").replace("×", "$\\times$")
             .replace("∈", "$\\in$").replace("−", "$-$").replace("’", "'").replace("|", "$|$")
-            .replace("<", "$<$"))
+            .replace("<", "$<$").replace(">", "$>$").replace("Î", "$\\hat{I}$"))
 
 
 def _bold(latex: str) -> str:
@@ -239,7 +308,7 @@ def to_latex(g: Grid) -> str:
 def to_rich(g: Grid) -> Table:
     t = Table(title=g.title, caption="\n".join(g.notes), caption_justify="left", title_justify="left")
     for i, h in enumerate(g.header):
-        t.add_column(h, justify="left" if i == 0 else "right", no_wrap=i > 0)
+        t.add_column(h, justify="left" if i == 0 or g.wrap else "right", no_wrap=i > 0 and not g.wrap)
     for i, (lab, cells) in enumerate(g.rows):
         t.add_row(lab, *[Text(c.text, style=RICH_SHADE[c.rank]) if g.ranked and c.rank else Text(c.text)
                          for c in cells], end_section=i in g.rules_after)

@@ -249,5 +249,7 @@ def _unique_handles(axes: list) -> tuple[list, list[str]]:
 
 def save(fig: Figure, out: Path) -> Path:
     out = Path(out)
-    fig.savefig(out, dpi=200 if out.suffix == ".png" else None)
+    # No creation date in a PDF: the same store renders the same bytes (committed figures do not churn).
+    meta = {"CreationDate": None} if out.suffix == ".pdf" else None
+    fig.savefig(out, dpi=200 if out.suffix == ".png" else None, metadata=meta)
     return out

@@ -1,0 +1,349 @@
+"""Our numbers beside the paper's, and the paper's qualitative claims measured on the store
+(``bcpo report --table vs-paper`` and ``--table claims``; definitions: docs/reports.md).
+
+Every claim is one row per task: a statistic with its 95 % stratified-bootstrap CI over runs (rliable:
+the IQM of a per-run score, or the probability of improvement P(X > Y) where the claim is a comparison)
+and a verdict from a rule stated here, never by eye:
+
+* **holds** — the CI lies wholly on the claim's side of its threshold;
+* **does not hold** — the CI lies wholly on the other side;
+* **not resolved** — the CI straddles the threshold (too few seeds or too small an effect);
+* **no data** — the store lacks what the statistic needs (the detail says what).
+
+With one run per algorithm the CI is the point itself (nothing to resample), so the verdict is a point
+verdict; the ``n`` column shows it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ..store import ResultStore
+from . import paper
+from . import stats as S
+from .data import (
+    NoData,
+    Selection,
+    algo_label,
+    completed,
+    curves,
+    env_label,
+    evaluation_rows,
+    load_runs,
+    metric_frame,
+    order_algos,
+    order_envs,
+)
+from .figures import embedding_frame
+from .tables import LAST_K, REFERENCE, asymptotic_returns, sample_efficiency, summarize
+
+CLAIM_COLUMNS = ["claim", "env", "statistic", "n", "value", "lo", "hi", "threshold", "verdict", "detail"]
+TRAIN_LOW, TRAIN_HIGH = 0.75, 2.0
+"""The training interval of κ (Sec. 7.1); the stress test's in-distribution region."""
+BOUNDARY_WIDTH = 0.25
+"""Graceful degradation: κ within this distance of a training-interval end, inside vs outside."""
+RETENTION_OK = 0.8
+"""Graceful degradation: the return just outside the training interval keeps at least this share of the
+return just inside it (no "collapse at the train-OOD regime boundary", Sec. 7.2 'Stress test')."""
+NCE_SHARE = 0.9
+"""Î_NCE "approaching log N": the last diagnostic's Î_NCE is at least this share of log N."""
+PROBE_OK = 0.9
+"""Whole-buffer probe accuracy "stays high": at least this at the last diagnostic."""
+SEPARATED = 0.5
+"""Fig. 7's clusters "separate": at least this share of context pairs have disjoint 95 % ellipses."""
+ELLIPSE_R = float(np.sqrt(5.991))
+"""Radius of a 2-D 95 % Gaussian ellipse in standard deviations (chi-square, 2 dof)."""
+
+CLAIMS: dict[str, str] = {
+    "bcpo-ahead-of-dr": "BCPO ahead of DR on the test range (Table 2)",
+    "mse-degrades-ood": "MSE degrades out of distribution (Table 2 vs Table 6)",
+    "obsaug-strong": "ObsAug strong on CartPole and Hopper (Table 2)",
+    "bcpo-graceful-stress": "BCPO degrades gracefully in the stress test (Fig. 5)",
+    "latent-clusters": "BCPO's latent clusters separate (Fig. 7)",
+    "nce-approaches-log-n": "Î_NCE approaches log N while the whole-buffer probe accuracy stays high",
+}
+
+
+# -- our numbers beside the paper's ---------------------------------------------------------------------
+def vs_paper(store: ResultStore, split: str, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
+    """Per (algo, env) with a COMPLETED run and a cell in the paper's table: ``algo, env, n, mean, cov,
+    paper_mean, paper_cov, ratio, rank, paper_rank``.  ``rank`` is among the paper's eight algorithms
+    present here (SAC left out), so it reads against the paper's rank."""
+    runs = completed(load_runs(store, sel))
+    scores = asymptotic_returns(curves(store, runs, split), k)
+    ref = paper.table(split)
+    scores = scores[[(a, e) in ref for a, e in zip(scores.algo, scores.env, strict=True)]]
+    if scores.empty:
+        raise NoData(f"no COMPLETED run of the paper's algorithms and tasks has eval/{split}_return")
+    s = summarize(scores)
+    s["paper_mean"] = [ref[a, e][0] for a, e in zip(s.algo, s.env, strict=True)]
+    s["paper_cov"] = [ref[a, e][1] for a, e in zip(s.algo, s.env, strict=True)]
+    s["ratio"] = s["mean"] / s["paper_mean"]
+    s["paper_rank"] = [paper.paper_rank(split, a, e) for a, e in zip(s.algo, s.env, strict=True)]
+    order = {a: i for i, a in enumerate(order_algos(s.algo))}
+    eorder = {e: i for i, e in enumerate(order_envs(s.env))}
+    s = s.assign(_a=s.algo.map(order), _e=s.env.map(eorder)).sort_values(["_e", "_a"])
+    return s[["algo", "env", "n", "mean", "cov", "paper_mean", "paper_cov", "ratio", "rank",
+              "paper_rank"]].reset_index(drop=True)
+
+
+def efficiency_vs_paper(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
+    """Sec. 7.2 beside ours, per task with a BCPO run: ``env, bcpo_step, paper_bcpo_step, dr_multiple,
+    paper_dr_multiple`` (steps to 80 % of BCPO's final score; DR's step as a multiple of BCPO's; a
+    missing value is NaN).  Our final score is at our budget, so our target is lower than the paper's."""
+    t = sample_efficiency(store, Selection(None, sel.env, sel.tag), k)
+    rows = []
+    for env in order_envs(t.env):
+        b = t[(t.algo == REFERENCE) & (t.env == env)]
+        d = t[(t.algo == "dr") & (t.env == env)]
+        if b.empty or not np.isfinite(b.target.iloc[0]):
+            continue
+        step = b.step.iloc[0]
+        rows.append({"env": env, "target": float(b.target.iloc[0]),
+                     "bcpo_step": float(step) if pd.notna(step) else np.nan,
+                     "paper_bcpo_step": float(paper.BCPO_80_STEPS.get(env, np.nan)),
+                     "dr_multiple": float(d.multiple.iloc[0]) if not d.empty else np.nan,
+                     "paper_dr_multiple": "2-3"})
+    if not rows:
+        raise NoData("no task has a COMPLETED BCPO run to set the 80 % target")
+    return pd.DataFrame(rows)
+
+
+# -- statistics -----------------------------------------------------------------------------------------
+def _iqm(values: np.ndarray) -> tuple[float, float, float]:
+    """IQM of per-run values with its 95 % stratified-bootstrap CI (rliable, one task)."""
+    r = S.iqm_table({"x": np.asarray(values, float).reshape(-1, 1)}, S.IQM_REPS).iloc[0]
+    return float(r.iqm), float(r.lo), float(r.hi)
+
+
+def _poi(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """P(X > Y) over runs with its 95 % CI (rliable, one task)."""
+    t = S.improvement_table({"x": np.asarray(x, float).reshape(-1, 1),
+                             "y": np.asarray(y, float).reshape(-1, 1)}, S.POI_REPS)
+    r = t[(t.x == "x") & (t.y == "y")].iloc[0]
+    return float(r.poi), float(r.lo), float(r.hi)
+
+
+def verdict(lo: float, hi: float, threshold: float, above: bool = True) -> str:
+    """``holds`` when [lo, hi] lies wholly on the claim's side of ``threshold`` (above it, or below when
+    ``above`` is False), ``does not hold`` when wholly on the other side, else ``not resolved``."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "no data"
+    good, bad = (lo > threshold, hi < threshold) if above else (hi < threshold, lo > threshold)
+    return "holds" if good else "does not hold" if bad else "not resolved"
+
+
+def _row(claim: str, env: str, statistic: str, n: int | str, v: float, lo: float, hi: float,
+         threshold: float, above: bool, detail: str) -> dict:
+    return {"claim": claim, "env": env, "statistic": statistic, "n": str(n), "value": v, "lo": lo,
+            "hi": hi, "threshold": threshold, "verdict": verdict(lo, hi, threshold, above), "detail": detail}
+
+
+def _missing(claim: str, env: str, detail: str) -> dict:
+    return {"claim": claim, "env": env, "statistic": "", "n": "0", "value": np.nan, "lo": np.nan,
+            "hi": np.nan, "threshold": np.nan, "verdict": "no data", "detail": detail}
+
+
+def _fmt(v: float, lo: float, hi: float) -> str:
+    return f"{v:.3g} [{lo:.3g}, {hi:.3g}]"
+
+
+def _by_algo(scores: pd.DataFrame, env: str, column: str = "score") -> dict[str, np.ndarray]:
+    s = scores[scores.env == env].sort_values("seed")
+    return {a: g[column].to_numpy(float) for a, g in s.groupby("algo")}
+
+
+# -- the claims -----------------------------------------------------------------------------------------
+def bcpo_ahead_of_dr(test: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """P(BCPO > DR) on the runs' asymptotic test returns; holds when its CI lies above 1/2."""
+    out = []
+    for env in envs:
+        by = _by_algo(test, env)
+        if "bcpo" not in by or "dr" not in by:
+            out.append(_missing("bcpo-ahead-of-dr", env, "needs COMPLETED bcpo and dr runs"))
+            continue
+        p = _poi(by["bcpo"], by["dr"])
+        out.append(_row("bcpo-ahead-of-dr", env, "P(BCPO > DR), test return",
+                        f"{len(by['bcpo'])}/{len(by['dr'])}", *p, 0.5, True,
+                        f"IQM test return BCPO {_fmt(*_iqm(by['bcpo']))}, DR {_fmt(*_iqm(by['dr']))}"))
+    return out
+
+
+def retention(test: pd.DataFrame, train: pd.DataFrame) -> pd.DataFrame:
+    """Per run: asymptotic test return / asymptotic train return (NaN where the train return is not
+    positive, where a ratio means nothing)."""
+    m = test.merge(train[["run_id", "score"]], on="run_id", suffixes=("", "_train"))
+    m["retention"] = (m.score / m.score_train).where(m.score_train > 0)
+    return m.dropna(subset=["retention"])
+
+
+def mse_degrades_ood(test: pd.DataFrame, train: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """MSE keeps less of its training-context return on the test range than DR (same training
+    contexts, no context input): P(DR retention > MSE retention) above 1/2."""
+    ret = retention(test, train)
+    out = []
+    for env in envs:
+        by = _by_algo(ret, env, "retention")
+        if "mse" not in by or "dr" not in by:
+            out.append(_missing("mse-degrades-ood", env, "needs COMPLETED mse and dr runs with positive "
+                                                         "train returns"))
+            continue
+        p = _poi(by["dr"], by["mse"])
+        out.append(_row("mse-degrades-ood", env, "P(DR retention > MSE retention); retention = test / train",
+                        f"{len(by['mse'])}/{len(by['dr'])}", *p, 0.5, True,
+                        f"IQM retention MSE {_fmt(*_iqm(by['mse']))}, DR {_fmt(*_iqm(by['dr']))}"))
+    return out
+
+
+def obsaug_strong(test: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """ObsAug is the best on the test range: P(ObsAug > X) for its strongest rival X (the algorithm with
+    the lowest P) above 1/2.  SAC (κ = 1 only) is not a rival."""
+    out = []
+    for env in [e for e in envs if e in ("cartpole", "hopper")]:
+        by = {a: v for a, v in _by_algo(test, env).items() if a != "sac"}
+        if "obsaug" not in by or len(by) < 2:
+            out.append(_missing("obsaug-strong", env, "needs COMPLETED obsaug runs and another algorithm's"))
+            continue
+        rivals = {a: _poi(by["obsaug"], v) for a, v in by.items() if a != "obsaug"}
+        worst = min(rivals, key=lambda a: (rivals[a][0], rivals[a][1]))
+        means = {a: float(np.mean(v)) for a, v in by.items()}
+        rank = 1 + sum(m > means["obsaug"] for m in means.values())
+        out.append(_row("obsaug-strong", env, f"P(ObsAug > {algo_label(worst)}), its strongest rival",
+                        f"{len(by['obsaug'])}/{len(by[worst])}", *rivals[worst], 0.5, True,
+                        f"ObsAug's rank by seed mean: {rank} of {len(by)}; "
+                        f"IQM test return {_fmt(*_iqm(by['obsaug']))}"))
+    return out
+
+
+def boundary_retention(stress: pd.DataFrame) -> pd.DataFrame:
+    """Per run: mean stress return on κ within BOUNDARY_WIDTH outside the training interval over the
+    mean within BOUNDARY_WIDTH inside it (both ends pooled): ``run_id, algo, env, seed, value``."""
+    k = stress.kappa
+    inside = ((k >= TRAIN_LOW) & (k <= TRAIN_LOW + BOUNDARY_WIDTH)) | \
+             ((k <= TRAIN_HIGH) & (k >= TRAIN_HIGH - BOUNDARY_WIDTH))
+    outside = ((k < TRAIN_LOW) & (k >= TRAIN_LOW - BOUNDARY_WIDTH)) | \
+              ((k > TRAIN_HIGH) & (k <= TRAIN_HIGH + BOUNDARY_WIDTH))
+    keys = ["run_id", "algo", "env", "seed"]
+    a = stress[inside].groupby(keys).episode_return.mean().rename("inside")
+    b = stress[outside].groupby(keys).episode_return.mean().rename("outside")
+    m = pd.concat([a, b], axis=1).dropna().reset_index()
+    m["value"] = (m.outside / m.inside).where(m.inside > 0)
+    return m.dropna(subset=["value"])
+
+
+def bcpo_graceful_stress(stress: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """No collapse at the train-OOD boundary: BCPO's boundary retention (boundary_retention) has its IQM
+    CI above RETENTION_OK; DR's shown beside it."""
+    ret = boundary_retention(stress)
+    out = []
+    for env in envs:
+        by = _by_algo(ret, env, "value")
+        if "bcpo" not in by:
+            out.append(_missing("bcpo-graceful-stress", env,
+                                "needs `bcpo stress` rows of COMPLETED bcpo runs around κ = 0.75 and 2.0"))
+            continue
+        dr = f"; DR {_fmt(*_iqm(by['dr']))}" if "dr" in by else ""
+        out.append(_row("bcpo-graceful-stress", env,
+                        f"IQM of BCPO's return within {BOUNDARY_WIDTH:g} outside / inside [0.75, 2.0]",
+                        len(by["bcpo"]), *_iqm(by["bcpo"]), RETENTION_OK, True,
+                        f"boundary retention, same measure{dr}" if dr else "boundary retention"))
+    return out
+
+
+def disjoint_share(frame: pd.DataFrame) -> float:
+    """Share of context pairs whose 95 % ellipses are disjoint along the line between their centres:
+    ``|mu_i - mu_j| > r (s_i + s_j)``, s = the std of each cluster along that line, r = ELLIPSE_R."""
+    means, covs = np.stack(frame["mean"].to_list()), np.stack(frame["cov"].to_list())
+    n, hits = len(means), 0
+    if n < 2:
+        return float("nan")
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = means[j] - means[i]
+            dist = float(np.linalg.norm(d))
+            if dist == 0:
+                continue
+            u = d / dist
+            s = np.sqrt(max(u @ covs[i] @ u, 0.0)) + np.sqrt(max(u @ covs[j] @ u, 0.0))
+            hits += dist > ELLIPSE_R * s
+    return hits / (n * (n - 1) / 2)
+
+
+def latent_clusters(store: ResultStore, runs: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """Per BCPO run, the share of context pairs with disjoint 95 % ellipses (disjoint_share) at its
+    first and last latent snapshot; holds when the last snapshot's IQM CI lies above SEPARATED."""
+    out = []
+    for env in envs:
+        ids = runs[(runs.algo == "bcpo") & (runs.env == env)].sort_values("seed").run_id
+        first, last = [], []
+        for rid in ids:
+            try:
+                f, _ = embedding_frame(store, Selection("bcpo", env, None), int(rid))
+            except NoData:
+                continue
+            steps = sorted(f.step.unique())
+            first.append(disjoint_share(f[f.step == steps[0]]))
+            last.append(disjoint_share(f[f.step == steps[-1]]))
+        last_a = np.array([v for v in last if np.isfinite(v)])
+        if not len(last_a):
+            out.append(_missing("latent-clusters", env, "needs latent/ snapshots of COMPLETED bcpo runs"))
+            continue
+        first_a = np.array([v for v in first if np.isfinite(v)])
+        out.append(_row("latent-clusters", env,
+                        "IQM share of context pairs with disjoint 95 % ellipses, last snapshot",
+                        len(last_a), *_iqm(last_a), SEPARATED, True,
+                        f"at the first snapshot {_fmt(*_iqm(first_a))}" if len(first_a) else ""))
+    return out
+
+
+def nce_approaches_log_n(store: ResultStore, runs: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """At each BCPO run's last diagnostic: Î_NCE / log N (``ib/nce_eval / ib/log_n``) with its IQM CI
+    above NCE_SHARE, and the whole-buffer probe accuracy (``ib/probe_acc``) with its CI above PROBE_OK;
+    the verdict is the weaker of the two."""
+    m = metric_frame(store, runs[runs.algo == "bcpo"], ["ib/nce_eval", "ib/log_n", "ib/probe_acc"])
+    out = []
+    for env in envs:
+        e = m[m.env == env]
+        if e.empty:
+            out.append(_missing("nce-approaches-log-n", env, "needs ib/ diagnostics of COMPLETED bcpo runs"))
+            continue
+        w = e.pivot_table(index=["run_id", "step"], columns="key", values="value").dropna().reset_index()
+        if w.empty:
+            out.append(_missing("nce-approaches-log-n", env, "no diagnostic step has all of ib/nce_eval, "
+                                                             "ib/log_n, ib/probe_acc"))
+            continue
+        first = w.sort_values("step").groupby("run_id").head(1)
+        lastd = w.sort_values("step").groupby("run_id").tail(1)
+        share = (lastd["ib/nce_eval"] / lastd["ib/log_n"]).to_numpy()
+        acc = lastd["ib/probe_acc"].to_numpy()
+        s, a = _iqm(share), _iqm(acc)
+        v1, v2 = verdict(s[1], s[2], NCE_SHARE), verdict(a[1], a[2], PROBE_OK)
+        order = ["does not hold", "not resolved", "no data", "holds"]
+        row = _row("nce-approaches-log-n", env, "IQM Î_NCE / log N at the last diagnostic", len(share), *s,
+                   NCE_SHARE, True,
+                   f"probe accuracy {_fmt(*a)} (threshold {PROBE_OK:g}: {v2}); Î_NCE / log N at the first "
+                   f"diagnostic {_fmt(*_iqm((first['ib/nce_eval'] / first['ib/log_n']).to_numpy()))}; "
+                   f"log N = {float(lastd['ib/log_n'].median()):.3g}")
+        row["verdict"] = min(v1, v2, key=order.index)
+        out.append(row)
+    return out
+
+
+def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
+    """Every claim of CLAIMS on every task with runs: one row per (claim, task), ``CLAIM_COLUMNS``
+    (bootstrap repetitions: stats.IQM_REPS / POI_REPS)."""
+    runs = completed(load_runs(store, sel))
+    if runs.empty:
+        raise NoData("no COMPLETED runs to test the paper's claims on")
+    envs = order_envs(runs.env)
+    test = asymptotic_returns(curves(store, runs, "test"), k)
+    train = asymptotic_returns(curves(store, runs, "train"), k)
+    stress = evaluation_rows(store, runs, "stress")
+    stress = stress.groupby(["run_id", "algo", "env", "seed", "kappa"], as_index=False).episode_return.mean()
+    rows = (bcpo_ahead_of_dr(test, envs) + mse_degrades_ood(test, train, envs) + obsaug_strong(test, envs)
+            + bcpo_graceful_stress(stress, envs) + latent_clusters(store, runs, envs)
+            + nce_approaches_log_n(store, runs, envs))
+    t = pd.DataFrame(rows, columns=CLAIM_COLUMNS)
+    t["env_label"] = t.env.map(env_label)
+    return t

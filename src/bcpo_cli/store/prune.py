@@ -1,0 +1,92 @@
+"""A smaller copy of a result store that keeps what a reader needs (``bcpo runs prune``).
+
+The copy is a new SQLite file at the current schema (every migration applied), never the source itself:
+pruning cannot lose anything.  It keeps the COMPLETED runs with their ``params`` and ``tags``, the metric
+rows whose key matches one of the given SQL LIKE patterns, and the evaluation rows of the given splits.
+It drops ``artifacts`` rows (their paths point at files on the source machine) and the rows of runs that
+never finished.  Run ids are kept, so ``bcpo runs show ID`` names the same run in both files.  The caller
+chooses the patterns (the CLI passes the report's, ``reports.data.REPORT_METRICS``): the store knows nothing
+of reports.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy import func, insert, inspect, or_, select
+
+from .models import Evaluation, Metric, Param, Run, Tag
+from .store import ResultStore
+
+CHUNK = 20_000
+"""Rows copied per INSERT batch."""
+
+
+@dataclass(frozen=True)
+class PruneStats:
+    runs: int
+    metrics: int
+    evaluations: int
+    dropped_runs: int
+    dropped_metrics: int
+    dropped_evaluations: int
+    bytes: int
+
+
+def prune_copy(src: ResultStore, dst: Path, metric_patterns: tuple[str, ...],
+               splits: tuple[str, ...]) -> PruneStats:
+    """Write the pruned copy of ``src`` to the new SQLite file ``dst`` (which must not exist)."""
+    if dst.exists():
+        raise FileExistsError(dst)
+    out = ResultStore(f"sqlite:///{dst.resolve()}")
+    try:
+        have = {t: {c["name"] for c in inspect(src.engine).get_columns(t)}
+                for t in inspect(src.engine).get_table_names()}
+
+        def cols(model):  # type: ignore[no-untyped-def]
+            """The model's columns the source has (an older schema lacks later ones: they get defaults)."""
+            return [c for c in model.__table__.c if c.name in have.get(model.__tablename__, ())]
+
+        with src.engine.connect() as s, out.engine.begin() as d:
+            ids = [r for (r,) in s.execute(select(Run.id).where(Run.status == "COMPLETED").order_by(Run.id))]
+            n_runs = s.execute(select(func.count()).select_from(Run)).scalar_one()
+            n_met = s.execute(select(func.count()).select_from(Metric)).scalar_one()
+            n_ev = s.execute(select(func.count()).select_from(Evaluation)).scalar_one()
+            kept = {"metrics": 0, "evaluations": 0}
+            keep_metric = or_(*[Metric.key.like(p) for p in metric_patterns]) if metric_patterns else None
+            for lo in range(0, len(ids), 200):
+                chunk = ids[lo:lo + 200]
+                _copy(s, d, select(*cols(Run)).where(Run.id.in_(chunk)), Run)
+                _copy(s, d, select(*cols(Param)).where(Param.run_id.in_(chunk)), Param)
+                if Tag.__tablename__ in have:
+                    _copy(s, d, select(*cols(Tag)).where(Tag.run_id.in_(chunk)), Tag)
+                if keep_metric is not None:
+                    q = select(*cols(Metric)).where(Metric.run_id.in_(chunk), keep_metric)
+                    kept["metrics"] += _copy(s, d, q, Metric)
+                if splits:
+                    q = select(*cols(Evaluation)).where(Evaluation.run_id.in_(chunk),
+                                                             Evaluation.split.in_(splits))
+                    kept["evaluations"] += _copy(s, d, q, Evaluation)
+    finally:
+        out.close()
+    # Outside SQLAlchemy: the store's connections always BEGIN, and VACUUM cannot run in a transaction.
+    con = sqlite3.connect(dst, isolation_level=None)
+    try:
+        con.execute("VACUUM")
+        # one self-contained file (no -wal beside it) to copy or commit; a store sets WAL again on open
+        con.execute("PRAGMA journal_mode=DELETE")
+    finally:
+        con.close()
+    return PruneStats(len(ids), kept["metrics"], kept["evaluations"], n_runs - len(ids),
+                      n_met - kept["metrics"], n_ev - kept["evaluations"], dst.stat().st_size)
+
+
+def _copy(src, dst, query, model) -> int:  # type: ignore[no-untyped-def]
+    n = 0
+    result = src.execute(query)
+    while rows := result.fetchmany(CHUNK):
+        dst.execute(insert(model.__table__), [dict(r._mapping) for r in rows])
+        n += len(rows)
+    return n

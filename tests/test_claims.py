@@ -1,0 +1,140 @@
+"""``bcpo report --table claims`` / ``vs-paper``: the paper's numbers as data, each claim's statistic on known
+answers, and the verdict rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bcpo_cli.reports import claims as C
+from bcpo_cli.reports import paper, stats
+from bcpo_cli.store import EvalRow, MetricRow, ResultStore
+from reportdb import TEST_A, build
+
+
+@pytest.fixture(autouse=True)
+def quick_bootstrap(monkeypatch):
+    monkeypatch.setattr(stats, "IQM_REPS", 300)
+    monkeypatch.setattr(stats, "POI_REPS", 50)
+
+
+@pytest.fixture()
+def store(db_url):
+    s = build(db_url)
+    yield s
+    s.close()
+
+
+def test_paper_tables_are_the_papers_numbers():
+    assert paper.TABLE2["bcpo", "cartpole"] == (365.18, 0.11)
+    assert paper.TABLE2["mse", "ant"] == (-3.96, 43.07)
+    assert paper.TABLE2["obsaug", "hopper"] == (1477.30, 0.11)
+    assert paper.TABLE6["spdrl", "halfcheetah"] == (3251.23, 0.18)
+    assert paper.TABLE6["obsaug", "ant"] == (7.93, 6.18)
+    assert len(paper.TABLE2) == len(paper.TABLE6) == 8 * 6
+    assert paper.BCPO_80_STEPS == {"cartpole": 30_000, "hopper": 60_000, "walker2d": 90_000,
+                                   "halfcheetah": 70_000, "ant": 110_000, "humanoid": 140_000}
+    # ranks as the paper shades them: CartPole ObsAug > DR > BCPO; Humanoid BCPO first
+    assert [paper.paper_rank("test", a, "cartpole") for a in ("obsaug", "dr", "bcpo")] == [1, 2, 3]
+    assert paper.paper_rank("test", "bcpo", "humanoid") == 1
+    assert paper.paper_rank("test", "sac", "ant") is None
+
+
+def test_verdict_rule():
+    assert C.verdict(0.6, 0.9, 0.5) == "holds"
+    assert C.verdict(0.1, 0.4, 0.5) == "does not hold"
+    assert C.verdict(0.4, 0.6, 0.5) == "not resolved"
+    assert C.verdict(0.5, 0.6, 0.5) == "not resolved"  # touching the threshold is not beyond it
+    assert C.verdict(0.1, 0.2, 0.5, above=False) == "holds"
+    assert C.verdict(np.nan, 0.2, 0.5) == "no data"
+
+
+def test_vs_paper_known_answers(store):
+    v = C.vs_paper(store, "test").set_index(["algo", "env"])
+    b = v.loc["bcpo", "cartpole"]
+    assert b["mean"] == pytest.approx(0.8 * TEST_A["bcpo", "cartpole"])
+    assert b.paper_mean == 365.18 and b.ratio == pytest.approx(0.8 * 400 / 365.18)
+    assert b["rank"] == 2 and b.paper_rank == 3  # ours: DR 400 > BCPO 320 > RR 240 > MSE 80
+    assert "sac" not in v.index.get_level_values("algo")  # SAC has no cell in the paper's tables
+    e = C.efficiency_vs_paper(store).set_index("env")
+    assert e.loc["hopper", "paper_bcpo_step"] == 60_000
+    # BCPO Hopper: target 0.8 * 800 = 640 on the curve 1000 s / 1000 (seed mean): first reached at 700;
+    # DR's curve 900 s / 1000 reaches 640 at ~711, first evaluation at or past it 800: 8/7 of BCPO's
+    assert e.loc["hopper", "bcpo_step"] == 700 and e.loc["hopper", "dr_multiple"] == pytest.approx(800 / 700)
+
+
+def test_retention_and_boundary_known_answers():
+    test = pd.DataFrame({"run_id": [1, 2, 3], "algo": "x", "env": "e", "seed": [0, 1, 2],
+                         "score": [50.0, 80.0, 10.0]})
+    train = test.assign(score=[100.0, 80.0, -5.0])
+    r = C.retention(test, train).set_index("run_id").retention
+    assert r.to_dict() == {1: 0.5, 2: 1.0}  # run 3's train return is negative: no ratio
+    kap = np.round(np.arange(0.1, 5.01, 0.1), 6)
+    ret = np.where((kap >= 0.75) & (kap <= 2.0), 100.0, 40.0)  # a cliff at the boundary
+    s = pd.DataFrame({"run_id": 1, "algo": "bcpo", "env": "e", "seed": 0, "kappa": kap,
+                      "episode_return": ret})
+    assert C.boundary_retention(s).value.iloc[0] == pytest.approx(0.4)
+    smooth = s.assign(episode_return=100.0)
+    assert C.boundary_retention(smooth).value.iloc[0] == pytest.approx(1.0)
+
+
+def test_disjoint_share_known_answers():
+    eye = np.eye(2)
+    frame = pd.DataFrame({"mean": [np.array([0.0, 0.0]), np.array([10.0, 0.0]), np.array([0.0, 4.0])],
+                          "cov": [eye, eye, eye]})
+    # pairs: (0,1) distance 10 > 2.448 * 2 -> disjoint; (0,2) distance 4 < 4.9 -> overlap;
+    # (1,2) distance sqrt(116) = 10.8 -> disjoint
+    assert C.disjoint_share(frame) == pytest.approx(2 / 3)
+    # the spread that counts is along the line between the centres: wide across it does not matter
+    wide = np.diag([1.0, 100.0])
+    pair = pd.DataFrame({"mean": [np.zeros(2), np.array([5.0, 0.0])], "cov": [wide, wide]})
+    assert C.disjoint_share(pair) == 1.0
+    assert C.disjoint_share(pair.assign(cov=[np.diag([100.0, 1.0])] * 2)) == 0.0
+
+
+def test_claims_on_the_synthetic_store(store):
+    t = C.claims(store).set_index(["claim", "env"])
+    # every seed of BCPO below DR on CartPole (320 +- 10 vs 400 +- 10), above on Hopper (800 vs 720)
+    assert t.loc[("bcpo-ahead-of-dr", "cartpole"), "value"] == 0.0
+    assert t.loc[("bcpo-ahead-of-dr", "cartpole"), "verdict"] == "does not hold"
+    assert t.loc[("bcpo-ahead-of-dr", "hopper"), "value"] == 1.0
+    assert t.loc[("bcpo-ahead-of-dr", "hopper"), "verdict"] == "holds"
+    assert t.loc[("obsaug-strong", "cartpole"), "verdict"] == "no data"  # no ObsAug runs stored
+    # stress rows a (1 - |k - 1.4| / 4) + offset: no cliff at the boundary
+    g = t.loc[("bcpo-graceful-stress", "cartpole")]
+    assert g.verdict == "holds" and 0.8 < g.value < 1.0
+    # latent snapshots separate as training goes (reportdb._latent): none at the first, most at the last
+    lc = t.loc[("latent-clusters", "cartpole")]
+    assert lc.value > 0.5 and "at the first snapshot 0 [0, 0]" in lc.detail
+    assert t.loc[("nce-approaches-log-n", "cartpole"), "verdict"] == "no data"
+
+
+def test_nce_and_probe_claim(db_url):
+    """Î_NCE / log N and the probe accuracy at each run's *last* diagnostic (both must clear 0.9)."""
+    s = ResultStore(db_url)
+    log_n = float(np.log(8))
+    for seed, (nce_end, acc_end) in enumerate([(0.95, 0.99), (0.97, 0.98), (0.96, 0.97)]):
+        rid = s.create_run(config_hash=f"n{seed}", algo="bcpo", env="cartpole", seed=seed, steps=100,
+                           config={}, params={"algo": "bcpo"}, provenance={})
+        rows = [MetricRow("eval/test_return", 100, 1.0, 0.0)]
+        for step, nce, acc in ((50, 0.3 * log_n, 0.5), (100, nce_end * log_n, acc_end)):
+            rows += [MetricRow("ib/nce_eval", step, nce, 0.0), MetricRow("ib/log_n", step, log_n, 0.0),
+                     MetricRow("ib/probe_acc", step, acc, 0.0)]
+        s.record(rid, rows, [EvalRow(100, "test", 0, 1.0, [1.0], 1.0, 10)], steps_done=100)
+        s.finish_run(rid, "COMPLETED")
+    r = C.claims(s).set_index(["claim", "env"]).loc[("nce-approaches-log-n", "cartpole")]
+    assert r.value == pytest.approx(0.96) and r.verdict == "holds"  # IQM of (0.95, 0.97, 0.96)
+    assert "first diagnostic 0.3 [0.3, 0.3]" in r.detail
+    s.close()
+
+
+def test_metric_reads_are_limited_to_the_listed_keys(store):
+    from bcpo_cli.reports.data import completed, evaluation_rows, load_runs, metric_frame
+
+    runs = completed(load_runs(store))
+    with pytest.raises(ValueError, match="REPORT_METRICS"):
+        metric_frame(store, runs, "loss/critic")
+    with pytest.raises(ValueError, match="REPORT_SPLITS"):
+        evaluation_rows(store, runs, "test")
+    assert not metric_frame(store, runs, "eval/test_return").empty

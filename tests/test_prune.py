@@ -1,0 +1,92 @@
+"""``bcpo runs prune``: a copy with only what the reports read, from which every report renders the same."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bcpo_cli.cli import app
+from bcpo_cli.reports import bundle, stats
+from bcpo_cli.reports.data import REPORT_METRICS, REPORT_SPLITS
+from bcpo_cli.store import EvalRow, MetricRow, ResultStore
+from bcpo_cli.store.migrations import MIGRATIONS
+from reportdb import build
+
+runner = CliRunner()
+
+
+@pytest.fixture(autouse=True)
+def quick_bootstrap(monkeypatch):
+    monkeypatch.setattr(stats, "IQM_REPS", 300)
+    monkeypatch.setattr(stats, "POI_REPS", 50)
+
+
+def _full(url: str) -> ResultStore:
+    """The synthetic report store plus what a real run also writes and the reports never read."""
+    s = build(url)
+    for r in s.list_runs(status="COMPLETED"):
+        s.record(r.id, [MetricRow("loss/critic", 500, 1.0, 0.0), MetricRow("time/sps", 500, 99.0, 0.0)],
+                 [EvalRow(1000, "test", i, 1.0, [1.0], 5.0, 10) for i in range(4)], steps_done=r.steps)
+        s.set_artifact(r.id, "policy", f"/somewhere/{r.id}/policy.pt", r.steps)
+    return s
+
+
+def _outputs(store: ResultStore, out: Path) -> dict[str, bytes]:
+    bundle.write_all(store, out, "DB")
+    return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+
+
+def test_pruned_copy_keeps_exactly_what_reports_read_and_renders_the_same(tmp_path):
+    src_url = f"sqlite:///{tmp_path}/full.db"
+    full = _full(src_url)
+    dst = tmp_path / "pruned.db"
+    r = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(dst)])
+    assert r.exit_code == 0, r.output
+    assert not Path(f"{dst}-wal").exists()  # one self-contained file
+    con = sqlite3.connect(dst)
+    keys = {k for (k,) in con.execute("SELECT DISTINCT key FROM metrics")}
+    splits = {s for (s,) in con.execute("SELECT DISTINCT split FROM evaluations")}
+    statuses = {s for (s,) in con.execute("SELECT DISTINCT status FROM runs")}
+    ids = [i for (i,) in con.execute("SELECT id FROM runs ORDER BY id")]
+    assert con.execute("SELECT count(*) FROM artifacts").fetchone() == (0,)
+    applied = {v for (v,) in con.execute("SELECT name FROM schema_migrations")}
+    con.close()
+    assert "loss/critic" not in keys and "time/sps" not in keys and "eval/test_return" in keys
+    assert any(k.startswith("latent/") for k in keys) and "ib/beta" in keys
+    assert splits == set(REPORT_SPLITS) and statuses == {"COMPLETED"}
+    assert ids == [r.id for r in full.list_runs(status="COMPLETED")]  # ids kept
+    assert applied == {name for name, _ in MIGRATIONS}  # the current schema
+    pruned = ResultStore(f"sqlite:///{dst}", migrate=False)
+    a, b = _outputs(full, tmp_path / "a"), _outputs(pruned, tmp_path / "b")
+    assert a.keys() == b.keys() and "claims.csv" in a and "stress.png" in a
+    assert [n for n in a if a[n] != b[n]] == []  # every table and figure, byte for byte
+    full.close()
+    pruned.close()
+
+
+def test_prune_refuses_bad_input_and_writes_nothing(tmp_path):
+    src = tmp_path / "full.db"
+    _full(f"sqlite:///{src}").close()
+    exists = tmp_path / "there.db"
+    exists.write_bytes(b"x")
+    r = runner.invoke(app, ["runs", "prune", "--db", str(src), "--out", str(exists)])
+    assert r.exit_code == 2 and "exists" in r.output and exists.read_bytes() == b"x"
+    none, o = str(tmp_path / "none.db"), str(tmp_path / "o.db")
+    r = runner.invoke(app, ["runs", "prune", "--db", none, "--out", o])
+    assert r.exit_code == 2 and "no database" in r.output and not (tmp_path / "o.db").exists()
+    assert not (tmp_path / "none.db").exists()
+    r = runner.invoke(app, ["runs", "prune", "--db", str(src), "--out", str(tmp_path / "no" / "o.db")])
+    assert r.exit_code == 2 and "does not exist" in r.output
+
+
+def test_the_report_keys_cover_the_stored_vocabulary_the_reports_need():
+    assert {"eval/test_return", "eval/train_return", "ib/beta", "latent/%"} <= set(REPORT_METRICS)
+
+
+def test_the_cli_lists_every_table_the_bundle_renders():
+    from bcpo_cli.cli import report
+
+    assert report.TABLES == bundle.TABLES
