@@ -103,3 +103,12 @@ def interrupted_and_resumed(cfg, db_url: str, stop_at: int = 450, ref_url: str |
     res = training.run(cfg, db_url)
     assert res.status == "COMPLETED"
     return ref_url, ref.run_id, res.run_id
+
+
+@pytest.fixture()
+def quick_bootstrap(monkeypatch):
+    """Few bootstrap repetitions for rliable (the CIs' end points move; what the tests check does not)."""
+    from bcpo_cli.reports import stats
+
+    monkeypatch.setattr(stats, "IQM_REPS", 300)
+    monkeypatch.setattr(stats, "POI_REPS", 50)

@@ -8,15 +8,11 @@ import pandas as pd
 import pytest
 
 from bcpo_cli.reports import claims as C
-from bcpo_cli.reports import paper, stats
+from bcpo_cli.reports import paper
 from bcpo_cli.store import EvalRow, MetricRow, ResultStore
 from reportdb import TEST_A, build
 
-
-@pytest.fixture(autouse=True)
-def quick_bootstrap(monkeypatch):
-    monkeypatch.setattr(stats, "IQM_REPS", 300)
-    monkeypatch.setattr(stats, "POI_REPS", 50)
+pytestmark = pytest.mark.usefixtures("quick_bootstrap")
 
 
 @pytest.fixture()

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bcpo_cli.cli import app
-from bcpo_cli.reports import bundle, stats
+from bcpo_cli.reports import bundle
 from bcpo_cli.reports.data import REPORT_METRICS, REPORT_SPLITS
 from bcpo_cli.store import EvalRow, MetricRow, ResultStore
 from bcpo_cli.store.migrations import MIGRATIONS
@@ -18,10 +18,7 @@ from reportdb import build
 runner = CliRunner()
 
 
-@pytest.fixture(autouse=True)
-def quick_bootstrap(monkeypatch):
-    monkeypatch.setattr(stats, "IQM_REPS", 300)
-    monkeypatch.setattr(stats, "POI_REPS", 50)
+pytestmark = pytest.mark.usefixtures("quick_bootstrap")
 
 
 def _full(url: str) -> ResultStore:

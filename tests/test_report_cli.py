@@ -1,4 +1,4 @@
-"""``bcpo report`` end to end through the CLI, on the synthetic store and on results.db.example."""
+"""``bcpo report`` end to end through the CLI, on the synthetic store and on an old smoke-sweep database."""
 
 from __future__ import annotations
 
@@ -12,17 +12,14 @@ import pytest
 from typer.testing import CliRunner
 
 from bcpo_cli.cli import app
-from bcpo_cli.reports import stats
 from reportdb import build
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "results.db.example"
+EXAMPLE = Path(__file__).parent / "data" / "smoke-0001.db"
+"""The smoke sweep (sweeps/smoke.toml) at schema 0001, before tags: what an old database looks like."""
 EXPECTED = Path(__file__).parent / "data"
 
 
-@pytest.fixture(autouse=True)
-def quick_bootstrap(monkeypatch):
-    monkeypatch.setattr(stats, "IQM_REPS", 300)
-    monkeypatch.setattr(stats, "POI_REPS", 50)
+pytestmark = pytest.mark.usefixtures("quick_bootstrap")
 
 
 @pytest.fixture()
@@ -85,7 +82,7 @@ def test_all_writes_every_output_and_index(db, tmp_path):
     assert "Not produced" not in page
 
 
-def test_all_on_the_real_example_database(tmp_path):
+def test_all_on_an_old_smoke_sweep_database(tmp_path):
     db = tmp_path / "example.db"
     shutil.copy(EXAMPLE, db)
     before = tables_of(db)

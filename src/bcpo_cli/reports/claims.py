@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..envs import TRAIN_RANGE
 from ..store import ResultStore
 from . import paper
 from . import stats as S
@@ -39,8 +40,8 @@ from .figures import embedding_frame
 from .tables import LAST_K, REFERENCE, asymptotic_returns, sample_efficiency, summarize
 
 CLAIM_COLUMNS = ["claim", "env", "statistic", "n", "value", "lo", "hi", "threshold", "verdict", "detail"]
-TRAIN_LOW, TRAIN_HIGH = 0.75, 2.0
-"""The training interval of κ (Sec. 7.1); the stress test's in-distribution region."""
+TRAIN_LOW, TRAIN_HIGH = TRAIN_RANGE
+"""The training interval of κ (Sec. 7.1, [0.75, 2.0]); the stress test's in-distribution region."""
 BOUNDARY_WIDTH = 0.25
 """Graceful degradation: κ within this distance of a training-interval end, inside vs outside."""
 RETENTION_OK = 0.8
@@ -149,25 +150,35 @@ def _fmt(v: float, lo: float, hi: float) -> str:
     return f"{v:.3g} [{lo:.3g}, {hi:.3g}]"
 
 
+def _short(algo: str) -> str:
+    return algo_label(algo).removesuffix(" (ours)")
+
+
 def _by_algo(scores: pd.DataFrame, env: str, column: str = "score") -> dict[str, np.ndarray]:
     s = scores[scores.env == env].sort_values("seed")
     return {a: g[column].to_numpy(float) for a, g in s.groupby("algo")}
 
 
 # -- the claims -----------------------------------------------------------------------------------------
-def bcpo_ahead_of_dr(test: pd.DataFrame, envs: list[str]) -> list[dict]:
-    """P(BCPO > DR) on the runs' asymptotic test returns; holds when its CI lies above 1/2."""
+def _improvement(claim: str, scores: pd.DataFrame, envs: list[str], x: str, y: str, what: str,
+                 column: str = "score") -> list[dict]:
+    """Per task, P(X > Y) on ``column`` of the runs (the IQM of each beside it); holds above 1/2."""
     out = []
     for env in envs:
-        by = _by_algo(test, env)
-        if "bcpo" not in by or "dr" not in by:
-            out.append(_missing("bcpo-ahead-of-dr", env, "needs COMPLETED bcpo and dr runs"))
+        by = _by_algo(scores, env, column)
+        if x not in by or y not in by:
+            out.append(_missing(claim, env, f"needs COMPLETED {x} and {y} runs with a {what}"))
             continue
-        p = _poi(by["bcpo"], by["dr"])
-        out.append(_row("bcpo-ahead-of-dr", env, "P(BCPO > DR), test return",
-                        f"{len(by['bcpo'])}/{len(by['dr'])}", *p, 0.5, True,
-                        f"IQM test return BCPO {_fmt(*_iqm(by['bcpo']))}, DR {_fmt(*_iqm(by['dr']))}"))
+        lx, ly = _short(x), _short(y)
+        out.append(_row(claim, env, f"P({lx} > {ly}), {what}", f"{len(by[x])}/{len(by[y])}",
+                        *_poi(by[x], by[y]), 0.5, True,
+                        f"IQM {what}: {lx} {_fmt(*_iqm(by[x]))}, {ly} {_fmt(*_iqm(by[y]))}"))
     return out
+
+
+def bcpo_ahead_of_dr(test: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """P(BCPO > DR) on the runs' asymptotic test returns; holds when its CI lies above 1/2."""
+    return _improvement("bcpo-ahead-of-dr", test, envs, "bcpo", "dr", "test return")
 
 
 def retention(test: pd.DataFrame, train: pd.DataFrame) -> pd.DataFrame:
@@ -180,20 +191,9 @@ def retention(test: pd.DataFrame, train: pd.DataFrame) -> pd.DataFrame:
 
 def mse_degrades_ood(test: pd.DataFrame, train: pd.DataFrame, envs: list[str]) -> list[dict]:
     """MSE keeps less of its training-context return on the test range than DR (same training
-    contexts, no context input): P(DR retention > MSE retention) above 1/2."""
-    ret = retention(test, train)
-    out = []
-    for env in envs:
-        by = _by_algo(ret, env, "retention")
-        if "mse" not in by or "dr" not in by:
-            out.append(_missing("mse-degrades-ood", env, "needs COMPLETED mse and dr runs with positive "
-                                                         "train returns"))
-            continue
-        p = _poi(by["dr"], by["mse"])
-        out.append(_row("mse-degrades-ood", env, "P(DR retention > MSE retention); retention = test / train",
-                        f"{len(by['mse'])}/{len(by['dr'])}", *p, 0.5, True,
-                        f"IQM retention MSE {_fmt(*_iqm(by['mse']))}, DR {_fmt(*_iqm(by['dr']))}"))
-    return out
+    contexts, no context input): P(DR retention > MSE retention) above 1/2, retention = test / train."""
+    return _improvement("mse-degrades-ood", retention(test, train), envs, "dr", "mse",
+                        "retention (test / train return)", "retention")
 
 
 def obsaug_strong(test: pd.DataFrame, envs: list[str]) -> list[dict]:
@@ -209,7 +209,7 @@ def obsaug_strong(test: pd.DataFrame, envs: list[str]) -> list[dict]:
         worst = min(rivals, key=lambda a: (rivals[a][0], rivals[a][1]))
         means = {a: float(np.mean(v)) for a, v in by.items()}
         rank = 1 + sum(m > means["obsaug"] for m in means.values())
-        out.append(_row("obsaug-strong", env, f"P(ObsAug > {algo_label(worst)}), its strongest rival",
+        out.append(_row("obsaug-strong", env, f"P(ObsAug > {_short(worst)}), its strongest rival",
                         f"{len(by['obsaug'])}/{len(by[worst])}", *rivals[worst], 0.5, True,
                         f"ObsAug's rank by seed mean: {rank} of {len(by)}; "
                         f"IQM test return {_fmt(*_iqm(by['obsaug']))}"))
