@@ -86,3 +86,38 @@ def test_kill9_of_the_parent_leaves_no_orphans_and_the_runs_resume(tmp_path):
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_ctrl_c_inside_a_long_inner_phase_stops_at_once_and_resumes_exactly(tmp_path, monkeypatch):
+    """A SIGINT during BCPO's inner phase (a minute or more per episode end at enc_ratio 20) stops the run
+    within KEEPALIVE_EVERY encoder steps, not at the phase's end; the re-run resumes from the last
+    checkpoint and ends equal to an uninterrupted run."""
+    import signal as sig
+
+    from bcpo_cli import training
+    from bcpo_cli.algos import bcpo as bcpo_mod
+    from bcpo_cli.experiment import make_run_config
+    from conftest import tiny_overrides
+    from test_training import _metric_rows
+
+    cfg = make_run_config("bcpo", "cartpole", 0, 500, {**tiny_overrides(), "algo": {"enc_ratio": 4.0}})
+    ref = training.run(cfg, f"sqlite:///{tmp_path}/ref.db")
+    assert ref.status == "COMPLETED"
+    done: list[int] = []
+    real_step = bcpo_mod.BCPOAgent.ib_step
+
+    def step(self, b, at, w=None):
+        done.append(at)
+        if len(done) == 300:  # inside the pre-training phase: min(2000, 4 x 100 warm-up rows) = 400 steps
+            os.kill(os.getpid(), sig.SIGINT)
+        return real_step(self, b, at, w)
+
+    monkeypatch.setattr(bcpo_mod.BCPOAgent, "ib_step", step)
+    url = f"sqlite:///{tmp_path}/results.db"
+    r = training.run(cfg, url)
+    assert r.status == "KILLED"
+    assert 300 <= len(done) < 300 + bcpo_mod.KEEPALIVE_EVERY  # stopped mid-phase, not at its end
+    monkeypatch.setattr(bcpo_mod.BCPOAgent, "ib_step", real_step)
+    again = training.run(cfg, url)
+    assert again.status == "COMPLETED" and again.run_id == r.run_id
+    assert _metric_rows(url, r.run_id) == _metric_rows(f"sqlite:///{tmp_path}/ref.db", ref.run_id)

@@ -260,9 +260,13 @@ class Trainer:
 
     def _keepalive(self) -> None:
         """Called by an agent inside a long phase between env steps (BCPO's inner loop: 20 encoder steps
-        per SAC update, minutes per episode end): keeps the heartbeat fresh (another host must not take
-        the run for dead) and re-divides the cores (a run that kept 2 threads after a second run started
-        beside it fell from ~130 to ~14 encoder steps/s).  Neither changes what the run computes."""
+        per SAC update, a minute or more per episode end).  A requested stop (Ctrl-C, SIGTERM) is raised
+        here, as at the next env step: the run resumes from its last checkpoint either way, so stopping
+        mid-phase loses nothing more and answers within a fraction of a second.  Every FLUSH_SECONDS it
+        also writes the heartbeat (another host must not take the run for dead) and re-divides the cores
+        (a run that kept 2 threads after a second run started beside it fell from ~130 to ~14 encoder
+        steps/s).  None of this changes what the run computes."""
+        self._raise_if_stopped()
         now = time.monotonic()
         if now - max(self._last_beat, self._last_flush) < FLUSH_SECONDS:
             return
@@ -270,6 +274,10 @@ class Trainer:
         self.store.heartbeat(self.run_id, self.step)
         if self.cores is not None:
             self.cores.refresh()
+
+    def _raise_if_stopped(self) -> None:
+        if self.stop is not None and self.stop.signum is not None:
+            raise KeyboardInterrupt if self.stop.signum == signal.SIGINT else RunKilled("SIGTERM")
 
     def _report(self, sps: float) -> None:
         if self.progress is not None:
@@ -427,8 +435,7 @@ class Trainer:
         self._last_flush = time.monotonic()
         sps = 0.0
         while self.step < cfg.steps:
-            if self.stop is not None and self.stop.signum is not None:
-                raise KeyboardInterrupt if self.stop.signum == signal.SIGINT else RunKilled("SIGTERM")
+            self._raise_if_stopped()
             if self.step < cfg.sac.warmup_steps:
                 a = self.rng.uniform(-1.0, 1.0, act_dim)
                 log_prob = -act_dim * math.log(2.0)  # behaviour density of U[-1, 1]^d (BCPO's IW clip)
