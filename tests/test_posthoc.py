@@ -114,11 +114,23 @@ def _digest(url: str) -> str:
     return hashlib.sha256(Path(url.removeprefix("sqlite:///")).read_bytes()).hexdigest()
 
 
-def test_eval_rerun_replaces_rows_and_metric(db_url, trained):
+def test_eval_rerun_skips_what_is_stored_and_force_replaces_it(db_url, trained, monkeypatch):
     cfg, rid = trained
-    for _ in range(2):
-        r = _invoke("eval", "--db", db_url, "--contexts", "test", "--episodes", "3")
-        assert r.exit_code == 0, r.output
+    from bcpo_cli import posthoc
+
+    r = _invoke("eval", "--db", db_url, "--contexts", "test", "--episodes", "3")
+    assert r.exit_code == 0, r.output
+    rolled = []
+    real = posthoc.evaluate
+    monkeypatch.setattr(posthoc, "evaluate", lambda *a, **k: rolled.append(1) or real(*a, **k))
+    before = _digest(db_url)
+    r = _invoke("eval", "--db", db_url, "--contexts", "test", "--episodes", "3")
+    assert r.exit_code == 0 and "skipping 1 run(s)" in r.output and not rolled
+    assert _digest(db_url) == before
+    r = _invoke("eval", "--db", db_url, "--contexts", "test", "--episodes", "4")  # another plan: runs
+    assert r.exit_code == 0 and "skipping" not in r.output and rolled
+    r = _invoke("eval", "--db", db_url, "--contexts", "test", "--episodes", "3", "--force")
+    assert r.exit_code == 0 and "skipping" not in r.output and len(rolled) == 2
     store = ResultStore(db_url)
     rows = [e for e in store.evaluations(rid) if e["split"] == "test" and e["step"] == cfg.steps]
     assert [e["episode"] for e in rows] == [0, 1, 2]

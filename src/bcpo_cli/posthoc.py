@@ -142,6 +142,17 @@ def load_run_policy(
     return cfg, load_policy(cfg, policy_path(store, rec, artifacts_root), device)
 
 
+def already_evaluated(store: ResultStore, rec: RunRecord, plan: EvalPlan, kappas: np.ndarray) -> bool:
+    """Whether ``rec`` already holds this evaluation: rows of ``plan.label`` at its final step with exactly
+    ``kappas`` in episode order.  Rollouts are deterministic (policy mean, seeds from run seed, label and
+    index), so evaluating again would store the same rows: ``bcpo eval``/``stress`` skip such runs, and a
+    stress test over a sweep that was interrupted resumes where it stopped."""
+    rows = [e for e in store.evaluations(rec.id) if e["split"] == plan.label and e["step"] == rec.steps]
+    rows.sort(key=lambda e: e["episode"])
+    return (len(rows) == len(kappas) and [e["episode"] for e in rows] == list(range(len(rows)))
+            and bool(np.allclose([e["kappa"] for e in rows], kappas, rtol=0, atol=1e-9)))
+
+
 def evaluate_run(
     store: ResultStore, rec: RunRecord, plan: EvalPlan, artifacts_root: Path, device: torch.device,
     on_done: Callable[[int], None] | None = None,

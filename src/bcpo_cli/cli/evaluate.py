@@ -18,6 +18,7 @@ from ..posthoc import (
     EvalPlan,
     EvalResult,
     KappaGrid,
+    already_evaluated,
     evaluate_run,
     load_run_policy,
 )
@@ -39,6 +40,9 @@ AlgoOption = typer.Option(None, "--algo", help=f"Only this algorithm: {', '.join
 EnvOption = typer.Option(None, "--env", help=f"Only this task: {', '.join(TASKS)}.")
 TagOption = typer.Option(None, "--tag", help="Only runs tagged key, key=value or key=prefix*.")
 DeviceOption = typer.Option("cpu", "--device", help="Torch device: cpu or cuda.")
+ForceOption = typer.Option(
+    False, "--force", help="Evaluate again runs that already hold this evaluation (default: skip them; "
+    "rollouts are deterministic, so the rows would be the same).")
 
 
 def eval_cmd(
@@ -62,10 +66,12 @@ def eval_cmd(
     db: str | None = DBOption,
     device: str = DeviceOption,
     artifacts: str | None = ArtifactsOption,
+    force: bool = ForceOption,
 ) -> None:
     """Evaluate final policies of COMPLETED runs and store the rollouts at each run's final step.
 
-    Re-running the same evaluation replaces its rows."""
+    Runs that already hold the same evaluation are skipped (so an interrupted one resumes); --force
+    evaluates them again, replacing their rows."""
     try:
         if kappa is not None:
             if contexts is not None:
@@ -77,7 +83,7 @@ def eval_cmd(
             plan = EvalPlan(label or ctx, contexts=ctx, episodes=50 if episodes is None else episodes)
     except ConfigError as e:
         bad_input(str(e))
-    _run_plan(plan, run, algo, env, tag, db, device, artifacts)
+    _run_plan(plan, run, algo, env, tag, db, device, artifacts, force)
 
 
 def stress_cmd(
@@ -94,14 +100,15 @@ def stress_cmd(
     db: str | None = DBOption,
     device: str = DeviceOption,
     artifacts: str | None = ArtifactsOption,
+    force: bool = ForceOption,
 ) -> None:
     """The stress test of Fig. 5: every finished run (or those matching the filters) on a kappa grid far
-    beyond training, stored as split 'stress'."""
+    beyond training, stored as split 'stress'; runs that already hold it are skipped (--force: again)."""
     try:
         plan = EvalPlan("stress", grid=KappaGrid.parse(kappa), episodes=episodes)
     except ConfigError as e:
         bad_input(str(e))
-    _run_plan(plan, run, algo, env, tag, db, device, artifacts)
+    _run_plan(plan, run, algo, env, tag, db, device, artifacts, force)
 
 
 def select_runs(
@@ -128,7 +135,7 @@ def select_runs(
 
 def _run_plan(
     plan: EvalPlan, refs: list[str] | None, algo: str | None, env: str | None, tag: str | None,
-    db: str | None, device: str, artifacts: str | None,
+    db: str | None, device: str, artifacts: str | None, force: bool = False,
 ) -> None:
     dev = torch.device(check_device(device))
     root = resolve_artifacts_dir(artifacts, resolve_db(db))  # where a policy is looked for if moved
@@ -138,11 +145,20 @@ def _run_plan(
         if not recs:
             console.print("no COMPLETED run matches; nothing to evaluate")
             return
+        todo = []
         for rec in recs:  # every policy must load before anything is written
             try:
-                load_run_policy(store, rec, root, dev)
+                _, agent = load_run_policy(store, rec, root, dev)
             except PolicyError as e:
                 bad_input(str(e))
+            if force or not already_evaluated(store, rec, plan, plan.kappas(agent.train_set)):
+                todo.append(rec)
+        if len(todo) < len(recs):
+            console.print(f"skipping {len(recs) - len(todo)} run(s) that already hold this evaluation "
+                          "(--force evaluates them again)")
+        recs = todo
+        if not recs:
+            return
         results: list[EvalResult] = []
         what = f"kappa {plan.grid}" if plan.grid else f"{plan.contexts} contexts"
         console.print(f"evaluating {len(recs)} run(s) on {what}: {plan.n_rollouts()} rollouts each, "

@@ -1,0 +1,63 @@
+"""``results.db.example`` (the reduced-budget reproduction, issue 12) and ``docs/results.md``, generated from
+it: the database opens at the current schema, every table and figure renders from it, and every generated
+block of the page is what its command prints today."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from bcpo_cli.cli import app
+from bcpo_cli.reports import bundle
+from bcpo_cli.store import ResultStore
+from bcpo_cli.store import migrations as M
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "results.db.example"
+PAGE = ROOT / "docs" / "results.md"
+
+
+def test_example_opens_at_the_current_schema(tmp_path):
+    db = tmp_path / "example.db"
+    shutil.copy(EXAMPLE, db)
+    store = ResultStore(f"sqlite:///{db}", migrate=False)
+    with store.engine.connect() as c:
+        assert M.pending(c) == []
+    # pruned: only what the reports read (bcpo runs prune), and only finished runs
+    with store.engine.connect() as c:
+        assert c.exec_driver_sql("SELECT count(*) FROM artifacts").scalar() == 0
+        assert {s for (s,) in c.exec_driver_sql("SELECT DISTINCT status FROM runs")} == {"COMPLETED"}
+    store.close()
+    assert EXAMPLE.stat().st_size < 20 * 2**20
+
+
+def test_every_table_and_figure_renders_from_the_example(tmp_path):
+    db = tmp_path / "example.db"
+    shutil.copy(EXAMPLE, db)
+    before = db.read_bytes()
+    out = tmp_path / "report"
+    r = CliRunner().invoke(app, ["report", "--all", "--out", str(out), "--db", str(db)])
+    assert r.exit_code == 0, r.output
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "Not produced" not in page and "skipped" not in r.output, r.output
+    for name in bundle.TABLES:
+        assert (out / f"{name}.md").is_file()
+    for name in ("eval-curves", "train-curves", "stress", "beta", "embedding", "sac-baseline"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+    assert db.read_bytes() == before  # a report changes nothing, not even the journal mode
+
+
+def test_results_page_is_what_its_commands_print(monkeypatch):
+    spec = importlib.util.spec_from_file_location("results_page", ROOT / "scripts" / "results_page.py")
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.chdir(ROOT)
+    text = PAGE.read_text(encoding="utf-8")
+    blocks = mod.BLOCK.findall(text)
+    assert sum("--table" in b[1] for b in blocks) >= 5 and sum("--figure" in b[1] for b in blocks) >= 6
+    assert all("--db results.db.example" in b[1] for b in blocks)
+    assert mod.refresh(PAGE, check=True) == []
