@@ -107,7 +107,8 @@ def test_claims_on_the_synthetic_store(store):
 
 
 def test_nce_and_probe_claim(db_url):
-    """Î_NCE / log N and the probe accuracy at each run's *last* diagnostic (both must clear 0.9)."""
+    """The running Î_NCE / log N and the whole-buffer probe accuracy at each run's *last* diagnostic (both
+    must clear 0.9); the whole-buffer Î_NCE is reported beside them."""
     s = ResultStore(db_url)
     log_n = float(np.log(8))
     for seed, (nce_end, acc_end) in enumerate([(0.95, 0.99), (0.97, 0.98), (0.96, 0.97)]):
@@ -115,13 +116,19 @@ def test_nce_and_probe_claim(db_url):
                            config={}, params={"algo": "bcpo"}, provenance={})
         rows = [MetricRow("eval/test_return", 100, 1.0, 0.0)]
         for step, nce, acc in ((50, 0.3 * log_n, 0.5), (100, nce_end * log_n, acc_end)):
-            rows += [MetricRow("ib/nce_eval", step, nce, 0.0), MetricRow("ib/log_n", step, log_n, 0.0),
-                     MetricRow("ib/probe_acc", step, acc, 0.0)]
+            rows += [MetricRow("ib/nce_running", step, nce, 0.0), MetricRow("ib/log_n", step, log_n, 0.0),
+                     MetricRow("ib/probe_acc", step, acc, 0.0), MetricRow("ib/nce_eval", step, -nce, 0.0)]
         s.record(rid, rows, [EvalRow(100, "test", 0, 1.0, [1.0], 1.0, 10)], steps_done=100)
         s.finish_run(rid, "COMPLETED")
     r = C.claims(s).set_index(["claim", "env"]).loc[("nce-approaches-log-n", "cartpole")]
     assert r.value == pytest.approx(0.96) and r.verdict == "holds"  # IQM of (0.95, 0.97, 0.96)
-    assert "first diagnostic 0.3 [0.3, 0.3]" in r.detail
+    assert "first diagnostic 0.3 [0.3, 0.3]" in r.detail and "whole-buffer Î_NCE / log N -0.96" in r.detail
+    s2 = ResultStore(db_url)
+    with s2.engine.begin() as c:  # the probe falls to 0.5 at the end: the weaker half decides
+        c.exec_driver_sql("UPDATE metrics SET value = 0.5 WHERE key = 'ib/probe_acc' AND step = 100")
+    r = C.claims(s2).set_index(["claim", "env"]).loc[("nce-approaches-log-n", "cartpole")]
+    assert r.value == pytest.approx(0.96) and r.verdict == "does not hold"
+    s2.close()
     s.close()
 
 

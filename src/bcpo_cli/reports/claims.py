@@ -298,33 +298,39 @@ def latent_clusters(store: ResultStore, runs: pd.DataFrame, envs: list[str]) -> 
 
 
 def nce_approaches_log_n(store: ResultStore, runs: pd.DataFrame, envs: list[str]) -> list[dict]:
-    """At each BCPO run's last diagnostic: Î_NCE / log N (``ib/nce_eval / ib/log_n``) with its IQM CI
-    above NCE_SHARE, and the whole-buffer probe accuracy (``ib/probe_acc``) with its CI above PROBE_OK;
-    the verdict is the weaker of the two."""
-    m = metric_frame(store, runs[runs.algo == "bcpo"], ["ib/nce_eval", "ib/log_n", "ib/probe_acc"])
+    """At each BCPO run's last diagnostic: the running Î_NCE over log N (``ib/nce_running / ib/log_n``:
+    Sec. 6's running average of the inner steps' estimate, on the newest data D_rec) with its IQM CI above
+    NCE_SHARE, and the whole-buffer probe accuracy (``ib/probe_acc``: a nearest-class-mean probe on a
+    context-balanced batch from all of D) with its CI above PROBE_OK; the verdict is the weaker of the two.
+    The detail adds Î_NCE on that whole-buffer batch (``ib/nce_eval``): far below the running one, the
+    code fits the newest data and drifts on the old (the replay gap of Sec. 5)."""
+    keys = ["ib/nce_running", "ib/nce_eval", "ib/log_n", "ib/probe_acc"]
+    m = metric_frame(store, runs[runs.algo == "bcpo"], keys)
     out = []
     for env in envs:
         e = m[m.env == env]
         if e.empty:
             out.append(_missing("nce-approaches-log-n", env, "needs ib/ diagnostics of COMPLETED bcpo runs"))
             continue
-        w = e.pivot_table(index=["run_id", "step"], columns="key", values="value").dropna().reset_index()
+        w = e.pivot_table(index=["run_id", "step"], columns="key", values="value")
+        w = w.reindex(columns=keys).dropna().reset_index()
         if w.empty:
-            out.append(_missing("nce-approaches-log-n", env, "no diagnostic step has all of ib/nce_eval, "
-                                                             "ib/log_n, ib/probe_acc"))
+            out.append(_missing("nce-approaches-log-n", env,
+                                f"no diagnostic step has all of {', '.join(keys)}"))
             continue
-        first = w.sort_values("step").groupby("run_id").head(1)
-        lastd = w.sort_values("step").groupby("run_id").tail(1)
-        share = (lastd["ib/nce_eval"] / lastd["ib/log_n"]).to_numpy()
-        acc = lastd["ib/probe_acc"].to_numpy()
-        s, a = _iqm(share), _iqm(acc)
+        w = w.sort_values("step")
+        first, last = w.groupby("run_id").head(1), w.groupby("run_id").tail(1)
+        s = _iqm((last["ib/nce_running"] / last["ib/log_n"]).to_numpy())
+        a = _iqm(last["ib/probe_acc"].to_numpy())
         v1, v2 = verdict(s[1], s[2], NCE_SHARE), verdict(a[1], a[2], PROBE_OK)
         order = ["does not hold", "not resolved", "no data", "holds"]
-        row = _row("nce-approaches-log-n", env, "IQM Î_NCE / log N at the last diagnostic", len(share), *s,
-                   NCE_SHARE, True,
-                   f"probe accuracy {_fmt(*a)} (threshold {PROBE_OK:g}: {v2}); Î_NCE / log N at the first "
-                   f"diagnostic {_fmt(*_iqm((first['ib/nce_eval'] / first['ib/log_n']).to_numpy()))}; "
-                   f"log N = {float(lastd['ib/log_n'].median()):.3g}")
+        whole = _iqm((last["ib/nce_eval"] / last["ib/log_n"]).to_numpy())
+        start = _iqm((first["ib/nce_running"] / first["ib/log_n"]).to_numpy())
+        row = _row("nce-approaches-log-n", env, "IQM running Î_NCE / log N at the last diagnostic",
+                   len(last), *s, NCE_SHARE, True,
+                   f"whole-buffer probe accuracy {_fmt(*a)} (threshold {PROBE_OK:g}: {v2}); "
+                   f"whole-buffer Î_NCE / log N {_fmt(*whole)}; running Î_NCE / log N at the first "
+                   f"diagnostic {_fmt(*start)}; log N = {float(last['ib/log_n'].median()):.3g}")
         row["verdict"] = min(v1, v2, key=order.index)
         out.append(row)
     return out
