@@ -225,7 +225,10 @@ def plot_embedding(frame: pd.DataFrame, info: dict) -> tuple[Figure, str]:
     for ax in axes:
         ax.set_xlabel("z₁" if info["dim"] <= 2 else "PC 1")
     handles, labels = _unique_handles(axes)
-    _legend(fig, handles, labels, ncol=min(len(labels), 8))
+    # contexts appear panel by panel (cells are made as contexts are observed): list them in κ order
+    pairs = sorted(zip(labels, handles, strict=True), key=lambda p: float(p[0].split("=")[1]))
+    labels, handles = [p[0] for p in pairs], [p[1] for p in pairs]
+    _legend(fig, handles, labels, ncol=len(labels) if len(labels) <= 6 else math.ceil(len(labels) / 2))
     proj = ("" if info["dim"] <= 2 else
             f" z has {info['dim']} dimensions: each panel shows its projection onto the top two principal "
             "axes of that snapshot's context mixture (means Pμ, covariances PΣPᵀ).")
