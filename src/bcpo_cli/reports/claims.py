@@ -90,7 +90,7 @@ def vs_paper(store: ResultStore, split: str, sel: Selection = Selection(), k: in
 
 
 def efficiency_vs_paper(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
-    """Sec. 7.2 beside ours, per task with a BCPO run: ``env, bcpo_step, paper_bcpo_step, dr_multiple,
+    """Sec. 7.2 beside ours, per task with a BCPO run: ``env, target, bcpo_step, paper_bcpo_step, dr_multiple,
     paper_dr_multiple`` (steps to 80 % of BCPO's final score; DR's step as a multiple of BCPO's; a
     missing value is NaN).  Our final score is at our budget, so our target is lower than the paper's."""
     t = sample_efficiency(store, Selection(None, sel.env, sel.tag), k)
