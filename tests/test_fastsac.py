@@ -147,28 +147,81 @@ def _bcpo_pair(dtype: torch.dtype):
     return agents, buf
 
 
+@pytest.mark.parametrize("weighted", [False, True])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_fast_ib_step_equals_autograd_reference(dtype):
+def test_fast_ib_step_equals_autograd_reference(dtype, weighted):
+    """Five inner steps: the same terms and gradients at each step; in float64 the same parameters.  In
+    float32 Adam's first steps move a parameter by ~lr whatever the size of its gradient, so the
+    rounding of a near-zero gradient can flip a step: the parameters are compared only in float64."""
     old = torch.get_default_dtype()
     torch.set_default_dtype(dtype)
     try:
         (fast, ref), buf = _bcpo_pair(dtype)
         params = lambda ag: torch.cat([p.detach().reshape(-1) for p in [*ag.encoder.parameters(), ag.W]])  # noqa: E731
+        grads = lambda ag: torch.cat([ag.fast_ib.flat.grad, ag.fast_ib.w_grad.reshape(-1)])  # noqa: E731
         p0 = params(fast)
         for k in range(5):
             torch.manual_seed(k)
             b = buf.sample(128, window=WINDOW)
+            w = torch.rand(128, dtype=dtype) + 0.5 if weighted else None
             torch.manual_seed(50 + k)
-            t1 = fast.ib_step(b, 1000)
+            t1 = fast.ib_step(b, 1000, w)
             torch.manual_seed(50 + k)
-            t2 = ref.ib_step_reference(b, 1000)
+            t2 = ref.ib_step_reference(b, 1000, w)
             for x, y in zip(t1, t2, strict=True):
-                assert torch.allclose(x, y, rtol=1e-6, atol=1e-7)
-        tol = 1e-12 if dtype == torch.float64 else 1e-6
-        assert float((params(fast) - params(ref)).abs().max()) < tol
+                assert x.dtype == y.dtype and torch.allclose(x, y, rtol=1e-5, atol=1e-6)
+            g1, g2 = grads(fast), grads(ref)
+            scale = float(g2.abs().max())
+            assert scale > 1e-3
+            assert float((g1 - g2).abs().max()) < (1e-12 if dtype == torch.float64 else 1e-5) * scale
+            if dtype == torch.float32:  # continue both from the same point
+                fast.load_state_dict(ref.state_dict())
+        if dtype == torch.float64:
+            assert float((params(fast) - params(ref)).abs().max()) < 1e-12
         assert float((params(fast) - p0).abs().max()) > 1e-4  # they did move
     finally:
         torch.set_default_dtype(old)
+
+
+@pytest.mark.parametrize("case", ["plain", "weighted", "few-negatives", "one-context", "clamped"])
+def test_ib_head_gradients_equal_autograd_on_ib_loss(case):
+    """``fastib.ib_head`` against autograd through the pure ``ib.ib_loss`` (float64): the terms, d loss /
+    d backbone output and d loss / d W, including anchors without enough negatives (only some valid), a
+    batch of one context (none valid: only the KL acts) and log sigma outside its clamp."""
+    from bcpo_cli.encoders import LOG_STD_MAX, LOG_STD_MIN, Gaussian
+    from bcpo_cli.fastib import ib_head
+    from bcpo_cli.ib import ib_loss
+
+    g = torch.Generator().manual_seed(3)
+    b, d, n_neg = 64, 3, 5
+    out = torch.randn(b, 2 * d, generator=g, dtype=torch.float64)
+    W = torch.eye(d, dtype=torch.float64) + 0.3 * torch.randn(d, d, generator=g, dtype=torch.float64)
+    labels = torch.randint(0, 4, (b,), generator=g)
+    weights = None
+    if case == "weighted":
+        weights = torch.rand(b, generator=g, dtype=torch.float64) + 0.5
+    elif case == "few-negatives":  # context 0's 60 anchors have 4 negatives (< 5); context 1's 4 are valid
+        labels = torch.cat([torch.zeros(60, dtype=torch.long), torch.ones(4, dtype=torch.long)])
+    elif case == "one-context":
+        labels = torch.zeros(b, dtype=torch.long)
+    elif case == "clamped":
+        out[:, d:] *= 8.0
+    torch.manual_seed(11)
+    terms, d_out, d_w = ib_head(out, W, labels, 0.7, n_neg, 5, weights)
+    o, w_ = out.clone().requires_grad_(True), W.clone().requires_grad_(True)
+    mean, raw = o.chunk(2, -1)
+    q = Gaussian(mean, raw.clamp(LOG_STD_MIN, LOG_STD_MAX))
+    torch.manual_seed(11)
+    ref = ib_loss(q, q.rsample(), labels, w_, 0.7, n_neg, 5, weights)
+    r_out, r_w = torch.autograd.grad(ref.loss, [o, w_])
+    for x, y in zip(terms, ref, strict=True):
+        assert torch.allclose(x, y.detach(), rtol=1e-12, atol=1e-12)
+    assert torch.allclose(d_out, r_out, rtol=1e-10, atol=1e-12)
+    assert torch.allclose(d_w, r_w, rtol=1e-10, atol=1e-12)
+    valid = float(ref.valid)
+    assert {"plain": valid == 1.0, "weighted": valid == 1.0, "few-negatives": 0 < valid < 1,
+            "one-context": valid == 0.0, "clamped": bool((out[:, d:].abs() > 10).any())}[case]
+    assert float(d_w.abs().max()) > 0 or case == "one-context"
 
 
 def test_bcpo_inner_step_uses_the_fast_step(monkeypatch):

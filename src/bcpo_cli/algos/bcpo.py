@@ -434,9 +434,10 @@ class BCPOAgent:
         return lambda q, z: ib_loss(q, z, labels, self.W, beta, self.n_neg, self.cells.n, weights)
 
     def ib_step(self, b: Batch, step: int, weights: torch.Tensor | None = None) -> IBTerms:
-        """One inner step: ``FastIB`` (hand-written backbone backward), equal to ``ib_step_reference``."""
+        """One inner step: ``FastIB`` (the backward written out), equal to ``ib_step_reference``."""
         assert b.next_window is not None
-        return self.fast_ib.step(b.next_window, self._ib_loss(b, step, weights))
+        return self.fast_ib.step(b.next_window, self.labels(b.context), self.beta_at(step), self.n_neg,
+                                 self.cells.n, weights)
 
     def ib_step_reference(self, b: Batch, step: int, weights: torch.Tensor | None = None) -> IBTerms:
         """The same inner step through autograd (Alg. 1 "phi <- phi - eta_phi grad L_IB"), kept as the
