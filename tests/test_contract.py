@@ -57,6 +57,21 @@ def test_deterministic_under_a_seed(db_url, algo):
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)
+def test_results_do_not_depend_on_the_thread_count(db_url, algo):
+    """The core budget (``cores``) picks 1 or 2 threads by the host's load, so a seeded run must not
+    depend on it: the encoders keep Table 5's sizes here, where a layer norm's parameter gradient did."""
+    a = training.run(_cfg(algo, seed=3, steps=300), db_url, threads=1)
+    other = db_url.replace("results.db", "two.db")
+    b = training.run(_cfg(algo, seed=3, steps=300), other, threads=2)
+    ea = [e["episode_return"] for e in ResultStore(db_url).evaluations(a.run_id)]
+    eb = [e["episode_return"] for e in ResultStore(other).evaluations(b.run_id)]
+    la, lb = (ResultStore(u).latest_metrics(r.run_id) for u, r in ((db_url, a), (other, b)))
+    assert ea == eb and len(ea) > 0
+    assert {k: v for k, v in la.items() if not k.startswith("time/")} == \
+        {k: v for k, v in lb.items() if not k.startswith("time/")}
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
 def test_state_round_trip_gives_same_actions(algo):
     cfg, task, dev = _cfg(algo), TASKS["cartpole"], torch.device("cpu")
     torch.manual_seed(0)

@@ -224,6 +224,23 @@ def test_ib_head_gradients_equal_autograd_on_ib_loss(case):
     assert float(d_w.abs().max()) > 0 or case == "one-context"
 
 
+def test_fast_ib_step_is_independent_of_the_thread_count():
+    """As for SAC: the core budget changes torch's threads between and within runs (``cores``)."""
+    out = []
+    for t in (1, 2):
+        old = torch.get_num_threads()
+        torch.set_num_threads(t)
+        try:
+            (ag, _), buf = _bcpo_pair(torch.float32)
+            for k in range(4):
+                torch.manual_seed(k)
+                ag.ib_step(buf.sample(128, window=WINDOW), 1000)
+            out.append(torch.cat([p.detach().reshape(-1) for p in [*ag.encoder.parameters(), ag.W]]))
+        finally:
+            torch.set_num_threads(old)
+    assert torch.equal(out[0], out[1])
+
+
 def test_bcpo_inner_step_uses_the_fast_step(monkeypatch):
     (ag, _), buf = _bcpo_pair(torch.float32)
     calls = []
@@ -262,3 +279,37 @@ def test_flat_adam_resumes_a_torch_adam_checkpoint():
         torch.manual_seed(10 + i)
         fast.update(b)
     assert _max_diff(ref, fast) < 1e-6
+
+
+def test_encoder_backbone_gradients_are_independent_of_the_thread_count():
+    """MSE's and PEARL's encoders train through autograd: the backbone's layer norm must not make their
+    gradients depend on torch's threads (``nn.LayerNorm``'s weight gradient did, at Table 5's sizes)."""
+    from bcpo_cli.encoders import LayerNorm, backbone
+
+    grads = []
+    for t in (1, 2):
+        old = torch.get_num_threads()
+        torch.set_num_threads(t)
+        try:
+            torch.manual_seed(0)
+            net = backbone(70, (256, 256, 64), 4)
+            x = torch.randn(128, 70)
+            net(x).pow(2).sum().backward()
+            grads.append(torch.cat([p.grad.reshape(-1) for p in net.parameters()]))
+        finally:
+            torch.set_num_threads(old)
+    assert torch.equal(grads[0], grads[1])
+    # Same parameters, forward and gradients (to rounding) as torch's own layer norm.
+    torch.manual_seed(1)
+    ours, ref = LayerNorm(256), torch.nn.LayerNorm(256)
+    with torch.no_grad():
+        ours.weight.normal_(), ours.bias.normal_()
+    ref.load_state_dict(ours.state_dict())
+    x = torch.randn(128, 256, requires_grad=True)
+    g = torch.randn(128, 256)
+    y1, y2 = ours(x), ref(x)
+    assert torch.equal(y1, y2)
+    d1 = torch.autograd.grad(y1, [x, *ours.parameters()], g)
+    d2 = torch.autograd.grad(y2, [x, *ref.parameters()], g)
+    for a, b in zip(d1, d2, strict=True):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-5)

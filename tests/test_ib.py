@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from bcpo_cli.encoders import Gaussian, kl_to_standard_normal
@@ -197,3 +198,48 @@ def test_sample_pairs_on_a_batch_smaller_than_the_negatives():
     """A diagnostic batch of 4 windows with 7 negatives (one continuous cell so far): no valid anchor."""
     p = sample_pairs(torch.tensor([0, 0, 1, 1]), 7, 2)
     assert p.neg.shape == (4, 7) and not p.valid.any()
+
+
+@pytest.mark.parametrize("sampler", ["dense", "grouped"])
+def test_both_pair_samplers_draw_the_exact_pair_distribution(sampler):
+    """Anchor i's positive is uniform over its label mates; each negative label is a uniform n-subset of
+    the other labels and its window uniform within the label: P(j in neg_i) = n / (L - 1) / count(l_j).
+    (A sampler uniform over other-label *windows* would give every j the same 2/7 here.)"""
+    from bcpo_cli.ib import sample_pairs_dense, sample_pairs_grouped
+
+    labels = torch.tensor([0, 0, 0, 1, 1, 2, 2, 2, 2, 3])
+    count = torch.bincount(labels, minlength=6)  # cells 4 and 5 exist but are absent from the batch
+    draw = {"dense": lambda: sample_pairs_dense(labels, 2, 6),
+            "grouped": lambda: sample_pairs_grouped(labels, 2, count)}[sampler]
+    torch.manual_seed(0)
+    reps, b = 4000, labels.numel()
+    pos_freq, neg_freq = torch.zeros(b, b), torch.zeros(b, b)
+    for _ in range(reps):
+        p = draw()
+        assert bool(p.valid[:9].all()) and not bool(p.valid[9])  # label 3 has one window: no positive
+        pos_freq[torch.arange(b), p.pos] += 1
+        neg_freq.scatter_add_(1, p.neg, torch.ones(b, 2))
+        assert all(len(set(labels[row].tolist())) == 2 for row in p.neg)
+    want_pos, want_neg = torch.zeros(b, b), torch.zeros(b, b)
+    for i in range(b):
+        for j in range(b):
+            if labels[j] == labels[i] and j != i:
+                want_pos[i, j] = 1 / (int(count[labels[i]]) - 1)
+            if labels[j] != labels[i]:
+                want_neg[i, j] = 2 / 3 / int(count[labels[j]])
+    assert float((pos_freq[:9] / reps - want_pos[:9]).abs().max()) < 0.03
+    assert float((neg_freq / reps - want_neg).abs().max()) < 0.03
+
+
+def test_sample_pairs_uses_the_grouped_sampler_only_when_every_anchor_has_enough_labels(monkeypatch):
+    import bcpo_cli.ib as ibm
+
+    used = []
+    real_g, real_d = ibm.sample_pairs_grouped, ibm.sample_pairs_dense
+    monkeypatch.setattr(ibm, "sample_pairs_grouped", lambda *a: used.append("grouped") or real_g(*a))
+    monkeypatch.setattr(ibm, "sample_pairs_dense", lambda *a: used.append("dense") or real_d(*a))
+    ibm.sample_pairs(torch.arange(64) % 8, 7, 8)  # 8 labels present: 7 others each
+    ibm.sample_pairs(torch.arange(64) % 7, 7, 8)  # 7 present: 6 others, fill-up needed
+    ibm.sample_pairs(torch.arange(64) % 4, 3, 8)
+    ibm.sample_pairs(torch.arange(64) % 4, 3)
+    assert used == ["grouped", "dense", "grouped", "grouped"]

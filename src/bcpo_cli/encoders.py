@@ -42,12 +42,48 @@ def encoder_shape(task: str) -> EncoderShape:
     return EncoderShape(ENCODER_HIDDEN.get(task, DEFAULT_ENCODER_HIDDEN), LATENT_DIM[task])
 
 
+class _LayerNormFn(torch.autograd.Function):
+    """``native_layer_norm`` forward; backward with d weight, d bias as plain sums over the batch."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, eps):  # type: ignore[override]
+        y, mean, rstd = torch.ops.aten.native_layer_norm.default(x, [x.shape[-1]], weight, bias, eps)
+        ctx.save_for_backward(x, weight, bias, mean, rstd)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):  # type: ignore[override]
+        x, weight, bias, mean, rstd = ctx.saved_tensors
+        dx = torch.ops.aten.native_layer_norm_backward.default(
+            g, x, [x.shape[-1]], mean, rstd, weight, bias, [True, False, False])[0]
+        return dx, *layer_norm_param_grads(g, x, mean, rstd), None
+
+
+def layer_norm_param_grads(g: torch.Tensor, x: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """d loss / d (weight, bias) of a layer norm over the last dim: sums over every other dim of
+    ``g * x_hat`` and ``g``.  ``native_layer_norm_backward`` computes the same sums with a reduction
+    whose result depends on the number of threads, and the core budget (``cores``) changes the threads
+    between and within runs, so these are reduced here, where the result does not (issue 11)."""
+    g2 = g.reshape(-1, g.shape[-1])
+    x_hat = ((x - mean) * rstd).reshape(g2.shape)
+    return (g2 * x_hat).sum(0), g2.sum(0)
+
+
+class LayerNorm(nn.LayerNorm):
+    """``nn.LayerNorm`` (same parameters, same forward kernel) whose gradients do not depend on the
+    number of torch threads (``layer_norm_param_grads``)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _LayerNormFn.apply(x, self.weight, self.bias, self.eps)
+
+
 def backbone(inp: int, hidden: Sequence[int], out: int) -> nn.Sequential:
     """Linear -> LayerNorm -> GeLU per hidden layer, then a linear output (Table 5)."""
     layers: list[nn.Module] = []
     d = inp
     for h in hidden:
-        layers += [nn.Linear(d, h), nn.LayerNorm(h), nn.GELU()]
+        layers += [nn.Linear(d, h), LayerNorm(h), nn.GELU()]
         d = h
     layers.append(nn.Linear(d, out))
     return nn.Sequential(*layers)

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from .buffer import Window
-from .encoders import LOG_STD_MAX, LOG_STD_MIN, WindowEncoder, flatten_window
+from .encoders import LOG_STD_MAX, LOG_STD_MIN, WindowEncoder, flatten_window, layer_norm_param_grads
 from .fastsac import FlatAdam, FlatParams
 from .ib import IBTerms, sample_pairs
 
@@ -149,8 +149,9 @@ class FastIB:
             assert ln is not None
             h, pre, mean, rstd, y = saved[i]
             d_y = _gelu_back(d, y)
-            d_pre, d_lw, d_lb = _ln_back(d_y, pre, ln.normalized_shape, mean, rstd, ln.weight, ln.bias,
-                                         [True, True, True])
+            d_pre = _ln_back(d_y, pre, ln.normalized_shape, mean, rstd, ln.weight, ln.bias,
+                             [True, False, False])[0]
+            d_lw, d_lb = layer_norm_param_grads(d_y, pre, mean, rstd)  # thread-independent sums
             self._g(ln.weight).copy_(d_lw)
             self._g(ln.bias).copy_(d_lb)
             torch.mm(d_pre.t(), h, out=self._g(lin.weight))

@@ -54,7 +54,23 @@ def sample_pairs(labels: torch.Tensor, n_neg: int, n_classes: int | None = None)
     order, and only when fewer than ``n_neg`` other labels are present fills up with further windows of
     the other labels (still without replacement).  ``n_classes`` bounds the label values (default
     ``labels.max() + 1``, one host sync; BCPO passes its cell count).
+
+    Two samplers draw from this one distribution (``tests/test_ib.py`` checks both against its exact
+    probabilities): ``sample_pairs_dense``, general and sync-free, with [B, B] random scores; and, on the
+    CPU when every anchor has ``n_neg`` other labels (the usual case: the choice is then a random subset of
+    labels and a random member of each), ``sample_pairs_grouped``, with O(B (C + n)) draws instead of
+    2 B^2 and no [B, B] work, which made it a fifth of BCPO's inner step (issue 11).
     """
+    n_cls = int(labels.max()) + 1 if n_classes is None else n_classes
+    if labels.device.type == "cpu" and n_cls > n_neg:
+        count = torch.bincount(labels, minlength=n_cls)
+        if int((count > 0).sum()) > n_neg:  # a host read: free on the CPU
+            return sample_pairs_grouped(labels, n_neg, count)
+    return sample_pairs_dense(labels, n_neg, n_cls)
+
+
+def sample_pairs_dense(labels: torch.Tensor, n_neg: int, n_classes: int) -> Pairs:
+    """``sample_pairs`` through [B, B] random scores: any batch, no host sync (what CUDA uses)."""
     b = labels.shape[0]
     same = labels.unsqueeze(0) == labels.unsqueeze(1)
     eye = torch.eye(b, dtype=torch.bool, device=labels.device)
@@ -63,10 +79,9 @@ def sample_pairs(labels: torch.Tensor, n_neg: int, n_classes: int | None = None)
     # among the allowed ones (and something harmless where there are too few; those anchors are invalid).
     r = torch.rand(b, b, device=labels.device)
     pos = torch.where(pos_ok, r, r - 2.0).argmax(1)
-    n_cls = int(labels.max()) + 1 if n_classes is None else n_classes
     # rep[i, j]: j is anchor i's representative of label l_j (the largest r[i, .] among that label).
     lab = labels.unsqueeze(0).expand(b, b)
-    best = torch.full((b, n_cls), -1.0, device=labels.device).scatter_reduce(1, lab, r, "amax")
+    best = torch.full((b, n_classes), -1.0, device=labels.device).scatter_reduce(1, lab, r, "amax")
     rep = r == best.gather(1, lab)
     r2 = torch.rand(b, b, device=labels.device)
     neg = torch.where(~same, r2 + 2.0 * rep, r2 - 4.0).topk(min(n_neg, b), 1).indices
@@ -74,6 +89,28 @@ def sample_pairs(labels: torch.Tensor, n_neg: int, n_classes: int | None = None)
         neg = neg[:, torch.arange(n_neg, device=labels.device) % b]
     valid = pos_ok.any(1) & ((~same).sum(1) >= n_neg)
     return Pairs(pos, neg, valid)
+
+
+def sample_pairs_grouped(labels: torch.Tensor, n_neg: int, count: torch.Tensor) -> Pairs:
+    """``sample_pairs`` when more than ``n_neg`` labels are present (so every anchor has ``n_neg`` other
+    labels; ``count`` = ``bincount(labels)``): the windows sorted by label, a positive as a uniform slot
+    among the anchor's label mates, the negatives' labels as the top ``n_neg`` of random keys over the
+    other present labels, and a uniform member of each."""
+    b, dev = labels.shape[0], labels.device
+    order = torch.argsort(labels, stable=True)  # the windows grouped by label
+    start = count.cumsum(0) - count  # label l's windows are order[start[l] : start[l] + count[l]]
+    rank = torch.empty_like(labels)
+    rank[order] = torch.arange(b, device=dev) - start[labels[order]]  # the anchor's own slot
+    own = count[labels]
+    slot = torch.minimum((torch.rand(b, device=dev) * (own - 1)).long(), (own - 2).clamp_min(0))
+    slot = slot + (slot >= rank).long()  # skip the anchor itself
+    pos = order[(start[labels] + slot).clamp_max(b - 1)]  # (clamped: a lone window is invalid anyway)
+    keys = torch.rand(b, count.shape[0], device=dev)
+    other = (count > 0).unsqueeze(0) & (torch.arange(count.shape[0], device=dev) != labels.unsqueeze(1))
+    chosen = torch.where(other, keys, keys - 2.0).topk(n_neg, 1).indices  # [B, n] distinct labels
+    size = count[chosen]
+    member = torch.minimum((torch.rand(b, n_neg, device=dev) * size).long(), size - 1)
+    return Pairs(pos, order[start[chosen] + member], own >= 2)
 
 
 class NCE(NamedTuple):
