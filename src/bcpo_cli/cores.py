@@ -11,8 +11,9 @@ Other programs count too: from ``/proc/stat`` (Linux) the CPU time the rest of t
 last check, less this process's own, gives the cores others keep busy, and the run takes no more threads
 than the cores left (rounded down; one at least), since a thread too many costs far more than one too few.
 
-The thread count never changes results: the updates are bitwise independent of it
-(``tests/test_fastsac.py``, ``tests/test_training.py``).
+The thread count never changes results: every algorithm's updates are bitwise independent of it
+(``tests/test_contract.py``, ``tests/test_fastsac.py``; the encoders' layer norm reduces its parameter
+gradients itself for this, ``encoders.layer_norm_param_grads``).
 """
 
 from __future__ import annotations
