@@ -8,6 +8,7 @@ import importlib.util
 import shutil
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from bcpo_cli.cli import app
@@ -61,3 +62,43 @@ def test_results_page_is_what_its_commands_print(monkeypatch):
     assert sum("--table" in b[1] for b in blocks) >= 5 and sum("--figure" in b[1] for b in blocks) >= 6
     assert all("--db results.db.example" in b[1] for b in blocks)
     assert mod.refresh(PAGE, check=True) == []
+
+
+def _ablation_configs():
+    from bcpo_cli.ablation import BETA_VARIANTS
+    from bcpo_cli.experiment import make_run_config
+
+    return [make_run_config("bcpo", "cartpole", s, 30000, {"algo": v.overrides()})
+            for v in BETA_VARIANTS for s in range(2)]
+
+
+def _sweep_configs(name: str):
+    from bcpo_cli.experiment import load_sweep
+
+    return list(load_sweep(ROOT / "sweeps" / name).configs())
+
+
+_NOT_YET = "not yet run to the end (docs/results.md's status); remove this mark when it is"
+
+
+@pytest.mark.parametrize("part", [
+    "cartpole-small.toml",
+    pytest.param("hopper-small.toml", marks=pytest.mark.xfail(strict=True, reason=_NOT_YET)),
+    pytest.param("beta-ablation", marks=pytest.mark.xfail(strict=True, reason=_NOT_YET)),
+])
+def test_every_cell_of_the_reproduction_is_completed_and_stressed(tmp_path, part):
+    """Issue 12's done-when: every cell of both sweeps (and of the beta ablation) COMPLETED in the
+    example, each with its stress test.  A strict xfail turns red the day its part is complete."""
+    db = tmp_path / "example.db"
+    shutil.copy(EXAMPLE, db)
+    store = ResultStore(f"sqlite:///{db}", migrate=False)
+    cfgs = _ablation_configs() if part == "beta-ablation" else _sweep_configs(part)
+    missing = []
+    for cfg in cfgs:
+        rec = store.find_run(cfg.config_hash())
+        if rec is None or rec.status != "COMPLETED":
+            missing.append(f"{cfg.algo}/{cfg.env}/seed {cfg.seed}: {rec.status if rec else 'absent'}")
+        elif not any(e["split"] == "stress" for e in store.evaluations(rec.id)):
+            missing.append(f"{cfg.algo}/{cfg.env}/seed {cfg.seed}: no stress test")
+    store.close()
+    assert not missing, missing
