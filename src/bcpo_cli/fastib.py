@@ -7,8 +7,9 @@ per-op overhead as much as by its matmuls, so ``FastIB`` computes the same gradi
 
 * the backbone (``encoders.backbone``: Linear -> LayerNorm -> GELU per hidden layer, then a Linear) runs
   forward with the same aten kernels the modules use (``addmm``, ``native_layer_norm``, ``gelu``),
-  keeping what the backward needs, and backward with one kernel per piece (``mm``,
-  ``native_layer_norm_backward``, ``gelu_backward``), writing into one flat gradient;
+  keeping what the backward needs, and backward with one kernel per piece (``mm``, ``gelu_backward``,
+  ``native_layer_norm_backward`` for the input's gradient and ``encoders.layer_norm_param_grads``, which
+  does not depend on the thread count, for the layer norm's parameters), writing into one flat gradient;
 * the head, ``ib_head``: the reparameterised sample, the KL and the bilinear InfoNCE of ``ib.ib_loss``
   (Sec. 6 "Inner step", Appendix A) with their gradients with respect to the backbone's output and W in
   closed form, instead of ~150 autograd ops on [B, 2 d] tensors;
@@ -33,7 +34,6 @@ from .ib import IBTerms, sample_pairs
 _ln = torch.ops.aten.native_layer_norm.default
 _ln_back = torch.ops.aten.native_layer_norm_backward.default
 _gelu_back = torch.ops.aten.gelu_backward.default
-
 
 
 def ib_head(out: torch.Tensor, W: torch.Tensor, labels: torch.Tensor, beta: float, n_neg: int,
