@@ -57,8 +57,9 @@ def sample_pairs(labels: torch.Tensor, n_neg: int, n_classes: int | None = None)
 
     Two samplers draw from this one distribution (``tests/test_ib.py`` checks both against its exact
     probabilities): ``sample_pairs_dense``, general and sync-free, with [B, B] random scores; and, on the
-    CPU when every anchor has ``n_neg`` other labels (the usual case: the choice is then a random subset of
-    labels and a random member of each), ``sample_pairs_grouped``, with O(B (C + n)) draws instead of
+    CPU when every anchor has ``n_neg`` other labels (the choice is then a random subset of labels and a
+    random member of each; on CartPole, with 7 negatives, only when all 8 contexts are in the batch),
+    ``sample_pairs_grouped``, with O(B (C + n)) draws instead of
     2 B^2 and no [B, B] work, which made it a fifth of BCPO's inner step (issue 11).
     """
     n_cls = int(labels.max()) + 1 if n_classes is None else n_classes
