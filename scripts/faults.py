@@ -89,13 +89,13 @@ def install(kind: str, k: int) -> None:
                 yield conn
                 _die()  # the INSERTs ran; COMMIT never happens
 
-        def record(self, run_id, metrics=(), evals=(), steps_done=None):
+        def record(self, run_id, metrics=(), evals=(), steps_done=None, **kw):
             if kind == "db":
                 calls["n"] += 1
                 if calls["n"] >= k:
                     self._write = dying_write.__get__(self)
-                return real_record(self, run_id, metrics, evals, steps_done)
-            real_record(self, run_id, metrics, evals, steps_done)
+                return real_record(self, run_id, metrics, evals, steps_done, **kw)
+            real_record(self, run_id, metrics, evals, steps_done, **kw)
             if steps_done and self.artifact(run_id, "checkpoint") is None:
                 _die()
 

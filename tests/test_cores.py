@@ -94,9 +94,9 @@ def test_long_inner_phases_keep_the_heartbeat_and_the_core_share_current(tmp_pat
         finally:
             in_inner.pop()
 
-    def beat(self, run_id, steps_done):
+    def beat(self, run_id, steps_done, **kw):
         beats.append(bool(in_inner))
-        return real_beat(self, run_id, steps_done)
+        return real_beat(self, run_id, steps_done, **kw)
 
     def refresh(self):
         refreshes.append(bool(in_inner))

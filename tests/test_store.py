@@ -16,6 +16,7 @@ from bcpo_cli.store import (
     EvalRow,
     MetricRow,
     ResultStore,
+    RunLost,
     StoreOpenError,
     StoreURLError,
     redact,
@@ -312,6 +313,52 @@ def test_claim_is_a_compare_and_set_on_what_the_claimer_read(db_url, monkeypatch
     store.close()
 
 
+def test_writes_of_a_claim_that_was_taken_over_are_refused_and_write_nothing(db_url):
+    """A process that stalled past the heartbeat limit finds its run claimed by another: every write it
+    makes with its old claim raises ``RunLost`` and changes nothing; the new claim's writes go through."""
+    store = ResultStore(db_url)
+    rid = _new_run(store)
+    get = lambda: store.get_run(str(rid))  # noqa: E731
+    assert store.claim_run(get(), {"host": "a", "pid": 1})
+    old = get().attempt
+    store.record(rid, [MetricRow("loss/critic", 10, 1.0, 0.0)], [EvalRow(10, "test", 0, 0.5, [0.5], 3.0, 4)],
+                 10, attempt=old)
+    store.set_artifact(rid, "checkpoint", "/ck", 10, attempt=old)
+    _backdate_heartbeat(store, rid, 121)
+    assert store.claim_run(get(), {"host": "b", "pid": 2})  # "a" stalled; "b" resumes the run
+    taken = get()
+    assert taken.attempt == old + 1
+
+    def snapshot():
+        return (get(), store.metric_series(rid, "loss/critic"), store.evaluations(rid), store.artifacts(rid))
+
+    before = snapshot()
+    stale_writes = [
+        lambda: store.record(rid, [MetricRow("loss/critic", 20, 2.0, 0.0)],
+                             [EvalRow(20, "test", 0, 0.5, [0.5], 5.0, 4)], 20, attempt=old),
+        lambda: store.record(rid, [], [], 20, attempt=old),
+        lambda: store.heartbeat(rid, 20, attempt=old),
+        lambda: store.rewind(rid, 0, attempt=old),
+        lambda: store.set_artifact(rid, "checkpoint", "/other", 20, attempt=old),
+        lambda: store.set_artifact(rid, "policy", "/p", 20, attempt=old),
+        lambda: store.delete_artifact(rid, "checkpoint", attempt=old),
+        lambda: store.finish_run(rid, "KILLED", "interrupted", attempt=old),
+        lambda: store.finish_run(rid, "COMPLETED", attempt=old),
+    ]
+    for write in stale_writes:
+        with pytest.raises(RunLost, match=f"claim {taken.attempt}, pid 2 on b"):
+            write()
+        assert snapshot() == before
+    store.record(rid, [MetricRow("loss/critic", 20, 2.0, 0.0)], [], 20, attempt=taken.attempt)
+    store.finish_run(rid, "COMPLETED", attempt=taken.attempt)
+    assert get().status == "COMPLETED" and get().steps_done == 20
+    assert len(store.metric_series(rid, "loss/critic")) == 2
+    with pytest.raises(RunLost):  # a claim that never existed is refused too
+        store.heartbeat(rid, 20, attempt=taken.attempt + 1)
+    store.heartbeat(rid, 20)  # unfenced (tools, post-hoc evaluation): as before
+    store.close()
+
+
 CLAIMERS = 6
 
 
@@ -355,4 +402,36 @@ def test_processes_racing_to_claim_one_run_exactly_one_wins(db_url, state):
     assert len(winners) == 1, results
     after = store.get_run(str(rid))
     assert after.status == "RUNNING" and after.pid == winners[0] and after.attempt == before.attempt + 1
+    store.close()
+
+
+def _registrar(url: str, barrier, out) -> None:
+    """One driver registering a config: it finds no run, waits until every registrar has looked, then
+    inserts (what ``training.register`` does, with the race made certain)."""
+    store = ResultStore(url)
+    try:
+        assert store.find_run("same") is None
+        barrier.wait(120)
+        out.put(_new_run(store, "same"))
+    except BaseException as e:  # reported, so the test fails at once with the reason
+        out.put(repr(e))
+        raise
+    store.close()
+
+
+def test_drivers_registering_one_config_at_once_get_one_run(db_url):
+    """Six processes insert the same config at once: the unique config hash lets one insert win, and
+    every one of them gets that run's id (not an IntegrityError)."""
+    store = ResultStore(db_url)  # the schema exists before the race, as it does for a real driver
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(CLAIMERS), ctx.Queue()
+    procs = [ctx.Process(target=_registrar, args=(db_url, barrier, out)) for _ in range(CLAIMERS)]
+    for p in procs:
+        p.start()
+    results = [out.get(timeout=90) for _ in procs]
+    for p in procs:
+        p.join(60)
+    (rec,) = store.list_runs()
+    assert results == [rec.id] * CLAIMERS and rec.config_hash == "same" and rec.status == "QUEUED"
+    assert store.params(rec.id) == {"sac.lr": 3e-4, "algo": "dr"}
     store.close()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from datetime import datetime
+
 import numpy as np
 import pytest
 import torch
@@ -223,9 +225,9 @@ def _racer(cfg, url: str, artifacts, barrier, out) -> None:
         barrier.wait(120)
         return real_claim(self, seen, provenance)
 
-    def rewind(self, run_id, step):
+    def rewind(self, run_id, step, **kw):
         touched["n"] += 1
-        return real_rewind(self, run_id, step)
+        return real_rewind(self, run_id, step, **kw)
 
     ResultStore.claim_run, ResultStore.rewind = claim_run, rewind  # type: ignore[method-assign]
     try:
@@ -267,6 +269,49 @@ def test_processes_racing_to_resume_one_killed_run_one_resumes_the_others_touch_
     assert store.evaluations(killed.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
     assert _metric_rows(db_url, killed.run_id) == _metric_rows(other_db_url, ref.run_id)
     store.close()
+
+
+@pytest.mark.both_databases
+def test_a_stalled_process_whose_run_was_taken_over_stops_and_writes_nothing(
+        db_url, other_db_url, monkeypatch, tmp_path):
+    """A run's process stalls past the heartbeat limit at step 400 (a suspended laptop, a partitioned
+    node) and another process claims the run.  The stalled one, waking, must not write a row, a status or
+    a checkpoint for it (its next write raises ``RunLost``): it returns SKIPPED, and the run, resumed by
+    its new owner from the last checkpoint, ends exactly as an uninterrupted run."""
+    from bcpo_cli.store.models import Run
+
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 6, 450, tiny_overrides())
+    ref = training.run(cfg, other_db_url)
+    art = tmp_path / "stall-artifacts"
+    other = ResultStore(db_url)
+    seen: dict = {}
+
+    def take_over(info):
+        if info["step"] >= 400 and not seen:
+            with other.engine.begin() as c:  # the heartbeat stopped long ago, as far as others can tell
+                c.execute(Run.__table__.update().where(Run.id == info["run_id"]).values(
+                    heartbeat_at=datetime(2000, 1, 1)))
+            assert other.claim_run(other.get_run(str(info["run_id"])), {"host": "elsewhere", "pid": 1})
+            ckpt = art / cfg.config_hash() / "state.pt"
+            seen.update(row=other.get_run(str(info["run_id"])), evals=other.evaluations(info["run_id"]),
+                        metrics=_metric_rows(db_url, info["run_id"]), state=ckpt.read_bytes())
+
+    lost = training.run(cfg, db_url, progress=take_over, artifacts=art)
+    assert lost.status == "SKIPPED" and "taken over by another process" in lost.detail, lost
+    assert other.get_run(str(lost.run_id)) == seen["row"]  # still the new owner's RUNNING claim
+    assert other.evaluations(lost.run_id) == seen["evals"]
+    assert _metric_rows(db_url, lost.run_id) == seen["metrics"]
+    assert (art / cfg.config_hash() / "state.pt").read_bytes() == seen["state"]
+    # The new owner (here: a process resuming it once the claim "elsewhere" is stale in turn).
+    with other.engine.begin() as c:
+        c.execute(Run.__table__.update().where(Run.id == lost.run_id).values(
+            heartbeat_at=datetime(2000, 1, 1)))
+    done = training.run(cfg, db_url, artifacts=art)
+    assert done.status == "COMPLETED"
+    assert other.evaluations(done.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
+    assert _metric_rows(db_url, done.run_id) == _metric_rows(other_db_url, ref.run_id)
+    other.close()
 
 
 def test_resume_is_exact_when_the_replay_ring_wrapped(db_url, monkeypatch, tmp_path):

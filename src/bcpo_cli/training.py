@@ -12,6 +12,11 @@ Env resets are seeded per episode index, so a resumed run continues exactly as t
 would; metrics after the checkpoint step are deleted on resume.  Ctrl-C / SIGTERM mark the run KILLED,
 an exception marks it FAILED with its reason.
 
+Fencing: every write of the run carries the claim this process won (``attempt``).  A process that stalls
+past the heartbeat limit (suspended, swapped out, cut off from the database) may find the run claimed and
+resumed by another; its next write raises ``RunLost`` and it stops at once, writing nothing more, neither
+rows nor checkpoint files (each checkpoint is written right after a fenced flush).
+
 On completion the run keeps only its final policy (``policy.pt``, see ``bcpo_cli.policy``) as artifact
 kind ``policy``; the resume checkpoint and its replay chunks are deleted (a paper-budget Humanoid buffer
 is about 1.4 GB, and a COMPLETED run is never resumed).
@@ -45,7 +50,7 @@ from .evaluation import ActionScaler, EvalEnvs, evaluate
 from .policy import save_policy
 from .provenance import provenance
 from .seeding import derive_seed, seed_everything
-from .store import EvalRow, MetricRow, ResultStore, RunRecord
+from .store import EvalRow, MetricRow, ResultStore, RunLost, RunRecord
 
 LOG_INTERVAL = 1000
 """Env steps between loss/throughput log rows."""
@@ -86,7 +91,8 @@ class RunResult:
     env: str
     seed: int
     status: str
-    """COMPLETED, FAILED, KILLED, or SKIPPED (already completed / running elsewhere)."""
+    """COMPLETED, FAILED, KILLED, or SKIPPED (already completed / running elsewhere / taken over by
+    another process while this one stalled)."""
     steps_done: int
     detail: str = ""
 
@@ -171,7 +177,8 @@ def run(
             return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",
                              current.steps_done if current else 0, skip)
         root = artifacts if artifacts is not None else artifacts_root(store)
-        trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress)
+        trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress,
+                          attempt=seen.attempt + 1)  # the claim just won: claim_run increments it
         with _StopOnSignal() as stop, CoreShare(threads) as cores:
             trainer.cores = cores
             trainer.stop = stop
@@ -212,9 +219,11 @@ class _StopOnSignal:
 class Trainer:
     def __init__(
         self, cfg: RunConfig, store: ResultStore, run_id: int, ckpt_dir: Path,
-        device: torch.device, progress: Progress | None,
+        device: torch.device, progress: Progress | None, attempt: int | None = None,
     ) -> None:
         self.cfg, self.store, self.run_id, self.ckpt_dir = cfg, store, run_id, ckpt_dir
+        self.attempt = attempt
+        """The claim this process holds on the run; every write is fenced by it (``None``: unfenced)."""
         self.device, self.progress = device, progress
         self.task = TASKS[cfg.env]
         self.horizon = cfg.task.max_episode_steps or self.task.max_episode_steps
@@ -254,7 +263,8 @@ class Trainer:
         )
 
     def _flush(self) -> None:
-        self.store.record(self.run_id, self.pending_metrics, self.pending_evals, self.step)
+        self.store.record(self.run_id, self.pending_metrics, self.pending_evals, self.step,
+                          attempt=self.attempt)
         self.pending_metrics, self.pending_evals = [], []
         self._last_flush = time.monotonic()
 
@@ -271,7 +281,7 @@ class Trainer:
         if now - max(self._last_beat, self._last_flush) < FLUSH_SECONDS:
             return
         self._last_beat = now
-        self.store.heartbeat(self.run_id, self.step)
+        self.store.heartbeat(self.run_id, self.step, attempt=self.attempt)
         if self.cores is not None:
             self.cores.refresh()
 
@@ -287,6 +297,7 @@ class Trainer:
     # -- checkpoints -------------------------------------------------------------------------------------
     def _save_checkpoint(self) -> None:
         """Flush the metrics, then write the replay rows added since the last checkpoint and the state.
+        The flush is fenced, so a process that has lost the run stops before touching the files.
 
         The state file is renamed into place last, so a crash anywhere in here leaves the previous
         checkpoint intact (a chunk written after it is ignored and deleted on resume)."""
@@ -308,7 +319,8 @@ class Trainer:
         except OSError as e:
             raise ArtifactWriteError(self.ckpt_dir, e) from None
         self.saved_rows = self.buffer.t
-        self.store.set_artifact(self.run_id, "checkpoint", str(self.ckpt_dir), self.step)
+        self.store.set_artifact(self.run_id, "checkpoint", str(self.ckpt_dir), self.step,
+                                attempt=self.attempt)
         # A chunk whose rows the ring has all overwritten is no longer needed.
         for f in self.ckpt_dir.glob("buffer-*.pt"):
             if _chunk_end(f) <= self.buffer.t - self.buffer.capacity:
@@ -328,7 +340,7 @@ class Trainer:
         if state is None:
             for f in self.ckpt_dir.glob("buffer-*.pt"):  # from a checkpoint that is not resumed
                 f.unlink()
-            self.store.rewind(self.run_id, 0)
+            self.store.rewind(self.run_id, 0, attempt=self.attempt)
             return False
         for f in sorted(self.ckpt_dir.glob("buffer-*.pt")):
             if _chunk_end(f) > state["buffer_t"]:  # written after the state file: not part of it
@@ -346,7 +358,7 @@ class Trainer:
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         self.step, self.episode, self.saved_rows = state["step"], state["episode"], self.buffer.t
         self.stats_sum, self.n_stats = dict(state["stats_sum"]), state["n_stats"]
-        self.store.rewind(self.run_id, self.step)
+        self.store.rewind(self.run_id, self.step, attempt=self.attempt)
         return True
 
     def _check_artifacts_writable(self) -> None:
@@ -383,19 +395,24 @@ class Trainer:
         """Resume (or start) and train the run, which the caller has claimed (``ResultStore.claim_run``):
         only the claim's winner may load the checkpoint, as loading rewinds the store."""
         try:
-            self._load_checkpoint()
-            self._check_artifacts_writable()
-            self._loop()
-        except (KeyboardInterrupt, RunKilled) as e:
-            self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
-            return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
-        except Exception as e:
-            reason = f"{type(e).__name__}: {e}"
-            if not isinstance(e, (NonFiniteLoss, ArtifactWriteError)):
-                reason += "\n" + traceback.format_exc(limit=8)
-            self._finish_safely("FAILED", reason)
-            return "FAILED", f"{type(e).__name__}: {e}"
-        self._finish_completed()
+            try:
+                self._load_checkpoint()
+                self._check_artifacts_writable()
+                self._loop()
+            except (KeyboardInterrupt, RunKilled) as e:
+                self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
+                return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
+            except RunLost:
+                raise
+            except Exception as e:
+                reason = f"{type(e).__name__}: {e}"
+                if not isinstance(e, (NonFiniteLoss, ArtifactWriteError)):
+                    reason += "\n" + traceback.format_exc(limit=8)
+                self._finish_safely("FAILED", reason)
+                return "FAILED", f"{type(e).__name__}: {e}"
+            self._finish_completed()
+        except RunLost as e:  # the run is another process's now: write nothing more, not even a status
+            return "SKIPPED", f"stopped at step {self.step}: {e}"
         return "COMPLETED", ""
 
     def _finish_completed(self) -> None:
@@ -403,9 +420,9 @@ class Trainer:
         between leaves either a resumable run or a completed one with some disk still to free)."""
         self._flush()
         path = save_policy(self.agent, self.ckpt_dir)
-        self.store.set_artifact(self.run_id, "policy", str(path), self.step)
-        self.store.finish_run(self.run_id, "COMPLETED")
-        self.store.delete_artifact(self.run_id, "checkpoint")
+        self.store.set_artifact(self.run_id, "policy", str(path), self.step, attempt=self.attempt)
+        self.store.finish_run(self.run_id, "COMPLETED", attempt=self.attempt)
+        self.store.delete_artifact(self.run_id, "checkpoint", attempt=self.attempt)
         for f in [*self.ckpt_dir.glob("buffer-*.pt"), self.ckpt_dir / "state.pt"]:
             f.unlink(missing_ok=True)
 
@@ -413,7 +430,7 @@ class Trainer:
         try:
             self._flush()
         finally:
-            self.store.finish_run(self.run_id, status, reason)
+            self.store.finish_run(self.run_id, status, reason, attempt=self.attempt)
 
     def _begin_episode(self) -> tuple[np.ndarray, float]:
         kappa = self.agent.next_context(self.rng)

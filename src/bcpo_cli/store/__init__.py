@@ -4,6 +4,7 @@ from .store import (
     EvalRow,
     MetricRow,
     ResultStore,
+    RunLost,
     RunRecord,
     StoreOpenError,
     StoreURLError,
@@ -12,5 +13,6 @@ from .store import (
     validate_url,
 )
 
-__all__ = ["EvalRow", "MetricRow", "ResultStore", "RunRecord", "StoreOpenError", "StoreURLError",
+__all__ = ["EvalRow", "MetricRow", "ResultStore", "RunLost", "RunRecord",
+           "StoreOpenError", "StoreURLError",
            "heartbeat_limit", "redact", "validate_url"]

@@ -33,7 +33,13 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError, DatabaseError, NoSuchModuleError, OperationalError
+from sqlalchemy.exc import (
+    ArgumentError,
+    DatabaseError,
+    IntegrityError,
+    NoSuchModuleError,
+    OperationalError,
+)
 
 from . import migrations
 from .migrations import SchemaTooNew
@@ -53,6 +59,12 @@ class StoreURLError(ValueError):
 
 class StoreOpenError(ValueError):
     """The database cannot be used: corrupt, unreachable, written by a newer version, or read-only."""
+
+
+class RunLost(RuntimeError):
+    """A fenced write found the run claimed by another process since this one claimed it (its
+    ``attempt`` moved on): this process stalled past the heartbeat limit and the run is resumed elsewhere.
+    The write was not made; the process must stop without writing anything more for the run."""
 
 
 def redact(url: str) -> str:
@@ -253,6 +265,26 @@ class ResultStore:
         with self.engine.connect() as conn, conn.begin():
             yield conn
 
+    @staticmethod
+    def _update_run(c: Connection, run_id: int, attempt: int | None, **values: Any) -> None:
+        """UPDATE the run's row; with ``attempt`` (the claim a training process holds), only while the run
+        is still that claim's, else raise ``RunLost`` and the caller's transaction writes nothing.
+
+        The fence is the write itself, so it is atomic with the rest of the transaction: SQLite holds its
+        write lock from ``BEGIN IMMEDIATE``; PostgreSQL's row lock makes a racing ``claim_run`` wait for
+        this commit and then re-check its own WHERE clause (the fencing token of Kleppmann's "How to do
+        distributed locking"; the claim's ``attempt`` is the token)."""
+        q = update(Run).where(Run.id == run_id)
+        if attempt is not None:
+            q = q.where(Run.attempt == attempt)
+        if c.execute(q.values(**values)).rowcount == 1 or attempt is None:
+            return
+        now = c.execute(select(Run.attempt, Run.host, Run.pid).where(Run.id == run_id)).first()
+        raise RunLost(
+            f"run {run_id} was taken over by another process (claim {now[0]}, pid {now[2]} on {now[1]}) "
+            f"while this one held claim {attempt}" if now else f"run {run_id} no longer exists"
+        )
+
     # -- run lifecycle -----------------------------------------------------------------------------------
     def find_run(self, config_hash: str) -> RunRecord | None:
         with self._read() as c:
@@ -263,7 +295,22 @@ class ResultStore:
         self, *, config_hash: str, algo: str, env: str, seed: int, steps: int, config: dict,
         params: dict[str, Any], provenance: dict[str, Any],
     ) -> int:
-        """Insert a QUEUED run with its flattened params; returns the run id."""
+        """Insert a QUEUED run with its flattened params; returns the run id.  If another process inserted
+        the same ``config_hash`` between the caller's ``find_run`` and this insert (two drivers started
+        together), the unique index lets exactly one insert win and this returns the winner's id."""
+        try:
+            return self._insert_run(config_hash=config_hash, algo=algo, env=env, seed=seed, steps=steps,
+                                    config=config, params=params, provenance=provenance)
+        except IntegrityError:
+            rec = self.find_run(config_hash)
+            if rec is None:
+                raise
+            return rec.id
+
+    def _insert_run(
+        self, *, config_hash: str, algo: str, env: str, seed: int, steps: int, config: dict,
+        params: dict[str, Any], provenance: dict[str, Any],
+    ) -> int:
         with self._write() as c:
             rid = c.execute(
                 insert(Run).values(
@@ -316,42 +363,41 @@ class ResultStore:
                 )
             )
 
-    def heartbeat(self, run_id: int, steps_done: int) -> None:
+    # The writes of a training process below take ``attempt``, the claim it won (``claim_run``: the
+    # attempt it read + 1), and raise ``RunLost`` instead of writing once another process has claimed the
+    # run; ``None`` writes unconditionally (tools, post-hoc evaluation, tests).
+    def heartbeat(self, run_id: int, steps_done: int, *, attempt: int | None = None) -> None:
         with self._write() as c:
-            c.execute(
-                update(Run).where(Run.id == run_id).values(heartbeat_at=utcnow(),
-                                                           steps_done=steps_done)
-            )
+            self._update_run(c, run_id, attempt, heartbeat_at=utcnow(), steps_done=steps_done)
 
-    def finish_run(self, run_id: int, status: str, reason: str | None = None) -> None:
+    def finish_run(
+        self, run_id: int, status: str, reason: str | None = None, *, attempt: int | None = None,
+    ) -> None:
         if status not in ("COMPLETED", "FAILED", "KILLED"):
             raise ValueError(f"not a final status: {status}")
         with self._write() as c:
-            c.execute(
-                update(Run).where(Run.id == run_id).values(
-                    status=status, ended_at=utcnow(), heartbeat_at=utcnow(), failure_reason=reason
-                )
-            )
+            self._update_run(c, run_id, attempt, status=status, ended_at=utcnow(), heartbeat_at=utcnow(),
+                             failure_reason=reason)
 
-    def rewind(self, run_id: int, step: int) -> None:
+    def rewind(self, run_id: int, step: int, *, attempt: int | None = None) -> None:
         """Forget metrics and evaluations after ``step`` (resuming from a checkpoint taken there)."""
         with self._write() as c:
+            self._update_run(c, run_id, attempt, steps_done=step)
             c.execute(delete(Metric).where(Metric.run_id == run_id, Metric.step > step))
             c.execute(delete(Evaluation).where(Evaluation.run_id == run_id, Evaluation.step > step))
-            c.execute(update(Run).where(Run.id == run_id).values(steps_done=step))
 
     # -- results -----------------------------------------------------------------------------------------
     def record(
         self, run_id: int, metrics: Iterable[MetricRow] = (), evals: Iterable[EvalRow] = (),
-        steps_done: int | None = None,
+        steps_done: int | None = None, *, attempt: int | None = None,
     ) -> None:
         """Write a batch of metrics and evaluation rollouts in one transaction (plus a heartbeat)."""
         with self._write() as c:
-            _insert_results(c, run_id, metrics, evals)
             values: dict[str, Any] = {"heartbeat_at": utcnow()}
             if steps_done is not None:
                 values["steps_done"] = steps_done
-            c.execute(update(Run).where(Run.id == run_id).values(**values))
+            self._update_run(c, run_id, attempt, **values)  # first: a lost claim inserts nothing
+            _insert_results(c, run_id, metrics, evals)
 
     def replace_evaluation(
         self, run_id: int, step: int, split: str, evals: Sequence[EvalRow], metrics: Sequence[MetricRow],
@@ -369,15 +415,21 @@ class ResultStore:
                                                Metric.key.in_([m.key for m in metrics])))
             _insert_results(c, run_id, metrics, evals)
 
-    def set_artifact(self, run_id: int, kind: str, path: str, step: int) -> None:
+    def set_artifact(
+        self, run_id: int, kind: str, path: str, step: int, *, attempt: int | None = None,
+    ) -> None:
         """Record the latest artifact of ``kind`` (replacing the previous record of that kind)."""
         with self._write() as c:
+            if attempt is not None:
+                self._update_run(c, run_id, attempt, heartbeat_at=utcnow())
             c.execute(delete(Artifact).where(Artifact.run_id == run_id, Artifact.kind == kind))
             c.execute(insert(Artifact).values(run_id=run_id, kind=kind, path=path, step=step,
                                               created_at=utcnow()))
 
-    def delete_artifact(self, run_id: int, kind: str) -> None:
+    def delete_artifact(self, run_id: int, kind: str, *, attempt: int | None = None) -> None:
         with self._write() as c:
+            if attempt is not None:
+                self._update_run(c, run_id, attempt, heartbeat_at=utcnow())
             c.execute(delete(Artifact).where(Artifact.run_id == run_id, Artifact.kind == kind))
 
     def artifacts(self, run_id: int) -> list[tuple[str, str, int]]:
