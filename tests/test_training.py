@@ -314,6 +314,48 @@ def test_a_stalled_process_whose_run_was_taken_over_stops_and_writes_nothing(
     other.close()
 
 
+def test_code_history_keeps_the_code_of_the_rows_that_remain():
+    h = training.code_history
+    assert h("", "a", 0) == "a@0"
+    assert h("a@0", "a", 400) == "a@0"  # resumed by the same code: nothing new
+    assert h("a@0", "b", 400) == "a@0 b@400"
+    assert h("a@0 b@400", "c", 300) == "a@0 c@300"  # b's rows after 300 were rewound
+    assert h("a@0 b@400", "a", 300) == "a@0"
+    assert h("a@0 b@400", "b", 400) == "a@0 b@400"
+    assert h("a@0", "b", 0) == "b@0"  # restarted from scratch
+
+
+def test_a_run_records_the_code_that_trained_it_not_the_code_that_registered_it(db_url, monkeypatch):
+    """A run registered by one version, killed, and resumed by another: its row names the code training
+    it last, and ``code_history`` the code of each stretch of its rows."""
+    def code(commit):
+        prov = {"git_commit": commit * 40, "git_dirty": commit == "c", "versions": '{"bcpo-cli": "0"}',
+                "host": "h", "device": "cpu"}
+        monkeypatch.setattr(training, "provenance", lambda device: prov)
+
+    cfg = make_run_config("dr", "cartpole", 8, 450, tiny_overrides())
+    code("a")
+    store = ResultStore(db_url)
+    rid, _ = training.register(cfg, store, "cpu")  # a driver of version a queues it
+    code("b")
+
+    def stop(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
+    assert store.get_run(str(rid)).git_commit == "b" * 40
+    assert store.tags(rid)[training.CODE_TAG] == "bbbbbbbbbbbb@0"
+    ckpt_step = store.artifact(rid, "checkpoint")[1]
+    code("c")
+    assert training.run(cfg, db_url).status == "COMPLETED"
+    rec = store.get_run(str(rid))
+    assert (rec.git_commit, rec.git_dirty) == ("c" * 40, True)
+    assert store.tags(rid)[training.CODE_TAG] == f"bbbbbbbbbbbb@0 cccccccccccc+dirty@{ckpt_step}"
+    assert 0 < ckpt_step < 400
+    store.close()
+
+
 def test_resume_is_exact_when_the_replay_ring_wrapped(db_url, monkeypatch, tmp_path):
     """Buffer smaller than the run: old chunks are dropped, the resumed ring matches the reference, and
     completion deletes the checkpoint."""

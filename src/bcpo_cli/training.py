@@ -24,6 +24,7 @@ is about 1.4 GB, and a COMPLETED run is never resumed).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -58,6 +59,12 @@ FLUSH_SECONDS = 5.0
 """Longest time metrics wait in memory before being written (also the heartbeat period)."""
 
 Progress = Callable[[dict[str, Any]], None]
+
+CODE_TAG = "code_history"
+"""Run tag: the code that produced the run's rows, as ``<commit>[+dirty]@<step>`` entries, one per change
+of code (a run resumed after an upgrade has two).  The row's ``git_commit``/``versions``/``device`` are
+those of the process training it now or last (every claim writes them); rows from an entry's step up to
+the next entry's were made by that entry's code."""
 
 
 class RunKilled(BaseException):
@@ -170,7 +177,10 @@ def run(
         seen, skip = _register(cfg, store, device)
         # Claim before anything else touches the run (its checkpoint load rewinds the store): a process
         # that loses the race to another one resuming the same stale run leaves everything as it was.
-        if skip is None and not store.claim_run(seen, {"host": socket.gethostname(), "pid": os.getpid()}):
+        code = provenance(device)  # what trains the run from here: its row records it with the claim
+        claim = {"host": socket.gethostname(), "pid": os.getpid(),
+                 **{k: code[k] for k in ("git_commit", "git_dirty", "versions", "device")}}
+        if skip is None and not store.claim_run(seen, claim):
             skip = RUNNING_ELSEWHERE
         if skip:
             current = store.get_run(str(seen.id))
@@ -178,7 +188,8 @@ def run(
                              current.steps_done if current else 0, skip)
         root = artifacts if artifacts is not None else artifacts_root(store)
         trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress,
-                          attempt=seen.attempt + 1)  # the claim just won: claim_run increments it
+                          attempt=seen.attempt + 1,  # the claim just won: claim_run increments it
+                          code=code_label(code))
         with _StopOnSignal() as stop, CoreShare(threads) as cores:
             trainer.cores = cores
             trainer.stop = stop
@@ -186,6 +197,23 @@ def run(
         return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, status, trainer.step, detail)
     finally:
         store.close()
+
+
+def code_label(prov: dict[str, Any]) -> str:
+    """``<commit 12>[+dirty]`` of a ``provenance`` dict, or ``bcpo-cli-<version>`` outside a git checkout."""
+    if prov.get("git_commit"):
+        return str(prov["git_commit"])[:12] + ("+dirty" if prov.get("git_dirty") else "")
+    return "bcpo-cli-" + str(json.loads(prov.get("versions") or "{}").get("bcpo-cli"))
+
+
+def code_history(previous: str, code: str, step: int) -> str:
+    """``CODE_TAG``'s new value when ``code`` trains the run from ``step``: entries at or after ``step``
+    describe rows the resume has just rewound, so they go; ``code`` is appended if it differs from the
+    code of the rows that remain."""
+    kept = [e for e in previous.split() if int(e.rsplit("@", 1)[1]) < step]
+    if not kept or kept[-1].rsplit("@", 1)[0] != code:
+        kept.append(f"{code}@{step}")
+    return " ".join(kept)
 
 
 class _StopOnSignal:
@@ -220,10 +248,13 @@ class Trainer:
     def __init__(
         self, cfg: RunConfig, store: ResultStore, run_id: int, ckpt_dir: Path,
         device: torch.device, progress: Progress | None, attempt: int | None = None,
+        code: str | None = None,
     ) -> None:
         self.cfg, self.store, self.run_id, self.ckpt_dir = cfg, store, run_id, ckpt_dir
         self.attempt = attempt
         """The claim this process holds on the run; every write is fenced by it (``None``: unfenced)."""
+        self.code = code
+        """``code_label`` of this process's code, recorded in ``CODE_TAG`` (``None``: not recorded)."""
         self.device, self.progress = device, progress
         self.task = TASKS[cfg.env]
         self.horizon = cfg.task.max_episode_steps or self.task.max_episode_steps
@@ -397,6 +428,9 @@ class Trainer:
         try:
             try:
                 self._load_checkpoint()
+                if self.code is not None:
+                    old = self.store.tags(self.run_id).get(CODE_TAG, "")
+                    self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)})
                 self._check_artifacts_writable()
                 self._loop()
             except (KeyboardInterrupt, RunKilled) as e:
