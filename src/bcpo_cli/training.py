@@ -139,14 +139,16 @@ def register(
 
 def _register(
     cfg: RunConfig, store: ResultStore, device: str, tags: dict[str, str] | None = None,
+    code: dict[str, Any] | None = None,
 ) -> tuple[RunRecord, str | None]:
-    """``register``, returning the run's record as read (what ``ResultStore.claim_run`` compares)."""
+    """``register``, returning the run's record as read (what ``ResultStore.claim_run`` compares);
+    ``code``: this process's ``provenance``, if the caller has it already."""
     rec = store.find_run(cfg.config_hash())
     if rec is None:
         store.create_run(
             config_hash=cfg.config_hash(), algo=cfg.algo, env=cfg.env, seed=cfg.seed,
             steps=cfg.steps, config=cfg.to_dict(), params=flatten(cfg.to_dict()),
-            provenance=provenance(device),
+            provenance=code or provenance(device),
         )
         rec = store.find_run(cfg.config_hash())  # the row as stored: what a claim compares
         assert rec is not None
@@ -174,10 +176,10 @@ def run(
     store = store if store is not None else ResultStore(url)
     try:
         h = cfg.config_hash()
-        seen, skip = _register(cfg, store, device)
+        code = provenance(device)  # what trains the run from here: its row records it with the claim
+        seen, skip = _register(cfg, store, device, code=code)
         # Claim before anything else touches the run (its checkpoint load rewinds the store): a process
         # that loses the race to another one resuming the same stale run leaves everything as it was.
-        code = provenance(device)  # what trains the run from here: its row records it with the claim
         claim = {"host": socket.gethostname(), "pid": os.getpid(),
                  **{k: code[k] for k in ("git_commit", "git_dirty", "versions", "device")}}
         if skip is None and not store.claim_run(seen, claim):
@@ -392,6 +394,12 @@ class Trainer:
         self.store.rewind(self.run_id, self.step, attempt=self.attempt)
         return True
 
+    def _record_code(self) -> None:
+        """Add this process's code to the run's ``CODE_TAG`` from the step training resumes at."""
+        if self.code is not None:
+            old = self.store.tags(self.run_id).get(CODE_TAG, "")
+            self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)})
+
     def _check_artifacts_writable(self) -> None:
         """Fail at once (not at the first checkpoint, minutes later) if checkpoints cannot be written."""
         probe = self.ckpt_dir / ".write-test"
@@ -428,9 +436,7 @@ class Trainer:
         try:
             try:
                 self._load_checkpoint()
-                if self.code is not None:
-                    old = self.store.tags(self.run_id).get(CODE_TAG, "")
-                    self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)})
+                self._record_code()
                 self._check_artifacts_writable()
                 self._loop()
             except (KeyboardInterrupt, RunKilled) as e:
