@@ -330,7 +330,8 @@ def test_writes_of_a_claim_that_was_taken_over_are_refused_and_write_nothing(db_
     assert taken.attempt == old + 1
 
     def snapshot():
-        return (get(), store.metric_series(rid, "loss/critic"), store.evaluations(rid), store.artifacts(rid))
+        return (get(), store.metric_series(rid, "loss/critic"), store.evaluations(rid), store.artifacts(rid),
+                store.tags(rid))
 
     before = snapshot()
     stale_writes = [
@@ -342,6 +343,7 @@ def test_writes_of_a_claim_that_was_taken_over_are_refused_and_write_nothing(db_
         lambda: store.set_artifact(rid, "checkpoint", "/other", 20, attempt=old),
         lambda: store.set_artifact(rid, "policy", "/p", 20, attempt=old),
         lambda: store.delete_artifact(rid, "checkpoint", attempt=old),
+        lambda: store.set_tags(rid, {"code_history": "stale@20"}, attempt=old),
         lambda: store.finish_run(rid, "KILLED", "interrupted", attempt=old),
         lambda: store.finish_run(rid, "COMPLETED", attempt=old),
     ]
@@ -350,6 +352,8 @@ def test_writes_of_a_claim_that_was_taken_over_are_refused_and_write_nothing(db_
             write()
         assert snapshot() == before
     store.record(rid, [MetricRow("loss/critic", 20, 2.0, 0.0)], [], 20, attempt=taken.attempt)
+    store.set_tags(rid, {"code_history": "b@10"}, attempt=taken.attempt)
+    assert store.tags(rid)["code_history"] == "b@10"
     store.finish_run(rid, "COMPLETED", attempt=taken.attempt)
     assert get().status == "COMPLETED" and get().steps_done == 20
     assert len(store.metric_series(rid, "loss/critic")) == 2

@@ -398,7 +398,8 @@ class Trainer:
         """Add this process's code to the run's ``CODE_TAG`` from the step training resumes at."""
         if self.code is not None:
             old = self.store.tags(self.run_id).get(CODE_TAG, "")
-            self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)})
+            self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)},
+                                attempt=self.attempt)
 
     def _check_artifacts_writable(self) -> None:
         """Fail at once (not at the first checkpoint, minutes later) if checkpoints cannot be written."""

@@ -447,11 +447,14 @@ class ResultStore:
         return (row[0], int(row[1])) if row else None
 
     # -- tags --------------------------------------------------------------------------------------------
-    def set_tags(self, run_id: int, tags: dict[str, str]) -> None:
-        """Attach ``key=value`` labels to a run (a key already present takes the new value)."""
+    def set_tags(self, run_id: int, tags: dict[str, str], *, attempt: int | None = None) -> None:
+        """Attach ``key=value`` labels to a run (a key already present takes the new value); with
+        ``attempt``, fenced by that claim like every other write of a training process."""
         if not tags:
             return
         with self._write() as c:
+            if attempt is not None:
+                self._update_run(c, run_id, attempt, heartbeat_at=utcnow())
             c.execute(delete(Tag).where(Tag.run_id == run_id, Tag.key.in_(list(tags))))
             c.execute(insert(Tag), [{"run_id": run_id, "key": k, "value": str(v)}
                                     for k, v in tags.items()])
