@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -293,16 +294,15 @@ def test_a_stalled_process_whose_run_was_taken_over_stops_and_writes_nothing(
                 c.execute(Run.__table__.update().where(Run.id == info["run_id"]).values(
                     heartbeat_at=datetime(2000, 1, 1)))
             assert other.claim_run(other.get_run(str(info["run_id"])), {"host": "elsewhere", "pid": 1})
-            ckpt = art / cfg.config_hash() / "state.pt"
             seen.update(row=other.get_run(str(info["run_id"])), evals=other.evaluations(info["run_id"]),
-                        metrics=_metric_rows(db_url, info["run_id"]), state=ckpt.read_bytes())
+                        metrics=_metric_rows(db_url, info["run_id"]), files=_files(art))
 
     lost = training.run(cfg, db_url, progress=take_over, artifacts=art)
     assert lost.status == "SKIPPED" and "taken over by another process" in lost.detail, lost
     assert other.get_run(str(lost.run_id)) == seen["row"]  # still the new owner's RUNNING claim
     assert other.evaluations(lost.run_id) == seen["evals"]
     assert _metric_rows(db_url, lost.run_id) == seen["metrics"]
-    assert (art / cfg.config_hash() / "state.pt").read_bytes() == seen["state"]
+    assert _files(art) == seen["files"] and any("/state-" in n for n in seen["files"])
     # The new owner (here: a process resuming it once the claim "elsewhere" is stale in turn).
     with other.engine.begin() as c:
         c.execute(Run.__table__.update().where(Run.id == lost.run_id).values(
@@ -312,6 +312,133 @@ def test_a_stalled_process_whose_run_was_taken_over_stops_and_writes_nothing(
     assert other.evaluations(done.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
     assert _metric_rows(db_url, done.run_id) == _metric_rows(other_db_url, ref.run_id)
     other.close()
+
+
+def test_ctrl_c_after_a_takeover_still_reads_killed(db_url, monkeypatch):
+    """Ctrl-C reaching a process whose run was taken over: nothing is written (the KILLED status is
+    refused), but the caller still sees KILLED, so a batch stops instead of starting its next run."""
+    from bcpo_cli.store.models import Run
+
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 10, 450, tiny_overrides())
+    other = ResultStore(db_url)
+
+    def take_over_then_ctrl_c(info):
+        if info["step"] >= 200:
+            with other.engine.begin() as c:
+                c.execute(Run.__table__.update().where(Run.id == info["run_id"]).values(
+                    heartbeat_at=datetime(2000, 1, 1)))
+            assert other.claim_run(other.get_run(str(info["run_id"])), {"host": "elsewhere", "pid": 1})
+            raise KeyboardInterrupt
+
+    res = training.run(cfg, db_url, progress=take_over_then_ctrl_c)
+    assert res.status == "KILLED" and "taken over" in res.detail, res
+    assert other.get_run(str(res.run_id)).status == "RUNNING"  # the new owner's claim, untouched
+    other.close()
+
+
+def _files(root) -> dict[str, bytes]:
+    return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
+
+
+@pytest.mark.both_databases
+def test_checkpoint_files_of_a_process_that_lost_its_run_are_never_resumed(
+        db_url, other_db_url, monkeypatch, tmp_path):
+    """The review's scenario: process A passes the fenced flush of a checkpoint, then stalls while writing
+    its files.  B takes the run over, resumes the recorded (older) checkpoint and is killed before its
+    own first checkpoint.  A wakes, writes its state file, and its fenced record of it is refused.  The
+    next resume must use the recorded checkpoint, not A's newer files, and end exactly as an
+    uninterrupted run.  (With one ``state.pt`` overwritten in place, it loaded A's state, whose replay
+    chunk B had deleted, and the run failed on every re-run.)"""
+    from bcpo_cli.store.models import Run
+
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 9, 600, tiny_overrides())
+    ref = training.run(cfg, other_db_url)
+    art = tmp_path / "lost-artifacts"
+    store = ResultStore(db_url)
+    real_save = training.checkpoint.save
+    seen: dict = {}
+
+    def save(obj, path):
+        if path.name.startswith("state") and obj["step"] > 300 and not seen:  # A's second checkpoint
+            rid = store.list_runs()[0].id
+            seen["recorded"] = store.artifact(rid, "checkpoint")
+            with store.engine.begin() as c:  # A's heartbeat looks long dead to B
+                c.execute(Run.__table__.update().where(Run.id == rid).values(
+                    heartbeat_at=datetime(2000, 1, 1)))
+
+            def kill_b(info):
+                if info["step"] > seen["recorded"][1]:
+                    raise KeyboardInterrupt
+
+            seen["b"] = training.run(cfg, db_url, progress=kill_b, artifacts=art)
+        real_save(obj, path)
+
+    monkeypatch.setattr(training.checkpoint, "save", save)
+    a = training.run(cfg, db_url, artifacts=art)
+    monkeypatch.setattr(training.checkpoint, "save", real_save)
+    assert seen["b"].status == "KILLED" and a.status == "SKIPPED", (seen["b"], a)
+    assert store.artifact(a.run_id, "checkpoint") == seen["recorded"]  # B never checkpointed
+    done = training.run(cfg, db_url, artifacts=art)
+    assert done.status == "COMPLETED", done.detail
+    assert store.evaluations(done.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
+    assert _metric_rows(db_url, done.run_id) == _metric_rows(other_db_url, ref.run_id)
+    assert sorted(_files(art)) == [f"{cfg.config_hash()}/policy.pt"]
+    store.close()
+
+
+def test_a_checkpoint_in_the_format_before_2026_12_15_resumes_exactly(db_url, other_db_url, monkeypatch,
+                                                                     tmp_path):
+    """Runs killed under the old format (``state.pt`` overwritten in place, chunks ``buffer-<s>-<e>.pt``,
+    the directory recorded) still resume, exactly; the first new checkpoint replaces the old files."""
+    from bcpo_cli import checkpoint
+
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 11, 600, tiny_overrides())
+    ref = training.run(cfg, other_db_url)
+
+    def stop(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    killed = training.run(cfg, db_url, progress=stop)
+    store = ResultStore(db_url)
+    path, step = store.artifact(killed.run_id, "checkpoint")
+    ckpt = tmp_path / "results.artifacts" / cfg.config_hash()
+    state = checkpoint.load(ckpt / Path(path).name)
+    for name in state.pop("chunks"):  # rewrite it as the old code wrote it
+        (ckpt / name).rename(ckpt / (name.rsplit("-", 1)[0] + ".pt"))
+    checkpoint.save(state, ckpt / "state.pt")
+    (ckpt / Path(path).name).unlink()
+    store.set_artifact(killed.run_id, "checkpoint", str(ckpt), step)
+    done = training.run(cfg, db_url)
+    assert done.status == "COMPLETED", done.detail
+    assert store.evaluations(done.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
+    assert _metric_rows(db_url, done.run_id) == _metric_rows(other_db_url, ref.run_id)
+    store.close()
+
+
+def test_runs_show_sizes_a_checkpoint_with_its_replay_chunks(db_url, monkeypatch, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from bcpo_cli.cli import app
+
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 12, 600, tiny_overrides())
+
+    def stop(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    killed = training.run(cfg, db_url, progress=stop)
+    r = CliRunner().invoke(app, ["runs", "show", str(killed.run_id), "--json", "--db", db_url])
+    (art,) = json.loads(r.output)["artifacts"]
+    files = list((tmp_path / "results.artifacts" / cfg.config_hash()).iterdir())
+    assert art["kind"] == "checkpoint" and any(f.name.startswith("buffer-") for f in files)
+    assert art["bytes"] == sum(f.stat().st_size for f in files) > Path(art["path"]).stat().st_size
 
 
 def test_code_history_keeps_the_code_of_the_rows_that_remain():
@@ -385,7 +512,10 @@ def test_full_disk_during_a_checkpoint_fails_the_run_with_a_clear_reason(db_url,
     cfg = make_run_config("dr", "cartpole", 5, 300, tiny_overrides())
     ckpt = tmp_path / "results.artifacts" / cfg.config_hash()
     ckpt.mkdir(parents=True)
-    (ckpt / "state.pt.tmp").symlink_to("/dev/full")
+    # The first checkpoint is at the first episode end after the evaluation at 150 (episodes <= 100 steps).
+    full = [ckpt / f"state-{s:09d}-a1.pt.tmp" for s in range(150, 251)]
+    for f in full:
+        f.symlink_to("/dev/full")
     res = training.run(cfg, db_url)
     store = ResultStore(db_url)
     rec = store.get_run(str(res.run_id))
@@ -394,7 +524,8 @@ def test_full_disk_during_a_checkpoint_fails_the_run_with_a_clear_reason(db_url,
     assert "No space left on device" in rec.failure_reason
     assert store.artifact(rec.id, "checkpoint") is None
     assert {e["step"] for e in store.evaluations(rec.id)} == {150}  # flushed before the failed write
-    (ckpt / "state.pt.tmp").unlink()
+    for f in full:
+        f.unlink()
     again = training.run(cfg, db_url)
     assert again.status == "COMPLETED" and again.run_id == rec.id
     assert {e["step"] for e in store.evaluations(rec.id)} == {150, 300}

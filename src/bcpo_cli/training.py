@@ -14,8 +14,9 @@ an exception marks it FAILED with its reason.
 
 Fencing: every write of the run carries the claim this process won (``attempt``).  A process that stalls
 past the heartbeat limit (suspended, swapped out, cut off from the database) may find the run claimed and
-resumed by another; its next write raises ``RunLost`` and it stops at once, writing nothing more, neither
-rows nor checkpoint files (each checkpoint is written right after a fenced flush).
+resumed by another; its next write raises ``RunLost`` and it stops at once, writing no more rows.  Its
+checkpoint files cannot harm the run either: each checkpoint's files have new names, and only the one the
+store records (a fenced write) is ever resumed (``_save_checkpoint``).
 
 On completion the run keeps only its final policy (``policy.pt``, see ``bcpo_cli.policy``) as artifact
 kind ``policy``; the resume checkpoint and its replay chunks are deleted (a paper-budget Humanoid buffer
@@ -85,9 +86,9 @@ class ArtifactWriteError(RuntimeError):
         )
 
 
-def _chunk_end(f: Path) -> int:
-    """``buffer-<start>-<end>.pt`` -> end (the replay index one past its last row)."""
-    return int(f.stem.split("-")[2])
+def _chunk_end(name: str) -> int:
+    """``buffer-<start>-<end>[-a<attempt>].pt`` -> end (the replay index one past its last row)."""
+    return int(name.removesuffix(".pt").split("-")[2])
 
 
 @dataclass(frozen=True)
@@ -277,6 +278,10 @@ class Trainer:
         self.step = 0
         self.episode = 0
         self.saved_rows = 0
+        self.chunks: list[str] = []
+        """Names of the replay chunks the last checkpoint needs (its manifest)."""
+        self.state_file: Path | None = None
+        """The last checkpoint's state file (recorded in the store as artifact ``checkpoint``)."""
         self.stats_sum: dict[str, torch.Tensor] = {}
         """Sums of the update statistics since the last log step (checkpointed: exact loss means)."""
         self.n_stats = 0
@@ -328,62 +333,100 @@ class Trainer:
                            "sps": sps, **self.last_eval})
 
     # -- checkpoints -------------------------------------------------------------------------------------
-    def _save_checkpoint(self) -> None:
-        """Flush the metrics, then write the replay rows added since the last checkpoint and the state.
-        The flush is fenced, so a process that has lost the run stops before touching the files.
+    def _tag(self) -> str:
+        return f"a{self.attempt or 0}"
 
-        The state file is renamed into place last, so a crash anywhere in here leaves the previous
-        checkpoint intact (a chunk written after it is ignored and deleted on resume)."""
+    def _save_checkpoint(self) -> None:
+        """Flush the metrics, write the replay rows added since the last checkpoint as a new chunk, then
+        the state, whose ``chunks`` list is the manifest of the chunks it needs; recording the state file
+        (a fenced write) is the commit point.
+
+        Every file name is new (``state-<step>-a<attempt>.pt``, ``buffer-<start>-<end>-a<attempt>.pt``),
+        so nothing here overwrites a file a checkpoint needs: a crash anywhere leaves the recorded
+        checkpoint intact, and a process that lost the run to another while it was writing (the flush
+        passed its fence, then it stalled) leaves only files that no recorded checkpoint names.  Only
+        after the commit are the files this process knows to be obsolete deleted: its previous state
+        file and the chunks whose rows the ring has all overwritten."""
         self._flush()
+        live = list(self.chunks)
         try:
             self.ckpt_dir.mkdir(parents=True, exist_ok=True)
             chunk = self.buffer.export_rows(self.saved_rows)
             if chunk["data"].shape[0]:  # type: ignore[union-attr]
                 end = int(chunk["start"]) + chunk["data"].shape[0]  # type: ignore[union-attr]
-                checkpoint.save(chunk, self.ckpt_dir / f"buffer-{int(chunk['start']):09d}-{end:09d}.pt")
+                name = f"buffer-{int(chunk['start']):09d}-{end:09d}-{self._tag()}.pt"
+                checkpoint.save(chunk, self.ckpt_dir / name)
+                live.append(name)
+            live = [c for c in live if _chunk_end(c) > self.buffer.t - self.buffer.capacity]
             state = {
                 "step": self.step, "episode": self.episode, "buffer_t": self.buffer.t,
                 "agent": self.agent.state_dict(), "np_rng": self.rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(),
                 "cuda_rng": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
-                "stats_sum": dict(self.stats_sum), "n_stats": self.n_stats,
+                "stats_sum": dict(self.stats_sum), "n_stats": self.n_stats, "chunks": live,
             }
-            checkpoint.save(state, self.ckpt_dir / "state.pt")
+            state_file = self.ckpt_dir / f"state-{self.step:09d}-{self._tag()}.pt"
+            checkpoint.save(state, state_file)
         except OSError as e:
             raise ArtifactWriteError(self.ckpt_dir, e) from None
-        self.saved_rows = self.buffer.t
-        self.store.set_artifact(self.run_id, "checkpoint", str(self.ckpt_dir), self.step,
+        self.store.set_artifact(self.run_id, "checkpoint", str(state_file), self.step,
                                 attempt=self.attempt)
-        # A chunk whose rows the ring has all overwritten is no longer needed.
-        for f in self.ckpt_dir.glob("buffer-*.pt"):
-            if _chunk_end(f) <= self.buffer.t - self.buffer.capacity:
-                f.unlink()
+        obsolete = [c for c in self.chunks if c not in live]
+        if self.state_file is not None and self.state_file != state_file:
+            self.state_file.unlink(missing_ok=True)
+        for c in obsolete:
+            (self.ckpt_dir / c).unlink(missing_ok=True)
+        self.saved_rows, self.chunks, self.state_file = self.buffer.t, live, state_file
+
+    def _recorded_checkpoint(self) -> dict | None:
+        """The state of the checkpoint the store records for this run, with its ``chunks`` manifest, or
+        None (no checkpoint recorded: a new run, one killed before its first checkpoint, or a checkpoint
+        of another database sharing the artifacts root; or its file is gone).
+
+        The file is looked up in this run's checkpoint directory by the recorded name, so a database
+        moved with its artifacts still resumes.  Checkpoints written before 2026-12-15 recorded the
+        directory, held ``state.pt`` and named no chunks: their chunks are those ending at or before the
+        state's ``buffer_t`` (and such a state, renamed into place just before a crash kept it from being
+        recorded, may be newer than the record)."""
+        recorded = self.store.artifact(self.run_id, "checkpoint")
+        if recorded is None:
+            return None
+        name = Path(recorded[0]).name
+        if name.startswith("state-"):
+            path = self.ckpt_dir / name
+            if not path.exists():  # the artifacts were deleted: start over, as if there were none
+                return None
+            self.state_file = path
+            return checkpoint.load(path, self.device)
+        path = self.ckpt_dir / "state.pt"  # the format before 2026-12-15
+        state = checkpoint.load(path, self.device) if path.exists() else None
+        if state is None or recorded[1] > state["step"]:
+            return None
+        state["chunks"] = sorted(f.name for f in self.ckpt_dir.glob("buffer-*.pt")
+                                 if _chunk_end(f.name) <= state["buffer_t"])
+        self.state_file = path
+        return state
 
     def _load_checkpoint(self) -> bool:
-        """Restore the last checkpoint, or start from step 0; either way the store forgets every row
+        """Restore the recorded checkpoint, or start from step 0; either way the store forgets every row
         written after the step training continues from (a run killed before its first checkpoint has
-        flushed rows that its re-run writes again)."""
-        path = self.ckpt_dir / "state.pt"
-        state = checkpoint.load(path, self.device) if path.exists() else None
-        recorded = self.store.artifact(self.run_id, "checkpoint")
-        if state is not None and (recorded is None or recorded[1] > state["step"]):
-            # Not this database's checkpoint (another DB sharing the artifacts root), or the first one
-            # was killed before it was recorded: start over, as if there were none.
-            state = None
+        flushed rows that its re-run writes again).  Then the files of the directory that the checkpoint
+        does not need (left by a crash mid-checkpoint, or by a process that lost the run) are deleted:
+        after the fenced rewind, so only the claim's owner deletes."""
+        state = self._recorded_checkpoint()
         if state is None:
-            for f in self.ckpt_dir.glob("buffer-*.pt"):  # from a checkpoint that is not resumed
-                f.unlink()
             self.store.rewind(self.run_id, 0, attempt=self.attempt)
+            self._delete_unneeded_files()
             return False
-        for f in sorted(self.ckpt_dir.glob("buffer-*.pt")):
-            if _chunk_end(f) > state["buffer_t"]:  # written after the state file: not part of it
-                f.unlink()
-                continue
-            chunk = checkpoint.load(f)
+        self.chunks = list(state["chunks"])
+        for name in self.chunks:
+            chunk = checkpoint.load(self.ckpt_dir / name)
             if self.buffer.t < int(chunk["start"]):
                 self.buffer.t = int(chunk["start"])
             self.buffer.import_rows(chunk)
-        assert self.buffer.t == state["buffer_t"], "replay chunks do not match the checkpoint"
+        if self.buffer.t != state["buffer_t"]:
+            raise RuntimeError(f"replay chunks {self.chunks} hold rows up to {self.buffer.t}, "
+                               f"the checkpoint expects {state['buffer_t']}")
         self.agent.load_state_dict(state["agent"])
         self.rng.bit_generator.state = state["np_rng"]
         torch.set_rng_state(state["torch_rng"])
@@ -392,7 +435,14 @@ class Trainer:
         self.step, self.episode, self.saved_rows = state["step"], state["episode"], self.buffer.t
         self.stats_sum, self.n_stats = dict(state["stats_sum"]), state["n_stats"]
         self.store.rewind(self.run_id, self.step, attempt=self.attempt)
+        self._delete_unneeded_files()
         return True
+
+    def _delete_unneeded_files(self) -> None:
+        keep = set(self.chunks) | ({self.state_file.name} if self.state_file is not None else set())
+        for f in [*self.ckpt_dir.glob("buffer-*.pt"), *self.ckpt_dir.glob("state*.pt")]:
+            if f.name not in keep:
+                f.unlink(missing_ok=True)
 
     def _record_code(self) -> None:
         """Add this process's code to the run's ``CODE_TAG`` from the step training resumes at."""
@@ -441,7 +491,10 @@ class Trainer:
                 self._check_artifacts_writable()
                 self._loop()
             except (KeyboardInterrupt, RunKilled) as e:
-                self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
+                try:
+                    self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
+                except RunLost:  # still KILLED to the caller: a Ctrl-C must stop the whole batch
+                    return "KILLED", f"interrupted at step {self.step}; the run had been taken over"
                 return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
             except RunLost:
                 raise
@@ -464,7 +517,7 @@ class Trainer:
         self.store.set_artifact(self.run_id, "policy", str(path), self.step, attempt=self.attempt)
         self.store.finish_run(self.run_id, "COMPLETED", attempt=self.attempt)
         self.store.delete_artifact(self.run_id, "checkpoint", attempt=self.attempt)
-        for f in [*self.ckpt_dir.glob("buffer-*.pt"), self.ckpt_dir / "state.pt"]:
+        for f in [*self.ckpt_dir.glob("buffer-*.pt"), *self.ckpt_dir.glob("state*.pt")]:
             f.unlink(missing_ok=True)
 
     def _finish_safely(self, status: str, reason: str) -> None:

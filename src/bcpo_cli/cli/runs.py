@@ -71,7 +71,8 @@ def show_run(
     detail["evaluations"] = store.evaluation_summary(rec.id)
     detail["tags"] = store.tags(rec.id)
     detail["artifacts"] = [
-        {"kind": k, "path": p, "step": s, "bytes": _size(Path(p))} for k, p, s in store.artifacts(rec.id)
+        {"kind": k, "path": p, "step": s, "bytes": _size(_on_disk(k, Path(p)))}
+        for k, p, s in store.artifacts(rec.id)
     ]
     if as_json:
         out.print_json(json.dumps(detail, default=str))
@@ -133,6 +134,12 @@ def prune(
                   f"rows, {st.evaluations} evaluation rows; left out {st.dropped_runs} unfinished runs, "
                   f"{st.dropped_metrics} metric rows, {st.dropped_evaluations} evaluation rows",
                   highlight=False)
+
+
+def _on_disk(kind: str, p: Path) -> Path:
+    """What an artifact occupies: a checkpoint records its state file, but its replay chunks beside it
+    are most of its bytes (the run's directory holds nothing else while it is unfinished)."""
+    return p.parent if kind == "checkpoint" and p.suffix == ".pt" else p
 
 
 def _size(p: Path) -> int | None:
