@@ -44,6 +44,35 @@ def test_verdict_rule():
     assert C.verdict(0.5, 0.6, 0.5) == "not resolved"  # touching the threshold is not beyond it
     assert C.verdict(0.1, 0.2, 0.5, above=False) == "holds"
     assert C.verdict(np.nan, 0.2, 0.5) == "no data"
+    # fewer than 3 runs on a side: no verdict, however narrow the bootstrap CI
+    assert C.gated("holds", "2/3") == C.gated("does not hold", 2) == "not resolved"
+    assert C.gated("holds", "3/3") == "holds" and C.gated("does not hold", 5) == "does not hold"
+    assert C.gated("no data", "1/1") == "no data"
+
+
+def test_two_runs_beating_three_are_not_a_verdict(db_url):
+    """The review's case (Hopper's first ObsAug runs): 2 runs, each above all 3 of DR's, give P = 1 with a
+    bootstrap CI of [1, 1]; with fewer than 3 runs a side that is "not resolved", and a third run of
+    the same kind makes it "holds"."""
+    s = ResultStore(db_url)
+    for i, (algo, seed, ret) in enumerate([("dr", 0, 300.0), ("dr", 1, 350.0), ("dr", 2, 400.0),
+                                           ("obsaug", 0, 900.0), ("obsaug", 1, 1000.0)]):
+        _completed_run(s, f"h{i}", algo, "hopper", seed, ret)
+    row = C.claims(s).set_index(["claim", "env"]).loc[("obsaug-strong", "hopper")]
+    assert (row.value, row.lo, row.hi, row.n) == (1.0, 1.0, 1.0, "2/3") and row.verdict == "not resolved"
+    _completed_run(s, "h5", "obsaug", "hopper", 2, 950.0)
+    row = C.claims(s).set_index(["claim", "env"]).loc[("obsaug-strong", "hopper")]
+    assert row.n == "3/3" and row.verdict == "holds"
+    s.close()
+
+
+def _completed_run(s: ResultStore, h: str, algo: str, env: str, seed: int, ret: float) -> None:
+    rid = s.create_run(config_hash=h, algo=algo, env=env, seed=seed, steps=100, config={},
+                       params={"algo": algo, "env": env, "seed": seed}, provenance={})
+    s.record(rid, [MetricRow("eval/test_return", 100, ret, 0.0),
+                   MetricRow("eval/train_return", 100, ret, 0.0)],
+             [EvalRow(100, "test", 0, 1.0, [1.0], ret, 10)], steps_done=100)
+    s.finish_run(rid, "COMPLETED")
 
 
 def test_vs_paper_known_answers(store):
@@ -53,6 +82,10 @@ def test_vs_paper_known_answers(store):
     assert b.paper_mean == 365.18 and b.ratio == pytest.approx(0.8 * 400 / 365.18)
     assert b["rank"] == 2 and b.paper_rank == 3  # ours: DR 400 > BCPO 320 > RR 240 > MSE 80
     assert "sac" not in v.index.get_level_values("algo")  # SAC has no cell in the paper's tables
+    from bcpo_cli.reports import formats
+
+    k3 = formats.vs_paper_grid(C.vs_paper(store, "test", k=3), "test", 3)
+    assert "last 3 evaluations" in k3.notes[0]  # the note says the window the numbers used
     e = C.efficiency_vs_paper(store).set_index("env")
     assert e.loc["hopper", "paper_bcpo_step"] == 60_000
     # BCPO Hopper: target 0.8 * 800 = 640 on the curve 1000 s / 1000 (seed mean): first reached at 700;
@@ -73,6 +106,10 @@ def test_retention_and_boundary_known_answers():
     assert C.boundary_retention(s).value.iloc[0] == pytest.approx(0.4)
     smooth = s.assign(episode_return=100.0)
     assert C.boundary_retention(smooth).value.iloc[0] == pytest.approx(1.0)
+    # each end weighs alike: this grid has 3 kappa outside the low end (0.5-0.7), 2 outside the high
+    # end (2.1, 2.2); a collapse below the interval only keeps half, not 2/5
+    low_cliff = s.assign(episode_return=np.where(kap < 0.75, 0.0, 100.0))
+    assert C.boundary_retention(low_cliff).value.iloc[0] == pytest.approx(0.5)
 
 
 def test_disjoint_share_known_answers():

@@ -60,7 +60,7 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
                 v = C.vs_paper(store, split, sel, k)
             except NoData:
                 continue
-            grids.append(fm.vs_paper_grid(v, split))
+            grids.append(fm.vs_paper_grid(v, split, k))
             tidy.append(v.assign(split=split))
         if not grids:
             raise NoData("no COMPLETED run of the paper's algorithms and tasks has evaluations")

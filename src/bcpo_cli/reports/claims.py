@@ -7,11 +7,14 @@ and a verdict from a rule stated here, never by eye:
 
 * **holds** — the CI lies wholly on the claim's side of its threshold;
 * **does not hold** — the CI lies wholly on the other side;
-* **not resolved** — the CI straddles the threshold (too few seeds or too small an effect);
+* **not resolved** — the CI straddles the threshold (too small an effect), or a side has fewer than
+  MIN_RUNS runs;
 * **no data** — the store lacks what the statistic needs (the detail says what).
 
-With one run per algorithm the CI is the point itself (nothing to resample), so the verdict is a point
-verdict; the ``n`` column shows it.
+The bootstrap CI of a tiny sample is no measure of its uncertainty: with one run it is the point itself,
+and when every run of X beats every run of Y every resample gives P = 1, so 2 runs against 3 read
+[1, 1] (an exact one-sided Mann-Whitney p of 0.10).  Hence MIN_RUNS: at 3 against 3, complete separation
+has p = 0.05.  The ``n`` column shows the runs.
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ PROBE_OK = 0.9
 SEPARATED = 0.5
 """Fig. 7's clusters "separate": at least this share of context pairs have disjoint 95 % ellipses."""
 ELLIPSE_R = float(np.sqrt(5.991))
+MIN_RUNS = 3
+"""Fewest runs on each side of a statistic for a verdict other than "not resolved" (module docstring)."""
 """Radius of a 2-D 95 % Gaussian ellipse in standard deviations (chi-square, 2 dof)."""
 
 CLAIMS: dict[str, str] = {
@@ -135,10 +140,18 @@ def verdict(lo: float, hi: float, threshold: float, above: bool = True) -> str:
     return "holds" if good else "does not hold" if bad else "not resolved"
 
 
+def gated(v: str, n: int | str) -> str:
+    """``v``, unless a side of ``n`` (runs, or ``"x/y"`` for two algorithms) has fewer than MIN_RUNS:
+    then a holds / does not hold is "not resolved"."""
+    few = min(int(k) for k in str(n).split("/")) < MIN_RUNS
+    return "not resolved" if few and v in ("holds", "does not hold") else v
+
+
 def _row(claim: str, env: str, statistic: str, n: int | str, v: float, lo: float, hi: float,
          threshold: float, above: bool, detail: str) -> dict:
     return {"claim": claim, "env": env, "statistic": statistic, "n": str(n), "value": v, "lo": lo,
-            "hi": hi, "threshold": threshold, "verdict": verdict(lo, hi, threshold, above), "detail": detail}
+            "hi": hi, "threshold": threshold, "verdict": gated(verdict(lo, hi, threshold, above), n),
+            "detail": detail}
 
 
 def _missing(claim: str, env: str, detail: str) -> dict:
@@ -218,16 +231,22 @@ def obsaug_strong(test: pd.DataFrame, envs: list[str]) -> list[dict]:
 
 def boundary_retention(stress: pd.DataFrame) -> pd.DataFrame:
     """Per run: mean stress return on κ within BOUNDARY_WIDTH outside the training interval over the
-    mean within BOUNDARY_WIDTH inside it (both ends pooled): ``run_id, algo, env, seed, value``."""
+    mean within BOUNDARY_WIDTH inside it, each the mean of the two ends' means (so each end weighs
+    alike however many κ of the grid fall in its window; an end the grid does not cover on both sides
+    is left out): ``run_id, algo, env, seed, value``."""
     k = stress.kappa
-    inside = ((k >= TRAIN_LOW) & (k <= TRAIN_LOW + BOUNDARY_WIDTH)) | \
-             ((k <= TRAIN_HIGH) & (k >= TRAIN_HIGH - BOUNDARY_WIDTH))
-    outside = ((k < TRAIN_LOW) & (k >= TRAIN_LOW - BOUNDARY_WIDTH)) | \
-              ((k > TRAIN_HIGH) & (k <= TRAIN_HIGH + BOUNDARY_WIDTH))
+    windows = {
+        ("inside", "low"): (k >= TRAIN_LOW) & (k <= TRAIN_LOW + BOUNDARY_WIDTH),
+        ("inside", "high"): (k <= TRAIN_HIGH) & (k >= TRAIN_HIGH - BOUNDARY_WIDTH),
+        ("outside", "low"): (k < TRAIN_LOW) & (k >= TRAIN_LOW - BOUNDARY_WIDTH),
+        ("outside", "high"): (k > TRAIN_HIGH) & (k <= TRAIN_HIGH + BOUNDARY_WIDTH),
+    }
     keys = ["run_id", "algo", "env", "seed"]
-    a = stress[inside].groupby(keys).episode_return.mean().rename("inside")
-    b = stress[outside].groupby(keys).episode_return.mean().rename("outside")
-    m = pd.concat([a, b], axis=1).dropna().reset_index()
+    means = pd.concat({w: stress[mask].groupby(keys).episode_return.mean() for w, mask in windows.items()},
+                      axis=1)
+    both = means["inside"].notna() & means["outside"].notna()  # an end the kappa grid covers on both sides
+    m = pd.DataFrame({"inside": means["inside"].where(both).mean(axis=1),
+                      "outside": means["outside"].where(both).mean(axis=1)}).reset_index()
     m["value"] = (m.outside / m.inside).where(m.inside > 0)
     return m.dropna(subset=["value"])
 
@@ -331,7 +350,7 @@ def nce_approaches_log_n(store: ResultStore, runs: pd.DataFrame, envs: list[str]
                    f"whole-buffer probe accuracy {_fmt(*a)} (threshold {PROBE_OK:g}: {v2}); "
                    f"whole-buffer Î_NCE / log N {_fmt(*whole)}; running Î_NCE / log N at the first "
                    f"diagnostic {_fmt(*start)}; log N = {float(last['ib/log_n'].median()):.3g}")
-        row["verdict"] = min(v1, v2, key=order.index)
+        row["verdict"] = gated(min(v1, v2, key=order.index), len(last))
         out.append(row)
     return out
 

@@ -172,7 +172,7 @@ def rliable_grids(iqm: pd.DataFrame, poi: pd.DataFrame, tasks: list[str], split:
     return [g1, g2]
 
 
-def vs_paper_grid(t: pd.DataFrame, split: str) -> Grid:
+def vs_paper_grid(t: pd.DataFrame, split: str, k: int = LAST_K) -> Grid:
     """Ours beside Table 2 (``test``) or Table 6 (``train``): ``ours / paper (ratio)`` and both ranks."""
     envs, algos = order_envs(t.env), order_algos(t.algo)
     rows = []
@@ -190,7 +190,7 @@ def vs_paper_grid(t: pd.DataFrame, split: str) -> Grid:
         rows.append((algo_label(a), cells))
     seeds = sorted({int(n) for n in t.n})
     table = "Table 6" if split == "train" else "Table 2"
-    notes = [f"Ours (seed mean of the asymptotic {split} return, last {LAST_K} evaluations, at our budget) / "
+    notes = [f"Ours (seed mean of the asymptotic {split} return, last {k} evaluations, at our budget) / "
              f"the paper's {table} (5 seeds, ~5e5 steps), the ratio, and the rank in the column among the "
              "paper's algorithms present here / in the paper's table. "
              f"Seeds per cell here: {', '.join(map(str, seeds))}."]
@@ -233,7 +233,7 @@ def claims_grid(t: pd.DataFrame) -> Grid:
     notes = ["Value: the statistic with its 95 % stratified-bootstrap CI over runs (rliable; IQM of a "
              "per-run score, or the probability of improvement P(X > Y)). n: runs (X/Y for a comparison). "
              "Verdict: holds / does not hold when the CI lies wholly above / below the threshold, "
-             "not resolved when it straddles it (docs/reports.md)."]
+             "not resolved when it straddles it or a side has fewer than 3 runs (docs/reports.md)."]
     return Grid("The paper's claims, measured", "tab:claims",
                 ["Claim", "Task", "Statistic", "n", "Value [95 % CI]", "Threshold", "Verdict", "Detail"],
                 rows, notes, ranked=False, wrap=True)
