@@ -84,7 +84,7 @@ _NOT_YET = "not yet run to the end (docs/results.md's status); remove this mark 
 @pytest.mark.parametrize("part", [
     "cartpole-small.toml",
     pytest.param("hopper-small.toml", marks=pytest.mark.xfail(strict=True, reason=_NOT_YET)),
-    pytest.param("beta-ablation", marks=pytest.mark.xfail(strict=True, reason=_NOT_YET)),
+    "beta-ablation",
 ])
 def test_every_cell_of_the_reproduction_is_completed_and_stressed(tmp_path, part):
     """Issue 12's done-when: every cell of both sweeps (and of the beta ablation) COMPLETED in the
