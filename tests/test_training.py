@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from datetime import datetime
 from pathlib import Path
 
@@ -411,8 +412,12 @@ def test_a_checkpoint_in_the_format_before_2026_12_15_resumes_exactly(db_url, ot
         (ckpt / name).rename(ckpt / (name.rsplit("-", 1)[0] + ".pt"))
     checkpoint.save(state, ckpt / "state.pt")
     (ckpt / Path(path).name).unlink()
+    t = state["buffer_t"]  # a chunk written after the state (the old code's crash case): not part of it
+    after = ckpt / f"buffer-{t:09d}-{t + 50:09d}.pt"
+    after.write_bytes(b"not a checkpoint: loading it would fail")
     store.set_artifact(killed.run_id, "checkpoint", str(ckpt), step)
     done = training.run(cfg, db_url)
+    assert not after.exists()
     assert done.status == "COMPLETED", done.detail
     assert store.evaluations(done.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
     assert _metric_rows(db_url, done.run_id) == _metric_rows(other_db_url, ref.run_id)
@@ -484,26 +489,80 @@ def test_a_run_records_the_code_that_trained_it_not_the_code_that_registered_it(
 
 
 def test_resume_is_exact_when_the_replay_ring_wrapped(db_url, monkeypatch, tmp_path):
-    """Buffer smaller than the run: old chunks are dropped, the resumed ring matches the reference, and
-    completion deletes the checkpoint."""
+    """Buffer smaller than a checkpoint's new rows (60 < 150): each checkpoint drops the chunks the ring
+    has overwritten and its previous state file, the resumed ring matches the reference, and completion
+    deletes the checkpoint (temporary files of killed writes included)."""
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)
-    ov = tiny_overrides(buffer_size=120)
-    cfg = make_run_config("dr", "cartpole", 4, 600, ov)
+    ov = tiny_overrides(buffer_size=60)
+    cfg = make_run_config("dr", "cartpole", 4, 700, ov)
     ref_url = db_url.replace("results.db", "ref.db")
     ref = training.run(cfg, ref_url)
 
     def stop(info):
-        if info["step"] >= 450:
+        if info["step"] >= 650:
             raise KeyboardInterrupt
 
     assert training.run(cfg, db_url, progress=stop).status == "KILLED"
     ckpt = tmp_path / "results.artifacts" / cfg.config_hash()
-    ends = [int(f.stem.split("-")[2]) for f in ckpt.glob("buffer-*.pt")]
-    assert ends and all(e > max(ends) - 120 for e in ends)  # fully overwritten chunks were deleted
+    path, step = ResultStore(db_url).artifact(1, "checkpoint")
+    assert [f.name for f in ckpt.glob("state*")] == [Path(path).name] and step > 450  # 3 checkpoints
+    chunks = sorted(ckpt.glob("buffer-*.pt"))
+    ends = [int(f.stem.split("-")[2]) for f in chunks]
+    assert len(chunks) == 1 and ends[0] > 60  # the older chunks, wholly overwritten, were deleted
+    (ckpt / "buffer-000000300-000000450-a1.pt.tmp").write_bytes(b"half a write")  # a killed write's
     res = training.run(cfg, db_url)
     assert res.status == "COMPLETED"
     assert ResultStore(db_url).evaluations(res.run_id) == ResultStore(ref_url).evaluations(ref.run_id)
     assert sorted(f.name for f in ckpt.iterdir()) == ["policy.pt"]
+
+
+def test_a_process_that_stalls_while_resuming_deletes_none_of_the_new_owners_files(
+        db_url, other_db_url, monkeypatch, tmp_path):
+    """The review's race: A resumes a run, passes its fenced rewind, and stalls before deleting the files
+    its checkpoint does not need.  B takes the run over, checkpoints and is killed.  A wakes: it must not
+    delete B's files (a later claim's), and a re-run resumes B's checkpoint (not from step 0)."""
+    from bcpo_cli.store.models import Run
+
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 13, 600, tiny_overrides())
+    ref = training.run(cfg, other_db_url)
+
+    def stop_at(n):
+        def stop(info):
+            if info["step"] >= n:
+                raise KeyboardInterrupt
+        return stop
+
+    assert training.run(cfg, db_url, progress=stop_at(250)).status == "KILLED"
+    store = ResultStore(db_url)
+    rid = store.list_runs()[0].id
+    real = training.Trainer._delete_unneeded_files
+    seen: dict = {}
+
+    def stalled(self):
+        if not seen:
+            seen["a"] = True  # B's own resume passes through here too: only A stalls
+            with store.engine.begin() as c:  # A's heartbeat looks long dead to B
+                c.execute(Run.__table__.update().where(Run.id == rid).values(
+                    heartbeat_at=datetime(2000, 1, 1)))
+            seen["b"] = training.run(cfg, db_url, progress=stop_at(500))
+            seen["recorded"] = store.artifact(rid, "checkpoint")
+        real(self)
+
+    monkeypatch.setattr(training.Trainer, "_delete_unneeded_files", stalled)
+    a = training.run(cfg, db_url)
+    monkeypatch.setattr(training.Trainer, "_delete_unneeded_files", real)
+    assert seen["b"].status == "KILLED" and a.status == "SKIPPED", (seen["b"], a)
+    assert seen["recorded"][1] > 300 and Path(seen["recorded"][0]).exists()  # B's checkpoint survived
+    before = time.time()
+    again = training.run(cfg, db_url)
+    assert again.status == "COMPLETED"
+    with store.engine.connect() as c:  # resumed from B's checkpoint: B's rows up to it were kept
+        kept = c.exec_driver_sql("SELECT count(*) FROM metrics WHERE run_id = ? AND step <= ? AND "
+                                 "wall_time < ?", (rid, seen["recorded"][1], before)).scalar()
+    assert kept > 0
+    assert store.evaluations(rid) == ResultStore(other_db_url).evaluations(ref.run_id)
+    store.close()
 
 
 def test_full_disk_during_a_checkpoint_fails_the_run_with_a_clear_reason(db_url, tmp_path):
@@ -511,12 +570,15 @@ def test_full_disk_during_a_checkpoint_fails_the_run_with_a_clear_reason(db_url,
     consistent, and once there is space again the re-run completes."""
     cfg = make_run_config("dr", "cartpole", 5, 300, tiny_overrides())
     ckpt = tmp_path / "results.artifacts" / cfg.config_hash()
-    ckpt.mkdir(parents=True)
     # The first checkpoint is at the first episode end after the evaluation at 150 (episodes <= 100 steps).
     full = [ckpt / f"state-{s:09d}-a1.pt.tmp" for s in range(150, 251)]
-    for f in full:
-        f.symlink_to("/dev/full")
-    res = training.run(cfg, db_url)
+
+    def fill_disk(info):  # after the start, whose clean-up would delete these leftovers of a killed write
+        if not full[0].is_symlink():
+            for f in full:
+                f.symlink_to("/dev/full")
+
+    res = training.run(cfg, db_url, progress=fill_disk)
     store = ResultStore(db_url)
     rec = store.get_run(str(res.run_id))
     assert res.status == "FAILED" and rec.status == "FAILED"

@@ -91,6 +91,17 @@ def _chunk_end(name: str) -> int:
     return int(name.removesuffix(".pt").split("-")[2])
 
 
+def _file_attempt(name: str) -> int:
+    """The claim that wrote a checkpoint file, from its ``-a<attempt>.pt[.tmp]`` suffix (0 for the names
+    before 2026-12-15, which carry none)."""
+    tail = name.removesuffix(".tmp").removesuffix(".pt").rsplit("-", 1)[-1]
+    return int(tail[1:]) if tail[:1] == "a" and tail[1:].isdigit() else 0
+
+
+CHECKPOINT_FILES = ("buffer-*.pt", "state*.pt", "buffer-*.pt.tmp", "state*.pt.tmp")
+"""A run directory's checkpoint files, with the temporary files of a write killed midway."""
+
+
 @dataclass(frozen=True)
 class RunResult:
     run_id: int
@@ -411,8 +422,8 @@ class Trainer:
         """Restore the recorded checkpoint, or start from step 0; either way the store forgets every row
         written after the step training continues from (a run killed before its first checkpoint has
         flushed rows that its re-run writes again).  Then the files of the directory that the checkpoint
-        does not need (left by a crash mid-checkpoint, or by a process that lost the run) are deleted:
-        after the fenced rewind, so only the claim's owner deletes."""
+        does not need (left by a crash mid-checkpoint, or by a process that lost the run) are deleted,
+        after the fenced rewind and never a later claim's (``_delete_unneeded_files``)."""
         state = self._recorded_checkpoint()
         if state is None:
             self.store.rewind(self.run_id, 0, attempt=self.attempt)
@@ -439,10 +450,15 @@ class Trainer:
         return True
 
     def _delete_unneeded_files(self) -> None:
+        """Delete the checkpoint files the resumed checkpoint does not need, except those of a later
+        claim: claims only increase, so such a file is a newer owner's, written while this process
+        stalled after its fenced rewind (it learns it lost the run at its next write)."""
         keep = set(self.chunks) | ({self.state_file.name} if self.state_file is not None else set())
-        for f in [*self.ckpt_dir.glob("buffer-*.pt"), *self.ckpt_dir.glob("state*.pt")]:
-            if f.name not in keep:
-                f.unlink(missing_ok=True)
+        mine = self.attempt if self.attempt is not None else float("inf")
+        for pattern in CHECKPOINT_FILES:
+            for f in self.ckpt_dir.glob(pattern):
+                if f.name not in keep and _file_attempt(f.name) <= mine:
+                    f.unlink(missing_ok=True)
 
     def _record_code(self) -> None:
         """Add this process's code to the run's ``CODE_TAG`` from the step training resumes at."""
@@ -517,7 +533,7 @@ class Trainer:
         self.store.set_artifact(self.run_id, "policy", str(path), self.step, attempt=self.attempt)
         self.store.finish_run(self.run_id, "COMPLETED", attempt=self.attempt)
         self.store.delete_artifact(self.run_id, "checkpoint", attempt=self.attempt)
-        for f in [*self.ckpt_dir.glob("buffer-*.pt"), *self.ckpt_dir.glob("state*.pt")]:
+        for f in [f for pattern in CHECKPOINT_FILES for f in self.ckpt_dir.glob(pattern)]:
             f.unlink(missing_ok=True)
 
     def _finish_safely(self, status: str, reason: str) -> None:
