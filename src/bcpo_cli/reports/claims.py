@@ -57,9 +57,9 @@ PROBE_OK = 0.9
 SEPARATED = 0.5
 """Fig. 7's clusters "separate": at least this share of context pairs have disjoint 95 % ellipses."""
 ELLIPSE_R = float(np.sqrt(5.991))
+"""Radius of a 2-D 95 % Gaussian ellipse in standard deviations (chi-square, 2 dof)."""
 MIN_RUNS = 3
 """Fewest runs on each side of a statistic for a verdict other than "not resolved" (module docstring)."""
-"""Radius of a 2-D 95 % Gaussian ellipse in standard deviations (chi-square, 2 dof)."""
 
 CLAIMS: dict[str, str] = {
     "bcpo-ahead-of-dr": "BCPO ahead of DR on the test range (Table 2)",
