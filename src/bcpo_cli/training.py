@@ -389,10 +389,10 @@ class Trainer:
             (self.ckpt_dir / c).unlink(missing_ok=True)
         self.saved_rows, self.chunks, self.state_file = self.buffer.t, live, state_file
 
-    def _recorded_checkpoint(self) -> dict | None:
-        """The state of the checkpoint the store records for this run, with its ``chunks`` manifest, or
-        None (no checkpoint recorded: a new run, one killed before its first checkpoint, or a checkpoint
-        of another database sharing the artifacts root; or its file is gone).
+    def _recorded_checkpoint(self) -> tuple[dict, Path] | None:
+        """The state of the checkpoint the store records for this run, with its ``chunks`` manifest, and
+        the state's file; or None (no checkpoint recorded: a new run, one killed before its first
+        checkpoint, or a checkpoint of another database sharing the artifacts root; or its file is gone).
 
         The file is looked up in this run's checkpoint directory by the recorded name, so a database
         moved with its artifacts still resumes.  Checkpoints written before 2026-12-15 recorded the
@@ -407,16 +407,14 @@ class Trainer:
             path = self.ckpt_dir / name
             if not path.exists():  # the artifacts were deleted: start over, as if there were none
                 return None
-            self.state_file = path
-            return checkpoint.load(path, self.device)
+            return checkpoint.load(path, self.device), path
         path = self.ckpt_dir / "state.pt"  # the format before 2026-12-15
         state = checkpoint.load(path, self.device) if path.exists() else None
         if state is None or recorded[1] > state["step"]:
             return None
         state["chunks"] = sorted(f.name for f in self.ckpt_dir.glob("buffer-*.pt")
                                  if _chunk_end(f.name) <= state["buffer_t"])
-        self.state_file = path
-        return state
+        return state, path
 
     def _load_checkpoint(self) -> bool:
         """Restore the recorded checkpoint, or start from step 0; either way the store forgets every row
@@ -424,11 +422,12 @@ class Trainer:
         flushed rows that its re-run writes again).  Then the files of the directory that the checkpoint
         does not need (left by a crash mid-checkpoint, or by a process that lost the run) are deleted,
         after the fenced rewind and never a later claim's (``_delete_unneeded_files``)."""
-        state = self._recorded_checkpoint()
-        if state is None:
+        recorded = self._recorded_checkpoint()
+        if recorded is None:
             self.store.rewind(self.run_id, 0, attempt=self.attempt)
             self._delete_unneeded_files()
             return False
+        state, self.state_file = recorded
         self.chunks = list(state["chunks"])
         for name in self.chunks:
             chunk = checkpoint.load(self.ckpt_dir / name)
