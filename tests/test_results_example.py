@@ -78,17 +78,14 @@ def _sweep_configs(name: str):
     return list(load_sweep(ROOT / "sweeps" / name).configs())
 
 
-_NOT_YET = "not yet run to the end (docs/results.md's status); remove this mark when it is"
-
-
 @pytest.mark.parametrize("part", [
     "cartpole-small.toml",
-    pytest.param("hopper-small.toml", marks=pytest.mark.xfail(strict=True, reason=_NOT_YET)),
+    "hopper-small.toml",
     "beta-ablation",
 ])
 def test_every_cell_of_the_reproduction_is_completed_and_stressed(tmp_path, part):
     """Issue 12's done-when: every cell of both sweeps (and of the beta ablation) COMPLETED in the
-    example, each with its stress test.  A strict xfail turns red the day its part is complete."""
+    example, each with its stress test."""
     db = tmp_path / "example.db"
     shutil.copy(EXAMPLE, db)
     store = ResultStore(f"sqlite:///{db}", migrate=False)
