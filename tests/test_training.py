@@ -112,6 +112,35 @@ def test_interrupt_marks_killed_and_resume_is_exact(db_url, other_db_url, monkey
     assert _metric_rows(db_url, killed.run_id) == _metric_rows(other_db_url, ref.run_id)
 
 
+def test_a_run_killed_again_right_after_resuming_still_resumes_from_its_checkpoint(db_url, other_db_url,
+                                                                                   monkeypatch):
+    """Resuming keeps the recorded checkpoint's files (its clean-up deletes only what that checkpoint does
+    not need), so a second kill before the next checkpoint loses nothing: the third process resumes from
+    the same checkpoint and ends exactly as an uninterrupted run."""
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = make_run_config("dr", "cartpole", 3, 600, tiny_overrides())
+    ref = training.run(cfg, other_db_url)
+
+    def stop_at_400(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    def stop_at_once(info):
+        raise KeyboardInterrupt
+
+    first = training.run(cfg, db_url, progress=stop_at_400)
+    store = ResultStore(db_url)
+    ck = store.artifact(first.run_id, "checkpoint")
+    assert first.status == "KILLED" and ck is not None
+    second = training.run(cfg, db_url, progress=stop_at_once)  # killed at its first log: no new checkpoint
+    assert second.status == "KILLED" and store.artifact(first.run_id, "checkpoint") == ck
+    assert Path(ck[0]).is_file()
+    third = training.run(cfg, db_url)
+    assert third.status == "COMPLETED" and third.run_id == first.run_id
+    assert store.evaluations(third.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
+    assert _metric_rows(db_url, third.run_id) == _metric_rows(other_db_url, ref.run_id)
+
+
 @pytest.mark.both_databases
 def test_run_stopped_before_its_first_checkpoint_finishes(db_url, other_db_url):
     """The bug: a run that flushed rows but died before any checkpoint failed every re-run with a UNIQUE
