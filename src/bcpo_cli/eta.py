@@ -13,6 +13,7 @@ during the warm-up and the pre-training, and until training has advanced, the ET
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 WARMUP = "warm-up"
@@ -58,3 +59,48 @@ def format_eta(seconds: float | None) -> str:
         return "?"
     s = round(seconds)
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+# -- rate and ETA of a RUNNING run from the store alone (``bcpo runs list``, from any terminal or host) ---
+
+STALE = "stale"
+
+
+@dataclass(frozen=True)
+class StoredProgress:
+    """What ``bcpo runs list`` shows for a RUNNING run: env steps/s of its training phase and seconds left;
+    None where unknown.  ``note`` says why: ``stale``, ``warm-up``, ``encoder pre-training``, ``measuring``
+    (training, but no stored progress since its first stored point yet), else ""."""
+
+    rate: float | None
+    eta: float | None
+    note: str = ""
+
+
+def training_start(rows: Sequence[tuple[int, float]], warmup: int, attempt_start: float,
+                   ) -> tuple[int, float] | None:
+    """The first stored point of the current attempt's training phase: the earliest (step, wall time) of
+    ``rows`` (the run's ``time/sps`` rows, logged every ``LOG_INTERVAL`` steps) with step > ``warmup``
+    (after the first update, so after BCPO's encoder pre-training) and a wall time at or after
+    ``attempt_start`` (when this attempt claimed the run: a resumed run keeps the rows of its earlier
+    attempts up to its checkpoint, and an interval reaching back to them would count the time it lay dead)."""
+    pts = [(s, t) for s, t in rows if s > warmup and t >= attempt_start]
+    return min(pts) if pts else None
+
+
+def stored_progress(steps: int, warmup: int, steps_done: int, heartbeat: float | None,
+                    start: tuple[int, float] | None, now: float, stale: bool = False) -> StoredProgress:
+    """Rate and ETA of a RUNNING run from stored numbers: ``steps_done`` at ``heartbeat`` (the runs row,
+    written together by the training process), ``start`` (``training_start``).  The rate is the steps
+    advanced between the two over the seconds between them (both stamped by the training host's clock);
+    the ETA is the steps left at that rate less the time since the heartbeat (the viewer's clock).  A
+    ``stale`` run (``RunRecord.stale_reason``) has neither: its process is gone or cut off."""
+    if stale:
+        return StoredProgress(None, None, STALE)
+    if start is None:  # nothing stored yet says how fast training goes (the warm-up's rate is not it)
+        return StoredProgress(None, None, WARMUP if steps_done <= warmup else
+                              PRETRAIN if steps_done == warmup + 1 else "measuring")
+    if heartbeat is None or steps_done <= start[0] or heartbeat <= start[1]:
+        return StoredProgress(None, None, "measuring")  # no training progress since the start point yet
+    rate = (steps_done - start[0]) / (heartbeat - start[1])
+    return StoredProgress(rate, max(max(steps - steps_done, 0) / rate - max(now - heartbeat, 0.0), 0.0))

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import json
+import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import typer
 from rich.table import Table
 
+from ..eta import StoredProgress, format_eta, stored_progress, training_start
+from ..store import ResultStore, RunRecord
 from .common import DBOption, bad_input, console, open_for_reading, open_store, out
 
 app = typer.Typer(help="List and inspect stored runs; write a pruned copy.", no_args_is_help=True)
@@ -24,31 +28,40 @@ def list_runs(
     tag: str | None = typer.Option(None, "--tag", help="Only runs tagged key, key=value or key=prefix*."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
-    """List runs with their status, progress and last test return."""
+    """List runs with their status, progress and last test return; RUNNING runs also with their training
+    rate (env steps/s) and ETA, from the store alone (so from any terminal or host watching it)."""
     if status and status.upper() not in STATUSES:
         bad_input(f"invalid --status {status!r}; valid: {', '.join(STATUSES)}")
     store = open_store(db)
     recs = store.list_runs(algo=algo, env=env, status=status, tag=tag)
     rows = []
+    now = time.time()
     for r in recs:
+        p = _progress(store, r, now) if r.status == "RUNNING" else None
         last = store.latest_metrics(r.id)
         test = last.get("eval/test_return", (None, None))[1]
         train = last.get("eval/train_return", (None, None))[1]
         rows.append({"id": r.id, "config_hash": r.config_hash, "algo": r.algo, "env": r.env,
                      "seed": r.seed, "status": r.status, "steps_done": r.steps_done,
                      "steps": r.steps, "eval_train_return": train, "eval_test_return": test,
-                     "created_at": r.created_at.isoformat(timespec="seconds")})
+                     "created_at": r.created_at.isoformat(timespec="seconds"),
+                     "rate_sps": p.rate if p else None, "eta_s": p.eta if p else None,
+                     "progress_note": p.note if p else None})
     if as_json:
         out.print_json(json.dumps(rows))
         return
     t = Table(title=f"{len(rows)} runs")
-    for c in ("id", "algo", "env", "seed", "status", "steps", "train ret", "test ret"):
-        t.add_column(c, no_wrap=c in ("status", "env", "algo", "steps"))
+    for c in ("id", "algo", "env", "seed", "status", "steps", "sps", "ETA", "train ret", "test ret"):
+        t.add_column(c, no_wrap=c in ("status", "env", "algo", "steps", "ETA"))
     for r in rows:
+        running = r["status"] == "RUNNING"
         t.add_row(
             str(r["id"]), r["algo"], r["env"], str(r["seed"]), r["status"],
-            f"{r['steps_done']}/{r['steps']}", _fmt(r["eval_train_return"]),
-            _fmt(r["eval_test_return"]),
+            f"{r['steps_done']}/{r['steps']}",
+            (f"{r['rate_sps']:.3g}" if r["rate_sps"] is not None else r["progress_note"] or "?")
+            if running else "-",
+            (format_eta(r["eta_s"]) if running and r["progress_note"] != "stale" else "-"),
+            _fmt(r["eval_train_return"]), _fmt(r["eval_test_return"]),
         )
     out.print(t)
 
@@ -140,6 +153,21 @@ def prune(
                   f"rows, {st.evaluations} evaluation rows; left out {st.dropped_runs} unfinished runs, "
                   f"{st.dropped_metrics} metric rows, {st.dropped_evaluations} evaluation rows",
                   highlight=False)
+
+
+def _progress(store: ResultStore, rec: RunRecord, now: float) -> StoredProgress:
+    """A RUNNING run's training rate and ETA from its row and its ``time/sps`` rows (``bcpo_cli.eta``)."""
+    warmup = int(json.loads(rec.config_json).get("sac", {}).get("warmup_steps", 0))
+    start = None
+    if rec.started_at is not None:
+        start = training_start(store.metric_times(rec.id, "time/sps", warmup), warmup, _epoch(rec.started_at))
+    beat = _epoch(rec.heartbeat_at) if rec.heartbeat_at is not None else None
+    return stored_progress(rec.steps, warmup, rec.steps_done, beat, start, now, stale=rec.stale)
+
+
+def _epoch(t: datetime) -> float:
+    """A stored naive-UTC timestamp (``store.utcnow``) in epoch seconds, as metric wall times are."""
+    return t.replace(tzinfo=timezone.utc).timestamp()
 
 
 def _on_disk(kind: str, p: Path) -> Path:

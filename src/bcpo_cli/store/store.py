@@ -582,6 +582,15 @@ class ResultStore:
             q = select(Metric.step, Metric.value).where(Metric.run_id == run_id, Metric.key == key)
             return [(int(s), v) for s, v in c.execute(q.order_by(Metric.step))]
 
+    def metric_times(self, run_id: int, key: str, after_step: int = -1) -> list[tuple[int, float]]:
+        """(step, wall_time) of the run's ``key`` rows after ``after_step``, in step order (the stored
+        points ``bcpo runs list`` measures a running run's rate between, ``bcpo_cli.eta``)."""
+        q = (select(Metric.step, Metric.wall_time)
+             .where(Metric.run_id == run_id, Metric.key == key, Metric.step > after_step)
+             .order_by(Metric.step))
+        with self._read() as c:
+            return [(int(s), float(t)) for s, t in c.execute(q)]
+
     def evaluation_summary(self, run_id: int) -> list[dict[str, Any]]:
         """Mean/min/max return and count per (step, split)."""
         q = (
