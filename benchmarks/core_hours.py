@@ -1,13 +1,26 @@
-"""Core-hours of the paper's grid, extrapolated from short measured runs (one thread, CPU time).
+"""Per-step CPU rates of each (algorithm, task), measured in short runs (one thread, process CPU time),
+written to the rates file that ``bcpo_cli.cost`` reads (``bcpo train``'s estimate line, ``bcpo sweep show
+--estimate``).
 
 For each (algorithm, task): paper defaults (Table 4), ``--warmup`` random steps, then ``--updates`` env steps
 with one SAC update each, timed in *process CPU time* (so a busy shared machine inflates it far less than
-wall-clock time), and one full evaluation (50 rollouts on each of the train and test splits).  A 500k-step
-run is then about ``(500k - 3000) * update_step + 3000 * warmup_step + 101 * evaluation`` CPU seconds.
+wall-clock time), then one full evaluation (50 rollouts on each of the train and test splits).  Measured:
 
-It is an extrapolation: the replay buffer is nearly empty (sampling cost grows little with its size), and
-evaluation rollouts of an untrained policy end early on the MuJoCo tasks (a trained one runs to the
-500-step cap), so the evaluation share is a lower bound.
+* ``cpu_s_per_warmup_step``: an env step with a uniform random action and no update;
+* ``cpu_s_per_update_step``: an env step, an action and one SAC update (with whatever the algorithm does at
+  episode ends), *without* BCPO's encoder steps, diagnostics and snapshots, which are timed apart:
+* ``cpu_s_per_encoder_step`` (BCPO): one inner IB step (pre-training and inner phases alike).  BCPO takes
+  ``ceil(enc_ratio * N_rl)`` of them per episode (``BCPOConfig.enc_ratio``), so its cost per training step
+  is ``cpu_s_per_update_step + enc_ratio * cpu_s_per_encoder_step``; measured at ``--enc-ratio`` (cheaper
+  than the default 20; the per-step cost does not depend on it) and re-scaled by ``bcpo_cli.cost``;
+* ``cpu_s_per_diagnostic`` (BCPO): one gap diagnostic (every evaluation interval by default);
+* ``cpu_s_per_eval_env_step``: an evaluation's CPU time over its rollouts' env steps; the cost model charges
+  evaluations at full-length (500-step) episodes, as a trained policy runs them (an untrained one falls
+  early, so ``cpu_s_per_evaluation_untrained`` is a lower bound).
+
+It is an extrapolation: the replay buffer is nearly empty (sampling cost grows little with its size).  Each
+entry records the date, the CPU model (``lscpu``), the torch threads and the load average before and after
+its measurement; a new measurement of the same (algorithm, task) replaces the old entry.
 
     python benchmarks/core_hours.py --algos dr bcpo --envs cartpole hopper walker2d halfcheetah ant humanoid
 """
@@ -15,47 +28,112 @@ evaluation rollouts of an untrained policy end early on the MuJoCo tasks (a trai
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
+import os
+import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
+from bcpo_cli.cost import RATES_FILE, cpu_model
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.store import ResultStore
 from bcpo_cli.training import Trainer, register
 
-STEPS, WARMUP, EVALS = 500_000, 3000, 500_000 // 5000 + 1
+TIMED_APART = ("_inner", "diagnose", "snapshot")
+"""BCPO's methods whose CPU time is measured on its own (not part of the per-update-step cost)."""
 
 
-def measure(algo: str, env: str, warmup: int, updates: int, tmp: Path) -> dict:
-    cfg = make_run_config(algo, env, 0, warmup + updates,
-                          {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**9}})
+def git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tmp: Path) -> dict[str, Any]:
+    load_before = [round(x, 2) for x in os.getloadavg()]
+    over: dict[str, dict[str, Any]] = {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**9}}
+    if algo == "bcpo":
+        over["algo"] = {"enc_ratio": enc_ratio, "n_pretrain": 200}
+    cfg = make_run_config(algo, env, 0, warmup + updates, over)
     store = ResultStore(f"sqlite:///{tmp / f'{algo}-{env}.db'}")
     rid, _ = register(cfg, store, "cpu")
     tr = Trainer(cfg, store, rid, tmp / cfg.config_hash(), torch.device("cpu"), None)
+    agent = tr.agent
     marks: dict[str, float] = {"t0": time.process_time()}
-    real_update = tr.agent.update
+    apart = dict.fromkeys(TIMED_APART, 0.0)
 
-    def update(buf, step):
+    def timed(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            t = time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                apart[name] += time.process_time() - t
+        return wrapper
+
+    for name in TIMED_APART:
+        if hasattr(agent, name):
+            setattr(agent, name, timed(name, getattr(agent, name)))
+    real_update = agent.update
+
+    def update(buf: Any, step: int) -> Any:
         marks.setdefault("first_update", time.process_time())
         return real_update(buf, step)
 
-    tr.agent.update = update  # type: ignore[method-assign]
+    agent.update = update  # type: ignore[method-assign]
     real_eval = tr._evaluate
     tr._evaluate = lambda: None  # type: ignore[method-assign]
+    enc0 = getattr(agent, "enc_steps", 0)
     tr._loop()
     t_end = time.process_time()
+    enc_steps = getattr(agent, "enc_steps", 0) - enc0
+    loop_apart = sum(apart.values())
     t0 = time.process_time()
     real_eval()
     t_eval = time.process_time() - t0
+    eval_steps = sum(e["length"] for e in store.evaluations(rid))
+    row: dict[str, Any] = {"algo": algo, "env": env}
+    row["cpu_s_per_warmup_step"] = round((marks["first_update"] - marks["t0"]) / warmup, 6)
+    row["cpu_s_per_update_step"] = round((t_end - marks["first_update"] - loop_apart) / updates, 6)
+    if enc_steps:
+        row["cpu_s_per_encoder_step"] = round(apart["_inner"] / enc_steps, 6)
+    if hasattr(agent, "diagnose"):
+        t0 = time.process_time()
+        agent.diagnose(tr.buffer, tr.step)
+        row["cpu_s_per_diagnostic"] = round(time.process_time() - t0, 4)
+    row["cpu_s_per_eval_env_step"] = round(t_eval / max(eval_steps, 1), 7)
+    row["cpu_s_per_evaluation_untrained"] = round(t_eval, 3)
+    row["eval_env_steps_untrained"] = eval_steps
     store.close()
-    per_warm = (marks["first_update"] - marks["t0"]) / warmup
-    per_update = (t_end - marks["first_update"]) / updates
-    total = (STEPS - WARMUP) * per_update + WARMUP * per_warm + EVALS * t_eval
-    return {"algo": algo, "env": env, "cpu_s_per_update_step": round(per_update, 5),
-            "cpu_s_per_evaluation": round(t_eval, 2), "core_hours_500k": round(total / 3600, 2)}
+    row["measured"] = {
+        "date": dt.date.today().isoformat(), "machine": cpu_model(), "cores": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(), "torch": torch.__version__, "commit": git_commit(),
+        "warmup_steps": warmup, "update_steps": updates, "encoder_steps": enc_steps,
+        "enc_ratio": enc_ratio if algo == "bcpo" else None,
+        "loadavg_before": load_before, "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+    }
+    return row
+
+
+def merge(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Put ``rows`` into the rates file, replacing the entries of the same (algo, env); atomic write."""
+    data = json.loads(path.read_text()) if path.exists() else {}
+    new = {(r["algo"], r["env"]): r for r in rows}
+    kept = [r for r in data.get("rates", []) if (r["algo"], r["env"]) not in new]
+    data["about"] = ("Per-step CPU seconds (one torch thread, process CPU time) measured by "
+                     "benchmarks/core_hours.py; read by bcpo_cli.cost.")
+    data["rates"] = sorted(kept + list(new.values()), key=lambda r: (r["env"], r["algo"]))
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.replace(path)
 
 
 def main() -> None:
@@ -65,12 +143,21 @@ def main() -> None:
                                                   "humanoid"])
     ap.add_argument("--warmup", type=int, default=300)
     ap.add_argument("--updates", type=int, default=200)
+    ap.add_argument("--enc-ratio", type=float, default=5.0,
+                    help="BCPO's encoder ratio while measuring (the per-encoder-step cost does not "
+                    "depend on it)")
+    ap.add_argument("--out", type=Path, default=RATES_FILE,
+                    help="Rates file to update (default: %(default)s)")
+    ap.add_argument("--no-write", action="store_true", help="Print the measurements only.")
     a = ap.parse_args()
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as t:
         for env in a.envs:
             for algo in a.algos:
-                print(json.dumps(measure(algo, env, a.warmup, a.updates, Path(t))), flush=True)
+                row = measure(algo, env, a.warmup, a.updates, a.enc_ratio, Path(t))
+                print(json.dumps(row), flush=True)
+                if not a.no_write:
+                    merge(a.out, [row])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,264 @@
+"""What runs cost: core-hours and wall-clock hours of (algorithm, task, steps) runs, from measured per-step
+CPU rates.
+
+The rates are measured by ``benchmarks/core_hours.py`` (process CPU time on one torch thread: warm-up step,
+update step, BCPO's encoder step and diagnostic, evaluation env step) and shipped as package data in
+``bcpo_cli/data/rates.json``, each entry with its date, CPU model, threads and load average.  A run of
+``cfg`` costs (CPU seconds, one thread)::
+
+    warm-up   min(W, steps) * warmup_step                         (W = sac.warmup_steps, Table 4: 3,000)
+    training  (steps - W) * (warmup_step + U * (update_step - warmup_step))   (U = sac.updates_per_step)
+    BCPO      + (steps - W) * U * enc_ratio * encoder_step        (ceil(enc_ratio * N_rl) inner steps per
+              + min(n_pretrain, ceil(enc_ratio * W)) * encoder_step   episode, plus the pre-training)
+              + (1 + (steps - W) // diag_every) * diagnostic
+    eval      n_eval * len(splits) * episodes * max_episode_steps * eval_env_step
+              (n_eval = evaluations every eval.interval and at the end; full-length episodes, as a trained
+              policy runs them: an upper bound for policies that fall early)
+
+so the estimate follows a config's ``enc_ratio`` (BCPO's encoder is most of its time at the default 20).
+Wall time: ``wall_hours`` plays the runs through the local executor's model (``executor.makespan``: k
+processes share the cores, a lone run gets the spare threads at ``TWO_THREAD_SPEEDUP``), or one run per CPU
+and no spare threads for a Ray cluster (``--cpus-per-run 1``).  Both ignore a busy machine: the rates are CPU
+time, so other programs on the cores stretch wall time by their share.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any, TextIO
+
+from .config import RunConfig
+
+RATES_FILE = Path(__file__).parent / "data" / "rates.json"
+"""The measured rates (package data), written by ``benchmarks/core_hours.py``."""
+LONG_WALL_HOURS = 1 / 6
+"""``bcpo train`` prints its estimate before a batch expected to take longer than this (10 minutes)."""
+TWO_THREAD_SPEEDUP = 1.3
+"""= ``executor.TWO_THREAD_SPEEDUP`` (a lone run on two threads against one; issue 11), kept here so this
+module imports no torch; ``tests/test_cost.py`` checks they agree."""
+
+
+@dataclass(frozen=True)
+class Rate:
+    """Per-step CPU seconds of one (algorithm, task) on one thread (``benchmarks/core_hours.py``)."""
+
+    algo: str
+    env: str
+    warmup_step: float
+    update_step: float
+    eval_env_step: float
+    encoder_step: float = 0.0
+    diagnostic: float = 0.0
+    measured: dict[str, Any] = field(default_factory=dict, compare=False)
+
+
+@cache
+def load_rates(path: Path = RATES_FILE) -> dict[tuple[str, str], Rate]:
+    """The rates file as {(algo, env): Rate}; empty if there is none."""
+    if not path.is_file():
+        return {}
+    out = {}
+    for r in json.loads(path.read_text())["rates"]:
+        out[r["algo"], r["env"]] = Rate(
+            r["algo"], r["env"], r["cpu_s_per_warmup_step"], r["cpu_s_per_update_step"],
+            r["cpu_s_per_eval_env_step"], r.get("cpu_s_per_encoder_step", 0.0),
+            r.get("cpu_s_per_diagnostic", 0.0), r.get("measured", {}))
+    return out
+
+
+def run_cpu_seconds(cfg: RunConfig, rate: Rate) -> float:
+    """CPU seconds (one thread) of the run ``cfg`` at ``rate`` (the model in the module docstring)."""
+    steps, warm = cfg.steps, min(cfg.sac.warmup_steps, cfg.steps)
+    train, ups = steps - warm, cfg.sac.updates_per_step
+    s = warm * rate.warmup_step + train * (rate.warmup_step + ups * (rate.update_step - rate.warmup_step))
+    p = cfg.algo_params
+    ratio = getattr(p, "enc_ratio", None)
+    if rate.encoder_step and ratio is not None and train > 0:
+        pretrain = min(getattr(p, "n_pretrain", 0), math.ceil(ratio * warm))
+        s += (train * ups * ratio + pretrain) * rate.encoder_step
+        diag_every = getattr(p, "diag_interval", 0) or cfg.eval.interval
+        s += (1 + train // diag_every) * rate.diagnostic
+    n_eval = steps // cfg.eval.interval + (steps % cfg.eval.interval != 0)
+    horizon = cfg.task.max_episode_steps or 500
+    s += n_eval * len(cfg.eval.splits) * cfg.eval.episodes * horizon * rate.eval_env_step
+    return s
+
+
+def wall_hours(run_hours: Sequence[float], cores: int, workers: int | None = None, *,
+               spare_threads: bool = True) -> float:
+    """Hours until the last of ``run_hours`` (one-thread hours each, started in order) finishes on
+    ``cores`` cores with ``workers`` at a time (default: one per core).  k runs at a time each progress at
+    cores / k of a thread when k >= cores; with fewer than the cores a run gets the spare threads, worth
+    ``TWO_THREAD_SPEEDUP`` per doubling (``executor.makespan``, which this equals for equal runs), unless
+    ``spare_threads`` is False (a Ray cluster: one thread per run, ``--cpus-per-run 1``)."""
+    workers = workers or cores
+    queue, active, t = list(run_hours), [], 0.0
+    while queue or active:
+        while queue and len(active) < workers:
+            active.append(queue.pop(0))
+        k = len(active)
+        if k >= cores:
+            speed = cores / k
+        else:
+            speed = TWO_THREAD_SPEEDUP ** math.log2(cores // k) if spare_threads else 1.0
+        dt = min(active) / speed
+        t += dt
+        active = [w - dt * speed for w in active]
+        active = [w for w in active if w > 1e-12]
+    return t
+
+
+@dataclass(frozen=True)
+class Estimate:
+    runs: int
+    core_hours: float
+    """Sum of the runs' one-thread CPU hours."""
+    wall_hours: float
+    cores: int
+    workers: int
+    missing: tuple[tuple[str, str], ...] = ()
+    """(algo, env) pairs without a measured rate (left out of the sums)."""
+
+
+def estimate(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
+             rates: dict[tuple[str, str], Rate] | None = None) -> Estimate:
+    """Core-hours and wall hours of ``cfgs`` on ``cores`` cores: the local executor's ``workers``
+    processes (default ``executor.default_workers``), or with ``ray`` one run per core."""
+    rates = load_rates() if rates is None else rates
+    hours, missing = [], []
+    for c in cfgs:
+        r = rates.get((c.algo, c.env))
+        if r is None:
+            missing.append((c.algo, c.env))
+        else:
+            hours.append(run_cpu_seconds(c, r) / 3600)
+    if ray:
+        workers = cores
+    elif workers is None:
+        workers = _default_workers(len(hours), cores)
+    wall = wall_hours(hours, cores, workers, spare_threads=not ray) if hours else 0.0
+    return Estimate(len(hours), sum(hours), wall, cores, workers, tuple(dict.fromkeys(missing)))
+
+
+def _default_workers(n: int, cores: int) -> int:
+    from .executor import default_workers  # torch and the trainer: only when needed
+
+    return default_workers(n, cores) if n else 1
+
+
+def cpu_model() -> str:
+    """The CPU model name as ``lscpu`` prints it ("AMD EPYC" here), else ``/proc/cpuinfo``'s."""
+    import subprocess
+
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=True,
+                                   timeout=10).stdout.splitlines():
+            if line.startswith("Model name:"):
+                return line.split(":", 1)[1].strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+def _k(steps: int) -> str:
+    return f"{steps // 1000}k" if steps % 1000 == 0 else f"{steps:,}"
+
+
+def _hours(h: float) -> str:
+    return f"{h:.2g}" if h < 10 else f"{h:,.0f}"
+
+
+def measured_note(rates: dict[tuple[str, str], Rate] | None = None) -> str:
+    """Where the rates come from: the CPU model, dates and load averages of the measurements."""
+    rates = load_rates() if rates is None else rates
+    ms = [r.measured for r in rates.values()]
+    if not ms:
+        return "no measured rates"
+    dates = sorted({m.get("date", "?") for m in ms})
+    machines = sorted({m.get("machine", "?") for m in ms})
+    loads = [m["loadavg_before"][0] for m in ms if m.get("loadavg_before")]
+    load = f", 1-min load {min(loads):.1f}-{max(loads):.1f}" if loads else ""
+    span = dates[0] + (f"..{dates[-1]}" if len(dates) > 1 else "")
+    return f"rates measured on {'/'.join(machines)} {span} by benchmarks/core_hours.py, 1 thread{load}"
+
+
+def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
+                  rates: dict[tuple[str, str], Rate] | None = None) -> str | None:
+    """``bcpo train``'s line, e.g. "5 runs × 500k steps ≈ 61 core-hours here, 31 hours on 2 cores (3
+    workers)"; None when no run has a measured rate."""
+    rates = load_rates() if rates is None else rates
+    # on a Ray cluster with a free CPU per run, every run trains at once: the longest run is the wall time
+    e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates)
+    if not e.runs:
+        return None
+    steps = sorted({c.steps for c in cfgs})
+    size = f"{len(cfgs)} runs × {_k(steps[0])} steps" if len(steps) == 1 else f"{len(cfgs)} runs"
+    where = (f"at least {_hours(e.wall_hours)} hours on a Ray cluster with >= {len(cfgs)} free CPUs"
+             if ray else f"{_hours(e.wall_hours)} hours on {cores} cores ({e.workers} workers)")
+    machines = {r.measured.get("machine") for r in rates.values()}
+    here = "here" if machines == {cpu_model()} else f"on the measured {'/'.join(sorted(map(str, machines)))}"
+    gap = f"; no measured rate for {', '.join('/'.join(m) for m in e.missing)}" if e.missing else ""
+    cost = f"{_hours(e.core_hours)} core-hours {here}"
+    return f"estimate: {size} ≈ {cost}, {where} ({measured_note(rates)}){gap}"
+
+
+def announce(cfgs: Sequence[RunConfig], workers: int | None, executor: str,
+             stream: TextIO | None = None, rates: dict[tuple[str, str], Rate] | None = None) -> None:
+    """Print ``estimate_line`` to stderr before a batch expected to run longer than ``LONG_WALL_HOURS``
+    (``bcpo train``; the run may later be skipped as COMPLETED or resumed part-way, which it ignores)."""
+    import sys
+
+    from .cores import host_cores
+
+    cores = host_cores()
+    ray = executor == "ray"
+    rates = load_rates() if rates is None else rates
+    e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates)
+    if not e.runs or e.wall_hours < LONG_WALL_HOURS:
+        return
+    line = estimate_line(cfgs, cores, workers, ray=ray, rates=rates)
+    if line:
+        print(line, file=stream or sys.stderr, flush=True)
+
+
+@dataclass(frozen=True)
+class GroupEstimate:
+    """One (task, algorithm) of a sweep: its runs' core-hours and wall hours on the stated cores alone."""
+
+    env: str
+    algo: str
+    runs: int
+    steps: int
+    core_hours_per_run: float | None
+    core_hours: float | None
+    wall_hours: float | None
+    """None: no measured rate for this (algo, env)."""
+
+
+def sweep_estimate(cfgs: Sequence[RunConfig], cores: int, *, ray: bool = False,
+                   rates: dict[tuple[str, str], Rate] | None = None,
+                   ) -> tuple[list[GroupEstimate], Estimate]:
+    """Per (task, algorithm) of ``cfgs`` in sweep order, and the whole sweep (``estimate``) on ``cores``."""
+    rates = load_rates() if rates is None else rates
+    groups: dict[tuple[str, str], list[RunConfig]] = {}
+    for c in cfgs:
+        groups.setdefault((c.env, c.algo), []).append(c)
+    out = []
+    for (env, algo), cs in groups.items():
+        e = estimate(cs, cores, ray=ray, rates=rates)
+        known = e.runs == len(cs)
+        out.append(GroupEstimate(env, algo, len(cs), max(c.steps for c in cs),
+                                 e.core_hours / e.runs if known else None, e.core_hours if known else None,
+                                 e.wall_hours if known else None))
+    return out, estimate(cfgs, cores, ray=ray, rates=rates)

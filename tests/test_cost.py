@@ -1,0 +1,142 @@
+"""Cost estimates (bcpo_cli.cost): known answers of the per-run model and the wall-time schedule, the shipped
+rates file, and the two places the CLI shows them (``bcpo train``'s line, ``bcpo sweep show --estimate``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bcpo_cli import cost, executor
+from bcpo_cli.cli import app
+from bcpo_cli.cost import Rate, estimate, estimate_line, run_cpu_seconds, wall_hours
+from bcpo_cli.envs import PAPER_TASKS
+from bcpo_cli.experiment import make_run_config
+
+ROOT = Path(__file__).resolve().parents[1]
+R = Rate("bcpo", "hopper", warmup_step=0.001, update_step=0.01, eval_env_step=1e-4, encoder_step=0.002,
+         diagnostic=0.5)
+
+
+def test_a_bcpo_run_costs_its_parts():
+    """500k steps, Table 4 (3,000 warm-up, evaluation every 5,000: 100 of 2 x 50 rollouts of 500 steps),
+    enc_ratio 20, n_pretrain 2,000, a diagnostic per evaluation interval:
+      warm-up 3,000 x 0.001 = 3; training 497,000 x 0.01 = 4,970; encoder (497,000 x 20 + 2,000) x 0.002
+      = 19,884; diagnostics 100 x 0.5 = 50; evaluations 100 x 100 x 500 x 1e-4 = 500: 25,407 s."""
+    cfg = make_run_config("bcpo", "hopper", 0, 500_000)
+    assert cfg.algo_params.enc_ratio == 20.0  # the default the docstring's arithmetic assumes
+    assert run_cpu_seconds(cfg, R) == pytest.approx(25_407)
+
+
+def test_the_estimate_follows_the_configs_enc_ratio():
+    """enc_ratio 5: encoder (497,000 x 5 + 2,000) x 0.002 = 4,974, so 10,497 s; the DR-like rate (no
+    encoder step) ignores it."""
+    cfg = make_run_config("bcpo", "hopper", 0, 500_000, {"algo": {"enc_ratio": 5.0}})
+    assert run_cpu_seconds(cfg, R) == pytest.approx(10_497)
+    dr = make_run_config("dr", "hopper", 0, 500_000)
+    plain = Rate("dr", "hopper", 0.001, 0.01, 1e-4)
+    assert run_cpu_seconds(dr, plain) == pytest.approx(3 + 4970 + 500)
+
+
+def test_updates_per_step_scale_the_update_part_only():
+    cfg = make_run_config("dr", "hopper", 0, 500_000, {"sac": {"updates_per_step": 2}})
+    plain = Rate("dr", "hopper", 0.001, 0.01, 1e-4)
+    assert run_cpu_seconds(cfg, plain) == pytest.approx(3 + 497_000 * (0.001 + 2 * 0.009) + 500)
+
+
+@pytest.mark.parametrize("n, workers, cores", [(5, 3, 2), (5, 2, 2), (1, 1, 2), (4, 4, 2), (7, 4, 4),
+                                               (3, 3, 8)])
+def test_wall_hours_of_equal_runs_is_the_executors_makespan(n, workers, cores):
+    assert wall_hours([1.0] * n, cores, workers) == pytest.approx(executor.makespan(n, workers, cores))
+    assert cost.TWO_THREAD_SPEEDUP == executor.TWO_THREAD_SPEEDUP
+
+
+def test_wall_hours_known_answers():
+    assert wall_hours([10.0] * 5, 2, 3) == pytest.approx(25.0)  # rounds of 3 (1.5 lengths) and 2 (1)
+    assert wall_hours([10.0] * 5, 2, 2, spare_threads=False) == pytest.approx(30.0)  # Ray: 2 + 2 + 1
+    assert wall_hours([10.0], 2, 1) == pytest.approx(10 / 1.3)  # a lone run gets the spare thread
+    # unequal runs on 2 cores, 2 at a time, in order: 4 and 1 start; 1 ends at 1, 3 starts; 4 ends at 4
+    assert wall_hours([4.0, 1.0, 3.0], 2, 2, spare_threads=False) == pytest.approx(4.0)
+
+
+def test_the_train_line():
+    rates = {("bcpo", "walker2d"): Rate("bcpo", "walker2d", 0.001, 0.01, 1e-4, 0.002, 0.5,
+                                        {"date": "2026-12-18", "machine": cost.cpu_model(),
+                                         "loadavg_before": [2.0, 2.0, 2.0]})}
+    cfgs = [make_run_config("bcpo", "walker2d", s, 500_000) for s in range(5)]
+    one = run_cpu_seconds(cfgs[0], rates["bcpo", "walker2d"]) / 3600  # 7.06 h
+    line = estimate_line(cfgs, 2, rates=rates)
+    assert line is not None and line.startswith(
+        f"estimate: 5 runs × 500k steps ≈ {5 * one:.0f} core-hours here, {2.5 * one:.0f} hours on 2 cores "
+        "(3 workers)"), line
+    assert "rates measured on" in line and "1-min load 2.0" in line
+    ray = estimate_line(cfgs, 2, ray=True, rates=rates)
+    assert ray is not None and f"at least {one:.2g} hours on a Ray cluster with >= 5 free CPUs" in ray, ray
+    assert estimate_line([make_run_config("dr", "walker2d", 0, 1000)], 2, rates=rates) is None
+
+
+def test_the_shipped_rates_cover_the_paper_grid():
+    rates = cost.load_rates()
+    for env in PAPER_TASKS:
+        for algo in ("bcpo", "dr"):
+            r = rates[algo, env]
+            assert 0 < r.warmup_step < r.update_step and r.eval_env_step > 0, r
+            m = r.measured
+            assert m["torch_threads"] == 1 and m["date"] and m["machine"] and len(m["loadavg_before"]) == 3
+        assert rates["bcpo", env].encoder_step > 0 and rates["bcpo", env].diagnostic > 0
+    paper = [make_run_config(a, e, 0, 500_000) for a in ("bcpo", "dr") for e in PAPER_TASKS]
+    assert estimate(paper, 2).missing == ()
+
+
+def test_train_prints_the_estimate_before_a_long_batch_only(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    runner = CliRunner()
+    long = runner.invoke(app, ["train", "--algo", "bcpo", "--env", "walker2d", "--seeds", "5", "--dry-run"])
+    assert long.exit_code == 0, long.output
+    assert "estimate: 5 runs × 500k steps ≈ " in long.stderr and "hours on" in long.stderr
+    assert "estimate:" not in long.stdout
+    short = runner.invoke(app, ["train", "--algo", "dr", "--env", "cartpole", "--steps", "500", "--dry-run"])
+    assert short.exit_code == 0 and "estimate:" not in short.output
+    assert list(tmp_path.iterdir()) == []  # a dry run writes nothing
+
+
+def test_sweep_show_estimate_per_task_and_algorithm():
+    """The paper grid on a 64-CPU Ray cluster: 9 algorithms x 6 tasks, 270 runs, no database needed."""
+    r = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
+                                 "--cores", "64", "--executor", "ray", "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["cores"] == 64 and len(d["groups"]) == 54 and d["total"]["runs"] == 270
+    g = {(x["env"], x["algo"]): x for x in d["groups"]}
+    ant = g["ant", "bcpo"]
+    assert ant["runs"] == 5 and ant["core_hours"] == pytest.approx(5 * ant["core_hours_per_run"])
+    assert ant["wall_hours"] == pytest.approx(ant["core_hours_per_run"])  # 5 runs on 64 CPUs: at once
+    total = sum(x["core_hours"] for x in d["groups"])
+    assert d["total"]["core_hours"] == pytest.approx(total)
+    assert d["total"]["wall_hours"] >= total / 64
+    table = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate"],
+                               env={"COLUMNS": "200"})
+    assert table.exit_code == 0 and "humanoid" in table.stdout and "rates measured on" in table.stdout
+    bad = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
+                                   "--cores", "0"])
+    assert bad.exit_code == 2 and "--cores must be >= 1" in bad.output
+
+
+def test_the_readmes_cost_numbers_come_from_the_rates_file():
+    """README "What it costs" quotes the estimate of `bcpo train --algo bcpo --env walker2d --seeds 5` and
+    of the paper grid; re-measuring the rates must update it."""
+    readme = (ROOT / "README.md").read_text()
+    cfgs = [make_run_config("bcpo", "walker2d", s, 500_000) for s in range(5)]
+    e = estimate(cfgs, 2)
+    assert e.workers == 3
+    assert f"5 runs × 500k steps ≈ {e.core_hours:.0f} core-hours here, {e.wall_hours:.0f} hours on 2 cores " \
+           "(3 workers)" in readme
+    one = estimate(cfgs[:1], 1)
+    assert f"about {one.core_hours:.0f} hours, for the same {e.core_hours:.0f} core-hours" in readme
+    paper = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
+                                     "--cores", "64", "--executor", "ray", "--json"])
+    total = json.loads(paper.stdout)["total"]
+    assert f"is {total['core_hours']:,.0f} core-hours" in readme
+    assert f"on 64 CPUs at least {total['wall_hours']:.0f} hours" in readme
