@@ -50,11 +50,38 @@ def _cfg(text: str) -> dict[str, str]:
 PG_PW = "postgresql+psycopg://me:s3cret@127.0.0.1:9/db"
 """A URL with a password, of a server that is not there (port 9)."""
 T = ("train", "--algo", "dr", "--env", "cartpole", "--steps", "100", "--db", "{db}")
+HOPPER = 'gym_id = "Hopper-v5"\n'
+TORSO = '[[targets]]\nkind = "body_mass"\nnames = ["torso"]\n'
+"""Pieces of task files (docs/tasks.md); tables come last, so a top-level key is appended before them."""
 CASES = [
     Case("unknown algorithm", ("train", "--algo", "nope", "--env", "hopper", "--db", "{db}"),
          "valid: dr, bcpo"),
     Case("unknown task", ("train", "--algo", "dr", "--env", "mars", "--db", "{db}"),
          "valid: cartpole, hopper"),
+    Case("task file: misspelled geom", (*T[:4], "t.toml", *T[5:]),
+         "unknown geoms ['foot_gem']; this model has ['floor', 'torso_geom', 'thigh_geom', 'leg_geom', "
+         "'foot_geom']", files={"t.toml": HOPPER + '[[targets]]\nkind = "geom_friction"\n'
+                               'names = ["foot_gem"]\n'}),
+    Case("task file: misspelled body", (*T[:4], "t.toml", *T[5:]),
+         "unknown bodies ['torsoo']; this model has ['torso', 'thigh', 'leg', 'foot']",
+         files={"t.toml": HOPPER + '[[targets]]\nkind = "body_mass"\nnames = ["torsoo"]\n'}),
+    Case("task file: unknown target kind", (*T[:4], "t.toml", *T[5:]),
+         "valid: body_mass, geom_friction, gravity, joint_damping, actuator_gear",
+         files={"t.toml": HOPPER + '[[targets]]\nkind = "wind"\n'}),
+    Case("task file: empty range", (*T[:4], "t.toml", *T[5:]), "must be a range [low, high]",
+         files={"t.toml": HOPPER + TORSO + "[contexts]\ntrain = []\n"}),
+    Case("task file: range with low > high", (*T[:4], "t.toml", *T[5:]),
+         "contexts.test = [2.5, 0.5] is empty or reversed; valid: [low, high] with 0 < low < high",
+         files={"t.toml": HOPPER + TORSO + "[contexts]\ntest = [2.5, 0.5]\n"}),
+    Case("task file: range with low = high", (*T[:4], "t.toml", *T[5:]), "valid: [low, high] with 0 < low",
+         files={"t.toml": HOPPER + TORSO + "[contexts]\ntrain = [1.0, 1.0]\n"}),
+    Case("task file: unknown key", (*T[:4], "t.toml", *T[5:]), "valid: name, description, gym_id",
+         files={"t.toml": HOPPER + "gravity = 2\n" + TORSO}),
+    Case("task file: no model", (*T[:4], "t.toml", *T[5:]), "give exactly one of gym_id",
+         files={"t.toml": 'name = "x"\n'}),
+    Case("task file: missing", (*T[:4], "nope.toml", *T[5:]), "task file 'nope.toml' does not exist"),
+    Case("task file: a built-in task's name", (*T[:4], "t.toml", *T[5:]), "is a built-in task's",
+         files={"t.toml": 'name = "hopper"\n' + HOPPER + TORSO}),
     Case("zero steps", (*T[:6], "0", *T[7:]), "positive"),
     Case("negative steps", (*T[:6], "-5", *T[7:]), "positive"),
     Case("zero seeds", (*T, "--seeds", "0"), "--seeds must be >= 1"),
@@ -231,6 +258,18 @@ CASES = [
     Case("mistyped database path (runs show)", ("runs", "show", "1", "--db", "typo.db"), "does not exist"),
     Case("mistyped database path (sweep show)", ("sweep", "show", "s.toml", "--db", "typo.db"),
          "does not exist", files={"s.toml": SWEEP_OK}),
+    Case("cost estimate on zero cores",
+         ("sweep", "show", "s.toml", "--estimate", "--cores", "0", "--db", "{db}"),
+         "--cores must be >= 1 and <= 1,000,000", files={"s.toml": SWEEP_OK}),
+    Case("cost estimate for an unknown executor",
+         ("sweep", "show", "s.toml", "--estimate", "--executor", "slurm", "--db", "{db}"),
+         "valid: local, ray", files={"s.toml": SWEEP_OK}),
+    Case("sweep with a task file that has a misspelled body", ("sweep", "show", "s.toml", "--db", "{db}"),
+         "unknown bodies ['torsoo']", files={"s.toml": SWEEP_OK.replace('"cartpole"', '"t.toml"'),
+                                           "t.toml": HOPPER + '[[targets]]\nkind = "body_mass"\n'
+                                                     'names = ["torsoo"]\n'}),
+    Case("report --env naming no task", ("report", "--table", "testing", "--env", "mars", "--db", "{db}"),
+         "valid: cartpole, hopper"),
     Case("mistyped database path (report)", ("report", "--table", "testing", "--db", "typo.db"),
          "no database at"),
     Case("mistyped database path (prune)", ("runs", "prune", "--out", "o.db", "--db", "typo.db"),

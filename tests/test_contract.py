@@ -1,9 +1,12 @@
 """The contract every algorithm in the registry must meet (adding an algorithm adds it here for free):
-it trains on CartPole through the real loop and reaches its updates, is deterministic under a seed,
-round-trips its state (same actions after load), and resumes exactly after an interruption.
+it trains on CartPole (and, for training, round trip and resume, on a file-defined task:
+``tests/data/contract-task.toml``) through the real loop and reaches its updates, is deterministic under a
+seed, round-trips its state (same actions after load), and resumes exactly after an interruption.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 import torch
@@ -11,22 +14,25 @@ import torch
 from bcpo_cli import training
 from bcpo_cli.algos import ALGOS
 from bcpo_cli.buffer import Window
-from bcpo_cli.envs import TASKS
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.posthoc import EvalPlan, evaluate_run
 from bcpo_cli.store import ResultStore
 from conftest import interrupted_and_resumed, tiny_overrides
 
 ALGO_NAMES = sorted(ALGOS)
+FILE_TASK = str(Path(__file__).parent / "data" / "contract-task.toml")
+"""A file-defined task (issue 25): Hopper with friction and gravity scaled together, ranges of its own."""
+TASK_IDS = {"cartpole": "cartpole", FILE_TASK: "file-task"}
 
 
-def _cfg(algo: str, seed: int = 0, steps: int = 400):
-    return make_run_config(algo, "cartpole", seed, steps, tiny_overrides())
+def _cfg(algo: str, seed: int = 0, steps: int = 400, env: str = "cartpole"):
+    return make_run_config(algo, env, seed, steps, tiny_overrides())
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)
-def test_trains_and_its_final_policy_reproduces_the_final_evaluation(db_url, algo):
-    cfg = _cfg(algo)
+@pytest.mark.parametrize("env", list(TASK_IDS), ids=list(TASK_IDS.values()))
+def test_trains_and_its_final_policy_reproduces_the_final_evaluation(db_url, algo, env):
+    cfg = _cfg(algo, env=env)
     res = training.run(cfg, db_url)
     assert res.status == "COMPLETED", res.detail
     store = ResultStore(db_url)
@@ -46,6 +52,11 @@ def test_trains_and_its_final_policy_reproduces_the_final_evaluation(db_url, alg
     assert sorted([e for e in again if "@" not in e["split"]], key=key) == sorted(final, key=key)
     posthoc = [{**e, "split": e["split"].removesuffix("@posthoc")} for e in again if "@" in e["split"]]
     assert sorted(posthoc, key=key) == sorted(final, key=key) and len(final) == 2 * cfg.eval.episodes
+    # the contexts are the task's own: its test range, its training set
+    lo, hi = cfg.taskspec.test_range
+    assert all(lo <= e["kappa"] <= hi for e in final if e["split"] == "test")
+    train = cfg.taskspec.train_range
+    assert all(train[0] <= e["kappa"] <= train[1] for e in final if e["split"] == "train" and algo != "sac")
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)
@@ -75,8 +86,10 @@ def test_results_do_not_depend_on_the_thread_count(db_url, algo):
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)
-def test_state_round_trip_gives_same_actions(algo):
-    cfg, task, dev = _cfg(algo), TASKS["cartpole"], torch.device("cpu")
+@pytest.mark.parametrize("env", list(TASK_IDS), ids=list(TASK_IDS.values()))
+def test_state_round_trip_gives_same_actions(algo, env):
+    cfg = _cfg(algo, env=env)
+    task, dev = cfg.taskspec, torch.device("cpu")
     torch.manual_seed(0)
     a = ALGOS[algo].build(cfg, task, dev)
     torch.manual_seed(1)
@@ -89,9 +102,10 @@ def test_state_round_trip_gives_same_actions(algo):
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)
-def test_resume_after_interrupt_is_exact(db_url, algo, monkeypatch):
+@pytest.mark.parametrize("env", list(TASK_IDS), ids=list(TASK_IDS.values()))
+def test_resume_after_interrupt_is_exact(db_url, algo, env, monkeypatch):
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)
-    ref_url, ref_id, run_id = interrupted_and_resumed(_cfg(algo, seed=2, steps=600), db_url)
+    ref_url, ref_id, run_id = interrupted_and_resumed(_cfg(algo, seed=2, steps=600, env=env), db_url)
     assert ResultStore(db_url).evaluations(run_id) == ResultStore(ref_url).evaluations(ref_id)
 
 

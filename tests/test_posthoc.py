@@ -64,7 +64,7 @@ def test_malformed_kappa_ranges_say_what_is_valid(text):
 
 def test_plan_kappas_grid_repeats_each_value_per_rollout():
     plan = EvalPlan("stress", grid=KappaGrid(1.0, 2.0, 3), episodes=2)
-    assert plan.kappas(None).tolist() == [1.0, 1.0, 1.5, 1.5, 2.0, 2.0]  # type: ignore[arg-type]
+    assert plan.kappas(None, None).tolist() == [1.0, 1.0, 1.5, 1.5, 2.0, 2.0]  # type: ignore[arg-type]
     assert plan.n_rollouts() == 6
 
 

@@ -19,15 +19,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-import tomllib
-
 from . import limits
+from .envs import TASKS, TaskSpec
+from .envs.tasks import read_toml
 
 T = TypeVar("T")
 
 
 class ConfigError(ValueError):
     """A configuration value, key or file is invalid; the message says what is valid."""
+
+
+NEUTRAL = "hash_neutral"
+"""Field metadata key: a field added after runs were stored, whose default reproduces the behaviour those
+runs had (``field(default=0, metadata={NEUTRAL: True})``), is left out of the hash while it holds its
+default, so upgrading bcpo-cli keeps a stored run's identity (its sweep cell stays done, a re-run
+resumes it) and only a non-default value makes a new run.  ``config_json`` stores every field."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +123,15 @@ class RunConfig:
     task: EnvConfig = field(default_factory=EnvConfig)
     algo_params: Any = None
     """The algorithm's own frozen config dataclass (see ``bcpo_cli.algos``)."""
+    spec: TaskSpec | None = field(default=None, metadata={NEUTRAL: True})
+    """A task that is not built in (a task file or a ``bcpo_cli.tasks`` entry point, issue 25): its
+    resolved content, stored and hashed, so an edited task file makes new runs; ``env`` is its name.
+    None: the built-in task ``env`` (``envs.TASKS``), whose runs keep their hashes."""
+
+    @property
+    def taskspec(self) -> TaskSpec:
+        """The task this run trains on."""
+        return self.spec if self.spec is not None else TASKS[self.env]
 
     def __post_init__(self) -> None:
         check(self.steps > 0, "steps must be > 0")
@@ -148,17 +164,12 @@ def check_count(name: str, value: int, low: int, high: int, why: str = "") -> in
     return value
 
 
-NEUTRAL = "hash_neutral"
-"""Field metadata key: a field added after runs were stored, whose default reproduces the behaviour those
-runs had (``field(default=0, metadata={NEUTRAL: True})``), is left out of the hash while it holds its
-default, so upgrading bcpo-cli keeps a stored run's identity (its sweep cell stays done, a re-run
-resumes it) and only a non-default value makes a new run.  ``config_json`` stores every field."""
-
-
 def _hashed(x: Any) -> Any:
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         return {f.name: _hashed(getattr(x, f.name)) for f in dataclasses.fields(x)
                 if not (f.metadata.get(NEUTRAL) and getattr(x, f.name) == f.default)}
+    if isinstance(x, (list, tuple)):  # a task's targets: a tuple of dataclasses
+        return [_hashed(v) for v in x]
     return _plain(x)
 
 
@@ -253,16 +264,7 @@ OVERRIDE_SECTIONS = ("sac", "eval", "env", "algo")
 def load_overrides(path: str | Path) -> dict[str, dict[str, Any]]:
     """Read a TOML config file of sections ``[sac] [eval] [env] [algo]`` (all optional)."""
     p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file {str(p)!r} does not exist") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config file {str(p)!r} is a directory; valid: a TOML file") from None
-    except OSError as e:  # unreadable (permissions, I/O error)
-        raise ConfigError(f"config file {str(p)!r} cannot be read ({e.strerror or e})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"config file {str(p)!r} is not valid TOML: {e}") from None
+    raw = read_toml(p, "config file", ConfigError)
     return check_sections(raw, str(p))
 
 

@@ -125,6 +125,17 @@ class Estimate:
     """(algo, env) pairs without a measured rate (left out of the sums)."""
 
 
+def measured_twin(cfg: RunConfig) -> str:
+    """For a task file or entry point, the built-in task on the same model (``gym_id`` or ``builtin``),
+    whose measured rate stands in for it (a scaled friction or gravity costs what the torso mass does);
+    "" if none."""
+    from .envs import TASKS
+
+    spec = cfg.taskspec
+    return next((n for n, t in TASKS.items() if (t.gym_id and t.gym_id == spec.gym_id)
+                 or (t.builtin and t.builtin == spec.builtin)), "")
+
+
 def estimate(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
              rates: dict[tuple[str, str], Rate] | None = None) -> Estimate:
     """Core-hours and wall hours of ``cfgs`` on ``cores`` cores: the local executor's ``workers``
@@ -132,7 +143,7 @@ def estimate(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, 
     rates = load_rates() if rates is None else rates
     hours, missing = [], []
     for c in cfgs:
-        r = rates.get((c.algo, c.env))
+        r = rates.get((c.algo, c.env)) or rates.get((c.algo, measured_twin(c)))
         if r is None:
             missing.append((c.algo, c.env))
         else:

@@ -21,14 +21,11 @@ import torch
 from torch import nn
 
 from .buffer import Window
+from .envs import TASKS, TaskSpec
 
 WINDOW = 10
 """k: "MSE, ObsAug, PEARL and our BCPO share the same k = 10 step context window" (Sec. 7.1)."""
 
-ENCODER_HIDDEN = {"cartpole": (256, 256, 64)}
-DEFAULT_ENCODER_HIDDEN = (512, 512, 128)
-LATENT_DIM = {"cartpole": 2, "hopper": 4, "walker2d": 4, "halfcheetah": 4, "ant": 15,
-              "humanoid": 30, "pendulum": 2}
 
 
 @dataclass(frozen=True)
@@ -37,9 +34,11 @@ class EncoderShape:
     latent: int
 
 
-def encoder_shape(task: str) -> EncoderShape:
-    """Table 5's encoder hidden layers and embedding size for ``task``."""
-    return EncoderShape(ENCODER_HIDDEN.get(task, DEFAULT_ENCODER_HIDDEN), LATENT_DIM[task])
+def encoder_shape(task: str | TaskSpec) -> EncoderShape:
+    """The encoder hidden layers and embedding size of ``task`` (a built-in name or a ``TaskSpec``):
+    Table 5's for the paper's tasks (``envs.TASKS``), the paper's rule by observation size otherwise."""
+    spec = TASKS[task] if isinstance(task, str) else task
+    return EncoderShape(spec.encoder_hidden, spec.latent)
 
 
 class _LayerNormFn(torch.autograd.Function):

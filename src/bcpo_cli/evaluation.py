@@ -20,7 +20,7 @@ from torch.overrides import TorchFunctionMode
 
 from .algos.base import Agent
 from .buffer import WindowTracker
-from .envs import make_env
+from .envs import TaskSpec, make_env
 from .seeding import derive_seed
 
 SPLIT_CODES = {"train": 1, "test": 2, "stress": 3}
@@ -53,7 +53,7 @@ class ActionScaler:
 class EvalEnvs:
     """A pool of evaluation envs for one task, built once and reused across evaluations."""
 
-    def __init__(self, task: str, bodies: tuple[str, ...] | None, horizon: int) -> None:
+    def __init__(self, task: str | TaskSpec, bodies: tuple[str, ...] | None, horizon: int) -> None:
         self.task, self.bodies, self.horizon = task, bodies, horizon
         self.envs: list[gym.Env] = []
 

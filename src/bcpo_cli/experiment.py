@@ -26,7 +26,7 @@ from .config import (
     load_overrides,
 )
 from .encoders import encoder_shape
-from .envs import TASKS, make_env
+from .envs import TASKS, TaskError, TaskSpec, is_task_file, make_env, resolve_task
 from .limits import MAX_SEED, MAX_SEEDS, MAX_STEPS
 
 
@@ -36,23 +36,26 @@ def check_algo(algo: str) -> str:
     return algo
 
 
-def check_env(env: str) -> str:
-    if env not in TASKS:
-        raise ConfigError(f"unknown environment {env!r}; valid: {', '.join(TASKS)}")
-    return env
+def check_env(env: str | TaskSpec) -> TaskSpec:
+    """The task ``env`` names (a built-in name, a task file, an entry point), or ``ConfigError``."""
+    try:
+        return resolve_task(env)
+    except TaskError as e:
+        raise ConfigError(str(e)) from None
 
 
 def make_run_config(
-    algo: str, env: str, seed: int, steps: int,
+    algo: str, env: str | TaskSpec, seed: int, steps: int,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> RunConfig:
-    """A fully resolved, validated ``RunConfig`` (raises ``ConfigError`` with what is valid)."""
+    """A fully resolved, validated ``RunConfig`` (raises ``ConfigError`` with what is valid).  ``env``:
+    a built-in task's name, a task file's path, an entry point's name or a resolved ``TaskSpec``."""
     check_algo(algo)
-    check_env(env)
+    task = check_env(env)
+    builtin = TASKS.get(task.name) == task
     if not 0 < steps <= MAX_STEPS:
         raise ConfigError(f"steps must be a positive integer <= {MAX_STEPS:,}, got {steps}")
     ov = dict(overrides or {})
-    task = TASKS[env]
     sac = build(SACConfig, ov.get("sac"), "sac")
     if not sac.hidden:
         sac = dataclasses.replace(sac, hidden=task.hidden)
@@ -60,18 +63,22 @@ def make_run_config(
     ec = build(EnvConfig, ov.get("env"), "env")
     if not ec.max_episode_steps:
         ec = dataclasses.replace(ec, max_episode_steps=task.max_episode_steps)
+    if ec.scaled_bodies and not builtin:
+        raise ConfigError(f"env.scaled_bodies applies to the built-in MuJoCo tasks; {task.name} scales "
+                          "its task file's targets (set the names there)")
     if ec.scaled_bodies and not task.default_bodies:
-        raise ConfigError(f"env.scaled_bodies applies to MuJoCo tasks only, not {env}")
+        raise ConfigError(f"env.scaled_bodies applies to MuJoCo tasks only, not {task.name}")
     if ec.scaled_bodies:
         try:
-            make_env(env, bodies=ec.scaled_bodies).close()
+            make_env(task, bodies=ec.scaled_bodies).close()
         except ValueError as e:
             raise ConfigError(f"env.scaled_bodies: {e}") from None
-    elif task.default_bodies:
+    elif task.default_bodies and builtin:
         ec = dataclasses.replace(ec, scaled_bodies=task.default_bodies)
-    params = _resolve_encoder(build(ALGOS[algo].config_cls, ov.get("algo"), "algo"), env)
-    return RunConfig(algo=algo, env=env, seed=seed, steps=steps, sac=sac, eval=ev, task=ec,
-                     algo_params=params)
+    params = build(ALGOS[algo].config_cls, ov.get("algo"), "algo")
+    params = _resolve_task_defaults(params, task, ov.get("algo") or {})
+    return RunConfig(algo=algo, env=task.name, seed=seed, steps=steps, sac=sac, eval=ev, task=ec,
+                     algo_params=params, spec=None if builtin else task)
 
 
 def config_from_dict(d: Mapping[str, Any]) -> RunConfig:
@@ -79,21 +86,27 @@ def config_from_dict(d: Mapping[str, Any]) -> RunConfig:
     like user input.  Keys added to a config class since the run was stored take their defaults."""
     try:
         ov = {"sac": d["sac"], "eval": d["eval"], "env": d["task"], "algo": d["algo_params"] or {}}
-        return make_run_config(d["algo"], d["env"], int(d["seed"]), int(d["steps"]), ov)
+        env = TaskSpec.from_dict(d["spec"]) if d.get("spec") else d["env"]
+        return make_run_config(d["algo"], env, int(d["seed"]), int(d["steps"]), ov)
     except (KeyError, TypeError) as e:
         raise ConfigError(f"stored run config is incomplete ({e})") from None
 
 
-def _resolve_encoder(params: Any, env: str) -> Any:
-    """Fill an algorithm config's ``encoder_hidden = ()`` / ``latent = 0`` ("Table 5's value") with the
-    task's Table 5 sizes, so writing them out explicitly names the same run."""
+def _resolve_task_defaults(params: Any, task: TaskSpec, given: Mapping[str, Any]) -> Any:
+    """Fill an algorithm config's task-dependent defaults, so writing them out names the same run:
+    ``encoder_hidden = ()`` / ``latent = 0`` ("Table 5's value") with the task's encoder sizes, and a
+    training range ``low``/``high`` the user did not set (``given``) with the task's (the paper's
+    [0.75, 2.0] for the built-in tasks, a task file's ``contexts.train`` otherwise)."""
     names = {f.name for f in dataclasses.fields(params)}
-    shape = encoder_shape(env)
+    shape = encoder_shape(task)
     repl: dict[str, Any] = {}
     if "encoder_hidden" in names and not params.encoder_hidden:
         repl["encoder_hidden"] = shape.hidden
     if "latent" in names and not params.latent:
         repl["latent"] = shape.latent
+    for key, value in zip(("low", "high"), task.train_range, strict=True):
+        if key in names and key not in given:
+            repl[key] = value
     return dataclasses.replace(params, **repl) if repl else params
 
 
@@ -107,6 +120,7 @@ class Sweep:
 
     algos: tuple[str, ...]
     envs: tuple[str, ...]
+    """Task names, or task files' paths (as resolved against the sweep file's folder, ``_sweep_env``)."""
     seeds: tuple[int, ...]
     steps: int
     overrides: Mapping[str, Mapping[str, Any]]
@@ -180,6 +194,15 @@ def _steps(v: Any, p: Path) -> int:
     return v
 
 
+def _sweep_env(e: str, p: Path) -> str:
+    """A sweep's ``envs`` entry, validated: a task file's path is taken as given when it exists there
+    (relative to the working directory), else relative to the sweep file's folder."""
+    if is_task_file(e) and not Path(e).exists() and (p.parent / e).exists():
+        e = str(p.parent / e)
+    check_env(e)
+    return e
+
+
 def load_sweep(path: str | Path) -> Sweep:
     """Read a sweep TOML: top-level ``algos envs seeds steps`` and optional ``[sac] [eval] [env] [algo]``,
     plus ``[algo.<name>]`` tables whose keys apply to that algorithm only (``[algo.bcpo] enc_ratio = 5``)."""
@@ -207,7 +230,7 @@ def load_sweep(path: str | Path) -> Sweep:
     sections, per_algo = _split_per_algo(sections, algos, p)
     sweep = Sweep(
         algos=algos,
-        envs=tuple(check_env(e) for e in _names(top["envs"], "envs", p)),
+        envs=tuple(_sweep_env(e, p) for e in _names(top["envs"], "envs", p)),
         seeds=_seeds(top.get("seeds", 1), p),
         steps=_steps(top.get("steps", 500_000), p),
         overrides=check_sections(sections, str(p)),

@@ -19,7 +19,6 @@ from . import checkpoint
 from .algos import ALGOS
 from .algos.base import Agent
 from .config import RunConfig
-from .envs import TASKS
 from .experiment import config_from_dict
 
 POLICY_FILE = "policy.pt"
@@ -57,7 +56,7 @@ def load_policy(cfg: RunConfig, path: str | Path, device: torch.device) -> Agent
         raise PolicyError(f"cannot read final policy {str(p)!r}: {type(e).__name__}: {e}") from None
     if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
         raise PolicyError(f"{str(p)!r} is not a bcpo policy file (expected a dict of tensors)")
-    agent = ALGOS[cfg.algo].build(cfg, TASKS[cfg.env], device)
+    agent = ALGOS[cfg.algo].build(cfg, cfg.taskspec, device)
     for name, module in agent.policy_modules().items():
         prefix = f"{name}."
         own = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}

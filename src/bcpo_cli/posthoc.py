@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .algos.base import TEST_SET, Agent, ContextSet
+from .algos.base import Agent, ContextSet
 from .config import ConfigError, RunConfig
-from .envs import STRESS_RANGE
+from .envs import TaskSpec
 from .evaluation import EvalEnvs, Rollout, evaluate
 from .limits import MAX_EPISODES, MAX_KAPPA_POINTS, MAX_ROLLOUTS
 from .policy import POLICY_FILE, PolicyError, load_policy, run_config
@@ -103,10 +103,12 @@ class EvalPlan:
             raise ConfigError(f"invalid --label {self.label!r}; valid: 1-16 characters of a-z 0-9 _ . - "
                               "starting with a letter or digit")
 
-    def kappas(self, train_set: ContextSet) -> np.ndarray:
+    def kappas(self, train_set: ContextSet, task: TaskSpec) -> np.ndarray:
+        """The contexts to roll out in: the grid's, or a stratified sample of a split of ``task``."""
         if self.grid is not None:
             return np.repeat(self.grid.values(), self.episodes)
-        split_set = {"train": train_set, "test": TEST_SET, "stress": ContextSet(*STRESS_RANGE)}
+        split_set = {"train": train_set, "test": ContextSet(*task.test_range),
+                     "stress": ContextSet(*task.stress_range)}
         return split_set[str(self.contexts)].stratified(self.episodes)
 
     def n_rollouts(self) -> int:
@@ -179,8 +181,8 @@ def evaluate_run(
 ) -> EvalResult:
     """Roll out ``rec``'s final policy per ``plan`` and store the rollouts at the run's final step."""
     cfg, agent = load_run_policy(store, rec, artifacts_root, device)
-    pool = EvalEnvs(cfg.env, cfg.task.scaled_bodies or None, cfg.task.max_episode_steps)
-    kappas = plan.kappas(agent.train_set)
+    pool = EvalEnvs(cfg.taskspec, cfg.task.scaled_bodies or None, cfg.task.max_episode_steps)
+    kappas = plan.kappas(agent.train_set, cfg.taskspec)
     rolls: list[Rollout] = evaluate(agent, pool, kappas, cfg.seed, plan.label, device, on_done)
     step, split = rec.steps, stored_split(plan.label, cfg)
     rets = np.array([r.episode_return for r in rolls])

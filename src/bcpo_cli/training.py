@@ -43,11 +43,11 @@ import torch
 
 from . import checkpoint
 from .algos import ALGOS
-from .algos.base import TEST_SET, Agent, ContextSet, EpisodeInfo
+from .algos.base import Agent, ContextSet, EpisodeInfo
 from .buffer import ReplayBuffer, WindowTracker
 from .config import RunConfig, flatten
 from .cores import CoreShare
-from .envs import STRESS_RANGE, TASKS, make_env
+from .envs import make_env
 from .evaluation import ActionScaler, EvalEnvs, evaluate
 from .policy import save_policy
 from .provenance import provenance
@@ -275,7 +275,7 @@ class Trainer:
         self.code = code
         """``code_label`` of this process's code, recorded in ``CODE_TAG`` (``None``: not recorded)."""
         self.device, self.progress = device, progress
-        self.task = TASKS[cfg.env]
+        self.task = cfg.taskspec
         self.horizon = cfg.task.max_episode_steps or self.task.max_episode_steps
         self.bodies = cfg.task.scaled_bodies or None
         seed_everything(cfg.seed)
@@ -288,9 +288,9 @@ class Trainer:
             min(cfg.sac.buffer_size, cfg.steps), self.task.obs_dim, self.task.act_dim,
             self.task.context_dim, device,
         )
-        self.env = make_env(cfg.env, bodies=self.bodies, max_episode_steps=self.horizon)
+        self.env = make_env(self.task, bodies=self.bodies, max_episode_steps=self.horizon)
         self.scale = ActionScaler(self.env.action_space)
-        self.eval_envs = EvalEnvs(cfg.env, self.bodies, self.horizon)
+        self.eval_envs = EvalEnvs(self.task, self.bodies, self.horizon)
         self.step = 0
         self.episode = 0
         self.saved_rows = 0
@@ -489,8 +489,8 @@ class Trainer:
 
     # -- evaluation --------------------------------------------------------------------------------------
     def _split_set(self, split: str) -> ContextSet:
-        return {"train": self.agent.train_set, "test": TEST_SET,
-                "stress": ContextSet(*STRESS_RANGE)}[split]
+        return {"train": self.agent.train_set, "test": ContextSet(*self.task.test_range),
+                "stress": ContextSet(*self.task.stress_range)}[split]
 
     def _evaluate(self) -> None:
         for split in self.cfg.eval.splits:

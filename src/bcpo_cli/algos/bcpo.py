@@ -60,7 +60,7 @@ from ..ib import (
 from ..nets import TanhGaussianActor, tanh_gaussian_log_prob
 from ..sac import SACBatch
 from . import register
-from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, discrete_train_set
+from .base import ContextSet, EpisodeInfo, discrete_train_set
 
 
 @dataclass(frozen=True)
@@ -330,14 +330,14 @@ class BCPOAgent:
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device) -> None:
         p: BCPOConfig = cfg.algo_params
         self.cfg, self.p, self.task, self.device = cfg, p, task, device
-        self.train_set = discrete_train_set(task) if p.discrete else TRAIN_CONTINUOUS
+        self.train_set = discrete_train_set(task) if p.discrete else ContextSet(*task.train_range)
         self.cells = ContextCells(self.train_set, p.eps_ctx)
         self.sampler = EasyFirst(self.cells.n, p.curriculum_ema, p.curriculum_floor, p.curriculum)
-        shape = encoder_shape(task.name)
+        shape = encoder_shape(task)
         self.latent = shape.latent
-        self.n_neg = p.negatives or (7 if task.name == "cartpole" else 3)
+        self.n_neg = p.negatives or (7 if task.builtin == "cartpole" else 3)
         # kappa from the stored physical context: CartPole's first entry is kappa x nominal pole mass.
-        self.ctx_scale = float(make_env("cartpole").context[0]) if task.name == "cartpole" else 1.0
+        self.ctx_scale = float(make_env(task).context[0])
         self.beta = BetaSchedule(p.beta_start, p.beta_end, p.beta_schedule)
         sar_dim = task.obs_dim + task.act_dim + 1
         self.encoder = WindowEncoder(WINDOW, sar_dim, shape.hidden, shape.latent).to(device)

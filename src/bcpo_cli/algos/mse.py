@@ -62,10 +62,10 @@ class MSEConfig:
 class MSEAgent(WindowedSACAgent):
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: MSEConfig) -> None:
         super().__init__(cfg, task, device, ContextSet(p.low, p.high), task.context_dim)
-        hidden = p.encoder_hidden or encoder_shape(task.name).hidden
+        hidden = p.encoder_hidden or encoder_shape(task).hidden
         self.regressor = backbone(window_features(WINDOW, self.sar_dim), hidden, task.context_dim).to(device)
         self.reg_opt = make_adam(list(self.regressor.parameters()), p.lr, device)
-        env = make_env(task.name, 1.0)
+        env = make_env(task, 1.0)
         nominal = np.asarray(env.context, dtype=np.float32)
         env.close()
         self.nominal = torch.as_tensor(nominal, device=device)

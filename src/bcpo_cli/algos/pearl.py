@@ -185,7 +185,7 @@ class PEARLAgent(SACAgent):
     window = WINDOW
 
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: PEARLConfig) -> None:
-        shape = encoder_shape(task.name)
+        shape = encoder_shape(task)
         self.latent = p.latent or shape.latent
         aug = dataclasses.replace(task, obs_dim=task.obs_dim + self.latent)
         super().__init__(cfg, aug, device, discrete_train_set(task))

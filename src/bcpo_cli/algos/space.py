@@ -231,7 +231,7 @@ class SPaCEAgent(SACAgent):
 
     def _probe_env(self, i: int) -> gym.Env:
         while len(self._envs) <= i:
-            self._envs.append(make_env(self.task.name, bodies=self.bodies, max_episode_steps=self.horizon))
+            self._envs.append(make_env(self.task, bodies=self.bodies, max_episode_steps=self.horizon))
         return self._envs[i]
 
     # -- the curriculum ----------------------------------------------------------------------------------

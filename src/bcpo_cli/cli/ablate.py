@@ -31,7 +31,7 @@ _BETA_KEYS = ("beta_schedule", "beta_start", "beta_end")
 
 def ablate(
     beta: bool = typer.Option(False, "--beta", help="The IB-weight (beta) ablation of Fig. 6."),
-    env: str = typer.Option("cartpole", "--env", help=f"Task: {', '.join(TASKS)}."),
+    env: str = typer.Option("cartpole", "--env", help=f"Task: {', '.join(TASKS)} or a task file (.toml)."),
     seeds: int = typer.Option(3, "--seeds", help="Seeds per variant (Fig. 6: three)."),
     seed_start: int = typer.Option(0, "--seed-start", help="First seed."),
     steps: int = typer.Option(500_000, "--steps", help="Environment steps per run (paper: 500k)."),

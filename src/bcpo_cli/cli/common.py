@@ -54,6 +54,25 @@ def bad_input(msg: str) -> NoReturn:
     raise typer.Exit(2)
 
 
+def task_filter(env: str | None, store: ResultStore) -> str | None:
+    """The task name an ``--env`` filter of stored runs means: a built-in task, a task's name as stored,
+    an installed entry point, or a task file (its ``name``); anything else exits 2 naming the valid."""
+    from ..envs import TASKS, TaskError, is_task_file, resolve_task
+    from ..envs.tasks import entry_point_names
+
+    if env is None:
+        return None
+    if is_task_file(env):
+        try:
+            return resolve_task(env).name
+        except TaskError as e:
+            bad_input(str(e))
+    stored = sorted({r.env for r in store.list_runs()} - set(TASKS))
+    if env in TASKS or env in stored or env in entry_point_names():
+        return env
+    bad_input(f"invalid --env {env!r}; valid: {', '.join([*TASKS, *stored])}, or a task file (.toml)")
+
+
 def require_extra(module: str, extra: str, what: str) -> None:
     """Exit 2 naming the extra to install if the optional dependency ``module`` is missing: called before
     anything is written (a missing Ray must not leave QUEUED runs behind)."""

@@ -33,12 +33,14 @@ from .common import (
     out,
     resolve_artifacts_dir,
     resolve_db,
+    task_filter,
 )
 from .launch import check_device
 
 RunOption = typer.Option(None, "--run", help="Run id or config-hash prefix (repeatable).")
 AlgoOption = typer.Option(None, "--algo", help=f"Only this algorithm: {', '.join(ALGOS)}.")
-EnvOption = typer.Option(None, "--env", help=f"Only this task: {', '.join(TASKS)}.")
+EnvOption = typer.Option(None, "--env", help=f"Only this task: {', '.join(TASKS)}, a stored task's name "
+                         "or a task file.")
 TagOption = typer.Option(None, "--tag", help="Only runs tagged key, key=value or key=prefix*.")
 DeviceOption = typer.Option("cpu", "--device", help="Torch device: cpu or cuda.")
 ForceOption = typer.Option(
@@ -119,8 +121,7 @@ def select_runs(
     """COMPLETED runs matching the filters; a named run that is missing or unfinished is an input error."""
     if algo is not None and algo not in ALGOS:
         bad_input(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
-    if env is not None and env not in TASKS:
-        bad_input(f"unknown environment {env!r}; valid: {', '.join(TASKS)}")
+    env = task_filter(env, store)
     if refs:
         recs = []
         for ref in refs:
@@ -155,7 +156,7 @@ def _run_plan(
                 bad_input(str(e))
             # never the training-time rows: a label the run trained with is stored as <label>@posthoc
             split = stored_split(plan.label, cfg)
-            if force or not already_evaluated(store, rec, split, plan.kappas(agent.train_set)):
+            if force or not already_evaluated(store, rec, split, plan.kappas(agent.train_set, cfg.taskspec)):
                 todo.append(rec)
                 splits.add(split)
         if len(todo) < len(recs):

@@ -9,7 +9,7 @@ import typer
 from .. import outputs
 from ..reports.tables import LAST_K
 from ..store import ResultStore
-from .common import DBOption, bad_input, console, open_for_reading, out
+from .common import DBOption, bad_input, console, open_for_reading, out, task_filter
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
 """Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
@@ -102,7 +102,7 @@ def report(
         bad_input("--out goes with --figure or --all; tables print to stdout (redirect them)")
 
     store = open_for_reading(db)
-    _check_filters(store, algo, env)
+    env = _check_filters(store, algo, env)
     if arm is not None:
         arms = sorted({store.tags(r.id)["arm"] for r in store.list_runs(tag="arm")})
         if arm not in arms:
@@ -148,13 +148,12 @@ def report(
         store.close()
 
 
-def _check_filters(store: ResultStore, algo: str | None, env: str | None) -> None:
+def _check_filters(store: ResultStore, algo: str | None, env: str | None) -> str | None:
+    """Exit 2 on an unknown ``--algo``; the task name ``--env`` means (``task_filter``)."""
     from ..algos import ALGOS
-    from ..envs import TASKS
 
     if algo is not None:
         valid = sorted(set(ALGOS) | {"sac"} | {r.algo for r in store.list_runs()})
         if algo not in valid:
             bad_input(f"invalid --algo {algo!r}; valid: {', '.join(valid)}")
-    if env is not None and env not in TASKS:
-        bad_input(f"invalid --env {env!r}; valid: {', '.join(TASKS)}")
+    return task_filter(env, store)

@@ -6,6 +6,7 @@ import json
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.table import Table
@@ -66,6 +67,26 @@ def list_runs(
     out.print(t)
 
 
+def task_of(config: dict[str, Any]) -> dict[str, Any] | None:
+    """The task a stored run trained on: its stored resolved content (a task file or entry point), or
+    the built-in task's definition in this version (``envs.TASKS``)."""
+    import dataclasses
+
+    from ..envs import TASKS
+
+    if config.get("spec"):
+        return dict(config["spec"])
+    spec = TASKS.get(str(config.get("env")))
+    return dataclasses.asdict(spec) if spec is not None else None
+
+
+def _task_value(v: Any) -> str:
+    if isinstance(v, list) and v and isinstance(v[0], dict):  # targets
+        return "; ".join(f"{t['kind']}" + (f" of {', '.join(t['names'])}" if t["names"] else "")
+                         for t in v)
+    return str(v) if v not in ("", None) else "-"
+
+
 @app.command("show")
 def show_run(
     run: str = typer.Argument(..., help="Run id or a unique prefix of its config hash."),
@@ -83,6 +104,7 @@ def show_run(
                                 for k, (s, v) in store.latest_metrics(rec.id).items()}
     detail["evaluations"] = store.evaluation_summary(rec.id)
     detail["tags"] = store.tags(rec.id)
+    detail["task"] = task_of(json.loads(rec.config_json))
     detail["artifacts"] = [
         {"kind": k, "path": p, "step": s, "bytes": _size(_on_disk(k, Path(p)))}
         for k, p, s in store.artifacts(rec.id)
@@ -98,6 +120,11 @@ def show_run(
     out.print(head)
     if detail["tags"]:
         out.print("tags: " + ", ".join(f"{k}={v}" for k, v in detail["tags"].items()), highlight=False)
+    if detail["task"]:
+        t = Table(show_header=False, title=f"task {rec.env}")
+        for k, v in detail["task"].items():
+            t.add_row(k, _task_value(v))
+        out.print(t)
     a = Table(title="artifacts")
     for c in ("kind", "step", "size", "path"):
         a.add_column(c)

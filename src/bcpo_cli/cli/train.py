@@ -10,7 +10,7 @@ from ..algos import ALGOS
 from ..config import ConfigError
 from ..cost import announce
 from ..envs import TASKS
-from ..experiment import load_config_file, make_run_config
+from ..experiment import check_env, load_config_file, make_run_config
 from .common import ArtifactsOption, DBOption, bad_input, resolve_db
 from .launch import (
     AddressOption,
@@ -27,7 +27,9 @@ from .launch import (
 
 def train(
     algo: str = typer.Option(..., "--algo", help=f"Algorithm: {', '.join(ALGOS)}."),
-    env: str = typer.Option(..., "--env", help=f"Task: {', '.join(TASKS)}."),
+    env: str = typer.Option(
+        ..., "--env", help=f"Task: {', '.join(TASKS)}, a task file (.toml, docs/tasks.md) or an installed "
+        "bcpo_cli.tasks entry point."),
     seeds: int = typer.Option(1, "--seeds", help="Number of seeds (0 .. N-1 from --seed-start)."),
     seed_start: int = typer.Option(0, "--seed-start", help="First seed."),
     steps: int = typer.Option(500_000, "--steps", help="Environment steps per run (paper: 500k)."),
@@ -54,8 +56,9 @@ def train(
     check_seeds(seeds, seed_start)
     try:
         overrides = load_config_file(config)
+        task = check_env(env)  # a task file is read once, for every seed
         cfgs = [
-            make_run_config(algo, env, s, steps, overrides)
+            make_run_config(algo, task, s, steps, overrides)
             for s in range(seed_start, seed_start + seeds)
         ]
     except ConfigError as e:

@@ -20,19 +20,19 @@ import typer
 
 from ..buffer import ReplayBuffer
 from ..encoders import flatten_window
-from ..envs import TASKS, make_env
+from ..envs import TASKS, TaskError, TaskSpec, make_env, resolve_task
 from ..ib import fano_threshold, processing_gap_bound, window_probe_error
 from ..limits import MAX_EPISODES
 from .common import bad_input
 
 
-def random_buffer(env: str, episodes: int, horizon: int, seed: int) -> ReplayBuffer:
+def random_buffer(env: str | TaskSpec, episodes: int, horizon: int, seed: int) -> ReplayBuffer:
     """``episodes`` uniform-random-action episodes per discrete training context."""
-    task = TASKS[env]
+    task = resolve_task(env)
     buf = ReplayBuffer(episodes * len(task.discrete_train) * horizon + 1, task.obs_dim, task.act_dim,
                        task.context_dim, "cpu")
     rng = np.random.default_rng(seed)
-    e = make_env(env, max_episode_steps=horizon)
+    e = make_env(task, max_episode_steps=horizon)
     n = 0
     for _ in range(episodes):
         for kappa in task.discrete_train:
@@ -50,7 +50,7 @@ def random_buffer(env: str, episodes: int, horizon: int, seed: int) -> ReplayBuf
 
 
 def window(
-    env: str = typer.Option(..., "--env", help=f"Task: {', '.join(TASKS)}."),
+    env: str = typer.Option(..., "--env", help=f"Task: {', '.join(TASKS)} or a task file (.toml)."),
     delta: float = typer.Option(0.1, "--delta", help="Target Bayes error of the window (Assumption 4.1)."),
     max_k: int = typer.Option(20, "--max-k", help="Largest window to try."),
     episodes: int = typer.Option(6, "--episodes", help="Random-policy episodes per training context."),
@@ -59,24 +59,25 @@ def window(
     seed: int = typer.Option(0, "--seed", help="Seed of the random policy, resets and probe."),
 ) -> None:
     """Grow the window k until a probe's error on random-policy windows is <= delta (Remark 4.2)."""
-    if env not in TASKS:
-        bad_input(f"unknown env {env!r}; valid: {', '.join(TASKS)}")
+    try:
+        task = resolve_task(env)
+    except TaskError as e:
+        bad_input(str(e))
     if not (0 < delta < 1 and 1 <= max_k <= 1_000 and 1 <= episodes <= MAX_EPISODES
             and 2 <= horizon <= 100_000 and 4 <= per_context <= 100_000):
         bad_input(f"need 0 < delta < 1, 1 <= max_k <= 1,000, 1 <= episodes <= {MAX_EPISODES:,}, "
                   "2 <= horizon <= 100,000, 4 <= per_context <= 100,000")
     torch.manual_seed(seed)
-    task = TASKS[env]
-    buf = random_buffer(env, episodes, horizon, seed)
+    buf = random_buffer(task, episodes, horizon, seed)
     values = torch.as_tensor(task.discrete_train, dtype=torch.float32)
     n = len(values)
-    kappa = buf.get(torch.arange(buf.t)).context[:, 0] / float(make_env(env).context[0])
+    kappa = buf.get(torch.arange(buf.t)).context[:, 0] / float(make_env(task).context[0])
     labels = (kappa.unsqueeze(1) - values).abs().argmin(1)
     g = torch.Generator().manual_seed(seed)
     idx = torch.cat([torch.nonzero(labels == c).squeeze(1)[
         torch.randperm(int((labels == c).sum()), generator=g)[:per_context]] for c in range(n)])
     idx = idx[torch.randperm(idx.numel(), generator=g)]
-    typer.echo(f"{env}: {n} contexts, {buf.t} random-policy steps, {idx.numel()} probe windows, "
+    typer.echo(f"{task.name}: {n} contexts, {buf.t} random-policy steps, {idx.numel()} probe windows, "
                f"delta = {delta}, H(C) = log {n} = {math.log(n):.3f} nats")
     typer.echo(f"{'k':>3} {'P_e(O)':>8} {'I(C;O) >=':>10} {'gap <=':>8}")
     chosen = None

@@ -1,4 +1,5 @@
-"""Mass-scaled MuJoCo tasks: gymnasium v5 locomotion envs whose chosen bodies weigh ``kappa`` x nominal.
+"""Scaled MuJoCo tasks: gymnasium v5 models whose chosen bodies weigh ``kappa`` x nominal (the paper's), or
+whose friction, gravity, damping or gear kappa scales (a task file's ``targets``, ``envs.tasks``).
 
 The paper (Sec. 7.1, Fig. 3) varies "a global kappa on only the red-highlighted links in each agent (e.g.
 torso for HalfCheetah)".  Before each reset we assign ``body_mass`` and ``body_inertia`` of the scaled
@@ -17,26 +18,71 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+_KINDS: dict[str, tuple[str, Any, str]] = {
+    # kind: (mjModel fields it scales, the object type its names are looked up in, plural for messages)
+    "body_mass": ("body_mass body_inertia", mujoco.mjtObj.mjOBJ_BODY, "bodies"),
+    "geom_friction": ("geom_friction", mujoco.mjtObj.mjOBJ_GEOM, "geoms"),
+    "gravity": ("", None, ""),
+    "joint_damping": ("dof_damping", mujoco.mjtObj.mjOBJ_JOINT, "joints"),
+    "actuator_gear": ("actuator_gear", mujoco.mjtObj.mjOBJ_ACTUATOR, "actuators"),
+}
 
-class MassScaledEnv(gym.Wrapper):
-    """Wrap a gymnasium MuJoCo env so that ``set_kappa`` rescales ``bodies`` before the next reset."""
 
-    def __init__(self, env: gym.Env, bodies: Sequence[str], kappa: float = 1.0) -> None:
+def _names(model: Any, obj: Any, n: int) -> list[str]:
+    return [mujoco.mj_id2name(model, obj, i) or "" for i in range(n)]
+
+
+def _rows(model: Any, kind: str, names: Sequence[str]) -> np.ndarray:
+    """The rows of ``kind``'s field(s) that ``names`` select, or ValueError listing the valid names."""
+    _, obj, plural = _KINDS[kind]
+    if kind == "body_mass":
+        valid = _names(model, obj, model.nbody)[1:]  # body 0 is the world
+    elif kind == "geom_friction":
+        valid = _names(model, obj, model.ngeom)
+    elif kind == "joint_damping":
+        valid = _names(model, obj, model.njnt)
+    else:  # actuators, also by the joint they drive (gymnasium's Hopper and Ant leave them unnamed)
+        acts = _names(model, obj, model.nu)
+        joints = _names(model, mujoco.mjtObj.mjOBJ_JOINT, model.njnt)
+        by_joint = {joints[model.actuator_trnid[i, 0]]: i for i in range(model.nu)
+                    if model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT}
+        valid = [a for a in acts if a] + [j for j in by_joint if j and j not in acts]
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        raise ValueError(f"unknown {plural} {unknown}; this model has {[v for v in valid if v]}")
+    if kind == "actuator_gear":
+        ids = [acts.index(n) if n in acts else by_joint[n] for n in names]
+    else:
+        ids = [mujoco.mj_name2id(model, obj, n) for n in names]
+    if kind == "joint_damping":  # every degree of freedom of each joint (6 for a free joint, 3 ball)
+        return np.flatnonzero(np.isin(model.dof_jntid, ids))
+    return np.array(ids, dtype=int)
+
+
+class ScaledMujocoEnv(gym.Wrapper):
+    """Wrap a gymnasium MuJoCo env so that ``set_kappa`` scales ``targets`` before the next reset.
+
+    Each target (``bcpo_cli.envs.tasks.Target``) multiplies one kind of model field of its named elements
+    by kappa, all from a saved nominal copy; several targets scale together (one kappa)."""
+
+    def __init__(self, env: gym.Env, targets: Sequence[Any], kappa: float = 1.0) -> None:
         super().__init__(env)
         model = env.unwrapped.model  # type: ignore[attr-defined]
-        names = [model.body(i).name for i in range(model.nbody)]
-        unknown = [b for b in bodies if b not in names]
-        if unknown:
-            raise ValueError(f"unknown bodies {unknown}; this model has {names[1:]}")
-        self.bodies = tuple(bodies)
-        self._ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies])
-        self._mass0 = model.body_mass.copy()
-        self._inertia0 = model.body_inertia.copy()
+        self.targets = tuple(targets)
+        self._rows = {t.kind: _rows(model, t.kind, t.names) for t in self.targets
+                      if t.kind != "gravity"}
+        self._nominal = {f: getattr(model, f).copy() for t in self.targets
+                         for f in _KINDS[t.kind][0].split()}
+        self._gravity0 = model.opt.gravity.copy()
         self.kappa = float(kappa)
         self._pending = True
 
+    @property
+    def bodies(self) -> tuple[str, ...]:
+        return next((t.names for t in self.targets if t.kind == "body_mass"), ())
+
     def set_kappa(self, kappa: float) -> None:
-        """Choose the mass scale applied at the next ``reset``."""
+        """Choose the scale applied at the next ``reset``."""
         if not kappa > 0:
             raise ValueError(f"kappa must be > 0, got {kappa}")
         self.kappa = float(kappa)
@@ -49,10 +95,17 @@ class MassScaledEnv(gym.Wrapper):
     def _apply(self) -> None:
         model = self.env.unwrapped.model  # type: ignore[attr-defined]
         data = self.env.unwrapped.data  # type: ignore[attr-defined]
-        model.body_mass[:] = self._mass0
-        model.body_inertia[:] = self._inertia0
-        model.body_mass[self._ids] = self._mass0[self._ids] * self.kappa
-        model.body_inertia[self._ids] = self._inertia0[self._ids] * self.kappa
+        for t in self.targets:
+            if t.kind == "gravity":
+                model.opt.gravity[:] = self._gravity0 * self.kappa
+                continue
+            rows = self._rows[t.kind]
+            for f in _KINDS[t.kind][0].split():
+                field, nominal = getattr(model, f), self._nominal[f]
+                field[:] = nominal
+                field[rows] = nominal[rows] * self.kappa
+        # Masses, gears and damping enter body_subtreemass, dof_invweight0 and actuator_acc0, which only
+        # mj_setConst recomputes (at qpos0, overwriting mjData: hence before reset).
         mujoco.mj_setConst(model, data)
         self._pending = False
 
@@ -64,6 +117,15 @@ class MassScaledEnv(gym.Wrapper):
         if self._pending:
             self._apply()
         return self.env.reset(seed=seed)
+
+
+class MassScaledEnv(ScaledMujocoEnv):
+    """The paper's tasks: ``bodies`` (the torso, Sec. 7.1 Fig. 3) weigh ``kappa`` x nominal."""
+
+    def __init__(self, env: gym.Env, bodies: Sequence[str], kappa: float = 1.0) -> None:
+        from .tasks import Target
+
+        super().__init__(env, (Target("body_mass", tuple(bodies)),), kappa)
 
 
 class ScaledPendulum(gym.Wrapper):

@@ -30,7 +30,7 @@ from scipy import stats as st
 
 from ..ablation import BETA_VARIANTS, DEFAULT_BETA_VARIANT, TAG_KEY
 from ..config import SACConfig
-from ..envs import TASKS
+from ..envs import STRESS_RANGE, TASKS, TRAIN_RANGE
 from ..store import ResultStore
 from .data import NoData, Selection, completed, curves, evaluation_rows, load_runs, metric_frame, order_envs
 
@@ -143,7 +143,21 @@ def stress_bands(store: ResultStore, sel: Selection = Selection(),
         raise NoData("no stress evaluations stored; run `bcpo stress --kappa 0.1:5.0`" + _hint(sel))
     e = e.assign(kappa=e.kappa.round(6))
     per_run = e.groupby(["run_id", "algo", "env", "kappa"], as_index=False).episode_return.mean()
-    return _banded(per_run.rename(columns={"episode_return": "value"}), ["algo", "env"], "kappa", band)
+    bands = _banded(per_run.rename(columns={"episode_return": "value"}), ["algo", "env"], "kappa", band)
+    return bands.merge(task_ranges(runs), on="env", how="left")
+
+
+def task_ranges(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per task, the training and stress ranges its runs were made with (a task file's ``contexts``,
+    stored in the run's ``spec``; the paper's for the built-in tasks): ``env, train_low, train_high,
+    stress_low, stress_high``."""
+    rows = []
+    for env, g in runs.groupby("env"):
+        p = g.params.iloc[0]
+        train, stress = p.get("spec.train_range") or TRAIN_RANGE, p.get("spec.stress_range") or STRESS_RANGE
+        rows.append({"env": env, "train_low": float(train[0]), "train_high": float(train[1]),
+                     "stress_low": float(stress[0]), "stress_high": float(stress[1])})
+    return pd.DataFrame(rows, columns=["env", "train_low", "train_high", "stress_low", "stress_high"])
 
 
 # -- Fig. 6: the beta ablation --------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from rich.console import Console, ConsoleOptions, RenderResult
 from rich.table import Table
 from rich.text import Text
 
-from .data import algo_label, env_label, order_algos, order_envs
+from .data import PAPER_ENVS, algo_label, env_label, order_algos, order_envs
 from .tables import FIXED_ALGOS, LAST_K, NEAR_ZERO, REFERENCE, THRESHOLD
 
 FORMATS = ("rich", "markdown", "latex", "csv")
@@ -101,9 +101,14 @@ def results_grid(t: pd.DataFrame, split: str, k: int = LAST_K) -> Grid:
     if train:
         notes.append("Training context: Cont. = continuous κ ∈ [0.75, 2.0], Disc. = the discrete set "
                      "(8 values CartPole, 4 others); SAC trains on κ = 1 only.")
+    own = [env_label(e) for e in envs if e not in PAPER_ENVS]
+    if own:  # task files and entry points: their own context sets (stored with each run, bcpo runs show)
+        notes.append(f"{', '.join(own)}: not a paper task; its training and test contexts are its task "
+                     "file's own (bcpo runs show RUN).")
     name = "training" if train else "testing"
+    test_range = "κ ∈ [0.5, 2.5]" if not own else "of each task"
     title = ("Training performance (Table 6)" if train else
-             "Average episodic return on the test contexts κ ∈ [0.5, 2.5] (Table 2)")
+             f"Average episodic return on the test contexts {test_range} (Table 2)")
     g = Grid(title, f"tab:{name}-results", header, rows, notes)
     if algos and algos[0] == REFERENCE and len(algos) > 1:
         g.rules_after.add(0)

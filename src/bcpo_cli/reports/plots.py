@@ -180,16 +180,26 @@ def plot_curves(bands: pd.DataFrame, split: str, title: str | None = None,
     return fig
 
 
+def _ranges(g: pd.DataFrame) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A stress panel's (training, stress) range: the task's own (``figures.task_ranges``) or the
+    paper's (Sec. 7.1)."""
+    if "train_low" in g and not g.empty and pd.notna(g.train_low.iloc[0]):
+        r = g.iloc[0]
+        return (float(r.train_low), float(r.train_high)), (float(r.stress_low), float(r.stress_high))
+    return TRAIN_RANGE, STRESS_RANGE
+
+
 @_rc
 def plot_stress(bands: pd.DataFrame) -> Figure:
     """Fig. 5: return against κ; training interval shaded blue, the OOD regime orange."""
     envs = order_envs(bands.env)
     fig, axes = _figure(len(envs))
+    ranges = {env: _ranges(bands[bands.env == env]) for env in envs}
     for ax, env in zip(axes, envs, strict=True):
-        lo, hi = STRESS_RANGE
-        ax.axvspan(lo, TRAIN_RANGE[0], color="tab:orange", alpha=0.12, linewidth=0)
-        ax.axvspan(TRAIN_RANGE[1], hi, color="tab:orange", alpha=0.12, linewidth=0)
-        ax.axvspan(*TRAIN_RANGE, color="tab:blue", alpha=0.15, linewidth=0)
+        (t_lo, t_hi), (lo, hi) = ranges[env]
+        ax.axvspan(lo, t_lo, color="tab:orange", alpha=0.12, linewidth=0)
+        ax.axvspan(t_hi, hi, color="tab:orange", alpha=0.12, linewidth=0)
+        ax.axvspan(t_lo, t_hi, color="tab:blue", alpha=0.15, linewidth=0)
         for algo in order_algos(bands.algo):
             g = bands[(bands.algo == algo) & (bands.env == env)]
             if not g.empty:
@@ -199,8 +209,11 @@ def plot_stress(bands: pd.DataFrame) -> Figure:
         _style(ax, "Context scale κ", "Return", steps=False)
     handles, labels = _unique_handles(axes)
     handles += [Patch(color="tab:blue", alpha=0.3), Patch(color="tab:orange", alpha=0.25)]
-    labels += [f"training interval [{TRAIN_RANGE[0]:.2f}, {TRAIN_RANGE[1]:.1f}]",
-               f"OOD regime [{STRESS_RANGE[0]:.1f}, {STRESS_RANGE[1]:.1f}]"]
+    if len(set(ranges.values())) == 1:
+        (t_lo, t_hi), (lo, hi) = next(iter(ranges.values()))
+        labels += [f"training interval [{t_lo:.2f}, {t_hi:.1f}]", f"OOD regime [{lo:.1f}, {hi:.1f}]"]
+    else:  # tasks with ranges of their own (task files): each panel shades its task's
+        labels += ["training interval (each task's)", "OOD regime (each task's)"]
     _legend(fig, handles, labels, ncol=min(len(labels), 6))
     _suptitle(fig, f"Stress test (Fig. 5): return vs. κ of the final policy\n{band_note(bands)}")
     return fig

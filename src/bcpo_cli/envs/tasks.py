@@ -1,0 +1,372 @@
+"""Contextual tasks as data: which model, what kappa scales, the context sets and the network sizes.
+
+One structure, ``TaskSpec``, describes every task: the paper's six (built in, ``bcpo_cli.envs.TASKS``),
+a task file (TOML, ``load_task_file``; format in ``docs/tasks.md``) and a Python task registered under
+the ``bcpo_cli.tasks`` entry-point group (``ENTRY_POINT_GROUP``).  ``resolve_task`` turns what a user
+types after ``--env`` into one.  Context sets default to the paper's (Sec. 7.1 "Task and context
+specifications"); sizes default to the paper's rule by observation size (``paper_sizes``: Table 3's SAC
+layers, Table 5's encoder and embedding).
+
+This module imports nothing else of ``bcpo_cli`` (the environment layer's rule).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+
+# Context sets of the paper (Sec. 7.1 "Task and context specifications").
+TRAIN_RANGE: tuple[float, float] = (0.75, 2.0)
+TEST_RANGE: tuple[float, float] = (0.5, 2.5)
+STRESS_RANGE: tuple[float, float] = (0.1, 5.0)
+MUJOCO_DISCRETE: tuple[float, ...] = (0.75, 1.08, 1.42, 1.75)
+CARTPOLE_DISCRETE: tuple[float, ...] = tuple(float(k) for k in np.linspace(0.75, 2.0, 8))
+
+ENTRY_POINT_GROUP = "bcpo_cli.tasks"
+"""Entry points of this group name Python tasks: ``name = "package.module:factory"``, where
+``factory(kappa: float, max_episode_steps: int) -> gymnasium.Env`` returns an env with ``set_kappa(k)``
+(taking effect at the next reset at the latest), a ``context`` property (a 1-D array whose first entry is
+proportional to kappa) and episodes truncated at ``max_episode_steps`` (docs/tasks.md)."""
+
+BUILTINS: tuple[str, ...] = ("cartpole", "pendulum")
+"""Non-MuJoCo models a task file may name with ``builtin = ...``: the paper's contextual CartPole (kappa
+scales pole mass, pole length and cart mass) and gymnasium's Pendulum (kappa scales the pendulum mass)."""
+
+TARGET_KINDS: dict[str, str] = {
+    "body_mass": "body_mass and body_inertia of the named bodies (uniform density), then mj_setConst",
+    "geom_friction": "geom_friction (sliding, torsional, rolling) of the named geoms",
+    "gravity": "opt.gravity, the whole gravity vector (takes no names)",
+    "joint_damping": "dof_damping of every degree of freedom of the named joints",
+    "actuator_gear": "actuator_gear of the named actuators (an actuator may be named by its joint)",
+}
+"""What kappa can scale in a MuJoCo model, and the ``mjModel`` field each kind multiplies."""
+
+
+class TaskError(ValueError):
+    """A task name, task file or target is invalid; the message says what is valid."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """One thing kappa multiplies: ``kind`` (a key of ``TARGET_KINDS``) of the MuJoCo elements ``names``."""
+
+    kind: str
+    names: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Everything that defines one contextual task (paper Table 3 for the built-in ones; the hidden
+    layers are the SAC policy's, ``encoder_hidden``/``latent`` Table 5's encoder and embedding).
+
+    Exactly one of ``gym_id`` (a gymnasium MuJoCo id, scaled by ``targets``), ``builtin`` (a key of
+    ``BUILTINS``) and ``entry_point`` (a ``bcpo_cli.tasks`` entry point) says how the env is built."""
+
+    name: str
+    gym_id: str | None
+    obs_dim: int
+    act_dim: int
+    context_dim: int
+    hidden: tuple[int, ...]
+    targets: tuple[Target, ...]
+    discrete_train: tuple[float, ...]
+    max_episode_steps: int = 500
+    builtin: str = ""
+    entry_point: str = ""
+    train_range: tuple[float, float] = TRAIN_RANGE
+    test_range: tuple[float, float] = TEST_RANGE
+    stress_range: tuple[float, float] = STRESS_RANGE
+    encoder_hidden: tuple[int, ...] = (512, 512, 128)
+    latent: int = 4
+
+    @property
+    def default_bodies(self) -> tuple[str, ...]:
+        """The bodies whose mass kappa scales (``env.scaled_bodies`` overrides them), if any."""
+        return next((t.names for t in self.targets if t.kind == "body_mass"), ())
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TaskSpec:
+        """The spec of a stored run (``dataclasses.asdict`` of one): lists back to tuples."""
+        kw = {f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d}
+        kw["targets"] = tuple(Target(t["kind"], tuple(t.get("names", ()))) for t in kw.get("targets", ()))
+        for k in ("hidden", "discrete_train", "train_range", "test_range", "stress_range",
+                  "encoder_hidden"):
+            if k in kw:
+                kw[k] = tuple(kw[k])
+        return cls(**kw)
+
+
+def paper_sizes(obs_dim: int) -> tuple[tuple[int, ...], tuple[int, ...], int]:
+    """(SAC hidden layers, encoder hidden layers, embedding size) of the paper task nearest in
+    observation size: CartPole's (obs 5) below 8, Hopper/Walker2d/HalfCheetah's (11-17) below 64, Ant's
+    (105) below 200, Humanoid's (348) above (Table 3's SAC layers, Table 5's encoder and embedding)."""
+    if obs_dim < 8:
+        return (256, 256), (256, 256, 64), 2
+    if obs_dim < 64:
+        return (256, 256), (512, 512, 128), 4
+    if obs_dim < 200:
+        return (256, 256, 256), (512, 512, 128), 15
+    return (256, 256, 256), (512, 512, 128), 30
+
+
+# -- task files --------------------------------------------------------------------------------------------
+_TOP = ("name", "description", "gym_id", "builtin", "entry_point", "max_episode_steps", "targets",
+        "contexts", "sizes")
+_CONTEXTS = ("train", "discrete", "test", "stress")
+_SIZES = ("hidden", "encoder_hidden", "latent")
+_TARGET = ("kind", "names")
+
+
+def _range(v: Any, where: str) -> tuple[float, float]:
+    if (not isinstance(v, list) or len(v) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+        raise TaskError(f"{where} must be a range [low, high] of two numbers, got {v!r}")
+    low, high = float(v[0]), float(v[1])
+    if not (math.isfinite(low) and math.isfinite(high)) or not 0 < low < high:
+        raise TaskError(f"{where} = {v!r} is empty or reversed; valid: [low, high] with 0 < low < high")
+    return low, high
+
+
+def _values(v: Any, where: str, inside: tuple[float, float]) -> tuple[float, ...]:
+    if (not isinstance(v, list) or not v
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+        raise TaskError(f"{where} must be a non-empty list of kappa values, got {v!r}")
+    vals = tuple(float(x) for x in v)
+    bad = [x for x in vals if not (math.isfinite(x) and inside[0] <= x <= inside[1])]
+    if bad:
+        raise TaskError(f"{where}: {bad} outside the training range; valid: values in "
+                        f"[{inside[0]}, {inside[1]}]")
+    if len(set(vals)) != len(vals):
+        raise TaskError(f"{where} lists a value more than once; give each once")
+    return vals
+
+
+def _sizes(v: Any, where: str) -> tuple[int, ...]:
+    if (not isinstance(v, list) or not v
+            or not all(isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 65536 for x in v)):
+        raise TaskError(f"{where} must be a non-empty list of layer widths in [1, 65536], got {v!r}")
+    return tuple(v)
+
+
+def _strict(d: Mapping[str, Any], valid: Sequence[str], where: str) -> None:
+    unknown = sorted(set(d) - set(valid))
+    if unknown:
+        raise TaskError(f"{where}: unknown key(s) {unknown}; valid: {', '.join(valid)}")
+
+
+def read_toml(p: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
+    """The parsed TOML file ``p``, or ``error`` saying in one line why not (``what``: "task file",
+    "config file"): missing, a directory, unreadable, not TOML."""
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise error(f"{what} {str(p)!r} does not exist") from None
+    except IsADirectoryError:
+        raise error(f"{what} {str(p)!r} is a directory; valid: a TOML file") from None
+    except OSError as e:  # unreadable (permissions, I/O error)
+        raise error(f"{what} {str(p)!r} cannot be read ({e.strerror or e})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
+
+
+def load_task_file(path: str | Path) -> TaskSpec:
+    """Read and validate a task file (format: ``docs/tasks.md``); the model is built once to check the
+    targets' names and to read the observation and action sizes.  Raises ``TaskError``."""
+    p = Path(path)
+    raw = read_toml(p, "task file", TaskError)
+    try:
+        return task_from_mapping(raw, default_name=p.stem)
+    except TaskError as e:
+        raise TaskError(f"{p}: {e}") from None
+
+
+def task_from_mapping(raw: Mapping[str, Any], default_name: str) -> TaskSpec:
+    """A validated ``TaskSpec`` from a task file's parsed TOML (``load_task_file``)."""
+    _strict(raw, _TOP, "top level")
+    name = raw.get("name", default_name)
+    if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_." for c in name):
+        raise TaskError(f"name must be 1+ characters of letters, digits, - _ ., got {name!r}")
+    if name in BUILTIN_NAMES:
+        raise TaskError(f"name {name!r} is a built-in task's; choose another (built-in: "
+                        f"{', '.join(BUILTIN_NAMES)})")
+    kinds = [k for k in ("gym_id", "builtin", "entry_point") if k in raw]
+    if len(kinds) != 1:
+        raise TaskError("give exactly one of gym_id (a MuJoCo v5 id), builtin "
+                        f"({', '.join(BUILTINS)}) or entry_point (a {ENTRY_POINT_GROUP} entry point)")
+    for k in kinds:
+        if not isinstance(raw[k], str) or not raw[k]:
+            raise TaskError(f"{k} must be a non-empty string, got {raw[k]!r}")
+    cap = raw.get("max_episode_steps", 500)
+    if isinstance(cap, bool) or not isinstance(cap, int) or not 1 <= cap <= 100_000:
+        raise TaskError(f"max_episode_steps must be an integer in [1, 100000], got {cap!r}")
+
+    targets = _targets(raw.get("targets"), "gym_id" in raw)
+    ctx = raw.get("contexts", {})
+    if not isinstance(ctx, Mapping):
+        raise TaskError("[contexts] must be a table")
+    _strict(ctx, _CONTEXTS, "[contexts]")
+    train = _range(ctx["train"], "contexts.train") if "train" in ctx else TRAIN_RANGE
+    test = _range(ctx["test"], "contexts.test") if "test" in ctx else TEST_RANGE
+    stress = _range(ctx["stress"], "contexts.stress") if "stress" in ctx else STRESS_RANGE
+    discrete = (_values(ctx["discrete"], "contexts.discrete", train) if "discrete" in ctx
+                else default_discrete(train, raw.get("builtin") == "cartpole"))
+
+    spec = TaskSpec(name=name, gym_id=raw.get("gym_id"), obs_dim=0, act_dim=0, context_dim=0,
+                    hidden=(), targets=targets, discrete_train=discrete, max_episode_steps=cap,
+                    builtin=raw.get("builtin", ""), entry_point=raw.get("entry_point", ""),
+                    train_range=train, test_range=test, stress_range=stress, encoder_hidden=(),
+                    latent=0)
+    if spec.builtin and spec.builtin not in BUILTINS:
+        raise TaskError(f"unknown builtin {spec.builtin!r}; valid: {', '.join(BUILTINS)}")
+    spec = with_sizes(spec, raw.get("sizes", {}))
+    return spec
+
+
+def _targets(v: Any, mujoco: bool) -> tuple[Target, ...]:
+    if not mujoco:
+        if v is not None:
+            raise TaskError("targets apply to gym_id (MuJoCo) tasks only; a builtin or entry_point task "
+                            "scales what its own set_kappa scales")
+        return ()
+    if not isinstance(v, list) or not v or not all(isinstance(t, Mapping) for t in v):
+        raise TaskError("a gym_id task needs [[targets]] tables, e.g. [[targets]] kind = \"body_mass\" "
+                        f"names = [\"torso\"]; valid kinds: {', '.join(TARGET_KINDS)}")
+    out = []
+    for i, t in enumerate(v):
+        _strict(t, _TARGET, f"targets[{i}]")
+        kind = t.get("kind")
+        if kind not in TARGET_KINDS:
+            raise TaskError(f"targets[{i}].kind = {kind!r} is unknown; valid: {', '.join(TARGET_KINDS)}")
+        names = t.get("names", [])
+        if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+            raise TaskError(f"targets[{i}].names must be a list of MuJoCo names, got {names!r}")
+        if kind == "gravity" and names:
+            raise TaskError(f"targets[{i}]: gravity takes no names (it scales the whole vector)")
+        if kind != "gravity" and not names:
+            raise TaskError(f"targets[{i}]: {kind} needs names = [...] of the elements to scale")
+        if len(set(names)) != len(names):
+            raise TaskError(f"targets[{i}].names lists a name more than once; give each once")
+        out.append(Target(kind, tuple(names)))
+    if len({t.kind for t in out}) != len(out):
+        raise TaskError("each target kind may appear once; list all its names in one [[targets]] table")
+    return tuple(out)
+
+
+def default_discrete(train: tuple[float, float], cartpole: bool) -> tuple[float, ...]:
+    """The discrete training set when a file gives none: the paper's set for the paper's range (8 values
+    for CartPole, 4 for MuJoCo, Table 5), otherwise as many values evenly over ``train``."""
+    if train == TRAIN_RANGE:
+        return CARTPOLE_DISCRETE if cartpole else MUJOCO_DISCRETE
+    return tuple(float(k) for k in np.linspace(train[0], train[1], 8 if cartpole else 4))
+
+
+def with_sizes(spec: TaskSpec, sizes: Any) -> TaskSpec:
+    """Build the env once (which validates the targets' names) to read its sizes, and fill the network
+    sizes from ``sizes`` (a task file's [sizes]) or the paper's rule (``paper_sizes``)."""
+    if not isinstance(sizes, Mapping):
+        raise TaskError("[sizes] must be a table")
+    _strict(sizes, _SIZES, "[sizes]")
+    try:
+        env = build_env(dataclasses.replace(spec, hidden=(1,), encoder_hidden=(1,), latent=1), 1.0)
+    except ValueError as e:  # a target's unknown name (the model's own lookup), or a TaskError
+        raise TaskError(str(e)) from None
+    try:
+        obs, _ = env.reset(seed=0)
+        obs_dim, act_dim = int(obs.shape[0]), int(env.action_space.shape[0])
+        context_dim = int(env.context.shape[0])
+    finally:
+        env.close()
+    hidden, enc, latent = paper_sizes(obs_dim)
+    if "latent" in sizes:
+        latent = sizes["latent"]
+        if isinstance(latent, bool) or not isinstance(latent, int) or not 1 <= latent <= 1024:
+            raise TaskError(f"sizes.latent must be an integer in [1, 1024], got {latent!r}")
+    return dataclasses.replace(
+        spec, obs_dim=obs_dim, act_dim=act_dim, context_dim=context_dim,
+        hidden=_sizes(sizes["hidden"], "sizes.hidden") if "hidden" in sizes else hidden,
+        encoder_hidden=(_sizes(sizes["encoder_hidden"], "sizes.encoder_hidden")
+                        if "encoder_hidden" in sizes else enc),
+        latent=latent)
+
+
+# -- entry points --------------------------------------------------------------------------------------------
+def entry_point_names() -> list[str]:
+    return sorted({ep.name for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)})
+
+
+def load_factory(name: str) -> Callable[..., Any]:
+    """The factory of entry point ``name`` of ``bcpo_cli.tasks``."""
+    eps = [ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
+    if not eps:
+        valid = entry_point_names()
+        raise TaskError(f"no {ENTRY_POINT_GROUP} entry point {name!r}; installed: "
+                        f"{', '.join(valid) if valid else 'none'}")
+    factory = eps[0].load()
+    if not callable(factory):
+        raise TaskError(f"entry point {name!r} ({eps[0].value}) is not callable; it must be a factory "
+                        "(kappa, max_episode_steps) -> gymnasium.Env")
+    return factory
+
+
+def entry_point_task(name: str) -> TaskSpec:
+    """A ``bcpo_cli.tasks`` entry point as a task with the paper's context sets and sizes."""
+    if name in BUILTIN_NAMES:
+        raise TaskError(f"entry point {name!r} has a built-in task's name; rename it")
+    spec = TaskSpec(name=name, gym_id=None, obs_dim=0, act_dim=0, context_dim=0, hidden=(), targets=(),
+                    discrete_train=MUJOCO_DISCRETE, entry_point=name, encoder_hidden=(), latent=0)
+    return with_sizes(spec, {})
+
+
+# -- building --------------------------------------------------------------------------------------------
+def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | None = None,
+              max_episode_steps: int | None = None) -> Any:
+    """The gymnasium env of ``spec`` at ``kappa`` (``bodies`` overrides the body-mass target's names)."""
+    import gymnasium as gym
+
+    from .cartpole import ContextualCartPole
+    from .mujoco_mass import ScaledMujocoEnv, ScaledPendulum
+
+    horizon = max_episode_steps or spec.max_episode_steps
+    if spec.builtin == "cartpole":
+        return ContextualCartPole(kappa, max_episode_steps=horizon)
+    if spec.entry_point:
+        env = load_factory(spec.entry_point)(kappa=kappa, max_episode_steps=horizon)
+        missing = [a for a in ("set_kappa", "context", "reset", "step") if not hasattr(env, a)]
+        if missing:
+            raise TaskError(f"entry point {spec.entry_point!r} returned an env without {missing}; a "
+                            "contextual task needs set_kappa(k) and a context property (docs/tasks.md)")
+        return env
+    if spec.builtin == "pendulum":
+        return ScaledPendulum(gym.make("Pendulum-v1", max_episode_steps=horizon,
+                                       disable_env_checker=True), kappa)
+    assert spec.gym_id is not None
+    try:
+        base = gym.make(spec.gym_id, max_episode_steps=horizon, disable_env_checker=True)
+    except gym.error.Error as e:
+        mujoco_ids = sorted(k for k, v in gym.registry.items()
+                            if k.endswith("-v5") and "mujoco" in str(v.entry_point))
+        raise TaskError(f"gym_id {spec.gym_id!r} cannot be made ({e}); valid MuJoCo ids: "
+                        f"{', '.join(mujoco_ids)}") from None
+    if not hasattr(base.unwrapped, "model"):
+        base.close()
+        raise TaskError(f"gym_id {spec.gym_id!r} is not a MuJoCo env; targets scale MuJoCo models "
+                        f"(for others use builtin = one of {', '.join(BUILTINS)} or an entry_point)")
+    targets = spec.targets
+    if bodies is not None:
+        if not spec.default_bodies:
+            raise TaskError(f"{spec.name} scales no body mass, so env.scaled_bodies does not apply")
+        targets = tuple(Target(t.kind, tuple(bodies)) if t.kind == "body_mass" else t for t in targets)
+    return ScaledMujocoEnv(base, targets, kappa)
+
+
+BUILTIN_NAMES: tuple[str, ...] = ("cartpole", "hopper", "walker2d", "halfcheetah", "ant", "humanoid",
+                                  "pendulum")
+"""The names of the built-in tasks (``bcpo_cli.envs.TASKS``); a file or entry point may not reuse one."""
