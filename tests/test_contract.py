@@ -25,8 +25,13 @@ FILE_TASK = str(Path(__file__).parent / "data" / "contract-task.toml")
 TASK_IDS = {"cartpole": "cartpole", FILE_TASK: "file-task"}
 
 
+FILE_TASK_BCPO = {"algo": {"enc_ratio": 2.0, "n_pretrain": 200}}
+"""On the file task BCPO runs a cheaper inner loop than its defaults (CartPole keeps them)."""
+
+
 def _cfg(algo: str, seed: int = 0, steps: int = 400, env: str = "cartpole"):
-    return make_run_config(algo, env, seed, steps, tiny_overrides())
+    extra = FILE_TASK_BCPO if env == FILE_TASK and algo == "bcpo" else {}
+    return make_run_config(algo, env, seed, steps, {**tiny_overrides(), **extra})
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)

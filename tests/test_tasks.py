@@ -47,8 +47,8 @@ def _only_rows_scaled(now: np.ndarray, nominal: np.ndarray, rows: list[int]) -> 
 
 
 def test_geom_friction_scales_exactly_the_named_geoms(tmp_path):
-    env, m, m0 = _scaled(tmp_path, "Hopper-v5", "geom_friction", ["foot_geom", "floor"])
-    _only_rows_scaled(m.geom_friction, m0.geom_friction, [4, 0])  # floor is geom 0, foot_geom geom 4
+    env, m, m0 = _scaled(tmp_path, "Hopper-v5", "geom_friction", ["foot_geom", "thigh_geom"])
+    _only_rows_scaled(m.geom_friction, m0.geom_friction, [4, 2])  # the floor (geom 0) keeps its own
     assert np.array_equal(m.body_mass, m0.body_mass) and np.array_equal(m.opt.gravity, m0.opt.gravity)
     assert env.context.tolist() == [KAPPA]
 
