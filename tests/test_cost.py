@@ -40,6 +40,20 @@ def test_the_estimate_follows_the_configs_enc_ratio():
     assert run_cpu_seconds(dr, plain) == pytest.approx(3 + 4970 + 500)
 
 
+def test_a_resumed_run_costs_what_is_left():
+    """From its checkpoint at step 250,000 the run of test_a_bcpo_run_costs_its_parts has no warm-up and no
+    pre-training left: training 250,000 x 0.01 = 2,500; encoder 250,000 x 20 x 0.002 = 10,000; 50
+    diagnostics x 0.5 = 25; 50 evaluations x 100 x 500 x 1e-4 = 250: 12,775 s.  From step 1,000 (inside
+    the warm-up) only 1,000 warm-up steps are gone (25,406 s); from step 5,000 the first evaluation is too:
+    4,950 + 19,800 + 49.5 + 495 = 25,294.5 s."""
+    cfg = make_run_config("bcpo", "hopper", 0, 500_000)
+    assert run_cpu_seconds(cfg, R, 250_000) == pytest.approx(12_775)
+    assert run_cpu_seconds(cfg, R, 1_000) == pytest.approx(25_406)
+    assert run_cpu_seconds(cfg, R, 5_000) == pytest.approx(25_294.5)
+    assert run_cpu_seconds(cfg, R, 500_000) == 0
+    assert run_cpu_seconds(cfg, R, 0) == run_cpu_seconds(cfg, R)
+
+
 def test_updates_per_step_scale_the_update_part_only():
     cfg = make_run_config("dr", "hopper", 0, 500_000, {"sac": {"updates_per_step": 2}})
     plain = Rate("dr", "hopper", 0.001, 0.01, 1e-4)
@@ -75,6 +89,47 @@ def test_the_train_line():
     ray = estimate_line(cfgs, 2, ray=True, rates=rates)
     assert ray is not None and f"at least {one:.2g} hours on a Ray cluster with >= 5 free CPUs" in ray, ray
     assert estimate_line([make_run_config("dr", "walker2d", 0, 1000)], 2, rates=rates) is None
+
+
+def test_the_train_line_of_resuming_runs_and_one_thread():
+    """Two of 3 runs resume (from 250k and 400k): 1.5M - 650k = 850k steps left, each run costs what is left
+    of it; --threads 1 gives a lone run no spare thread (wall = its one-thread hours, not / 1.3)."""
+    rates = {("bcpo", "hopper"): R}
+    cfgs = [make_run_config("bcpo", "hopper", s, 500_000) for s in range(3)]
+    start = {cfgs[0].config_hash(): 250_000, cfgs[1].config_hash(): 400_000}
+    left = (12_775 + run_cpu_seconds(cfgs[1], R, 400_000) + 25_407) / 3600
+    line = estimate_line(cfgs, 2, 3, rates=rates, start=start)
+    assert line is not None and line.startswith(
+        f"estimate: 3 runs × 500k steps (2 resuming, 850k steps left) ≈ {left:.2g} core-hours"), line
+    one = make_run_config("bcpo", "hopper", 0, 500_000)
+    assert estimate([one], 2, 1, rates=rates).wall_hours == pytest.approx(25_407 / 3600 / 1.3)
+    assert estimate([one], 2, 1, rates=rates, spare_threads=False).wall_hours == pytest.approx(25_407 / 3600)
+    lone = estimate_line([one], 2, 1, rates=rates, spare_threads=False)
+    assert lone is not None and lone.startswith("estimate: 1 run × 500k steps ≈ "), lone
+
+
+def test_train_estimates_from_the_recorded_checkpoint(tmp_path, monkeypatch):
+    """A KILLED run whose store records a checkpoint at step 250,000: `train --dry-run` says it resumes from
+    there and the estimate counts only what is left (no training needed: the record is written directly)."""
+    from bcpo_cli.store import ResultStore
+    from bcpo_cli.training import register
+
+    monkeypatch.chdir(tmp_path)
+    url = f"sqlite:///{tmp_path / 'r.db'}"
+    cfgs = [make_run_config("bcpo", "walker2d", s, 500_000) for s in range(2)]
+    store = ResultStore(url)
+    rid, _ = register(cfgs[0], store, "cpu")
+    store.set_artifact(rid, "checkpoint", str(tmp_path / "ckpt.pt"), 250_000)
+    store.close()
+    r = CliRunner().invoke(app, ["train", "--algo", "bcpo", "--env", "walker2d", "--seeds", "2", "--dry-run",
+                                 "--db", url], env={"COLUMNS": "200"})
+    assert r.exit_code == 0, r.output
+    assert "resume from step 250,000" in r.stdout, r.stdout
+    assert "estimate: 2 runs × 500k steps (1 resuming, 750k steps left) ≈ " in r.stderr, r.stderr
+    rates = cost.load_rates()
+    rate = rates["bcpo", "walker2d"]
+    want = (run_cpu_seconds(cfgs[0], rate, 250_000) + run_cpu_seconds(cfgs[1], rate)) / 3600
+    assert f"≈ {cost._hours(want)} core-hours" in r.stderr, (want, r.stderr)
 
 
 def test_the_shipped_rates_cover_the_paper_grid():

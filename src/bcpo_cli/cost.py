@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -71,19 +71,24 @@ def load_rates(path: Path = RATES_FILE) -> dict[tuple[str, str], Rate]:
     return out
 
 
-def run_cpu_seconds(cfg: RunConfig, rate: Rate) -> float:
-    """CPU seconds (one thread) of the run ``cfg`` at ``rate`` (the model in the module docstring)."""
+def run_cpu_seconds(cfg: RunConfig, rate: Rate, start: int = 0) -> float:
+    """CPU seconds (one thread) of the run ``cfg`` at ``rate`` (the model in the module docstring), from
+    env step ``start`` on (a run resuming from its checkpoint at that step; 0: the whole run)."""
     steps, warm = cfg.steps, min(cfg.sac.warmup_steps, cfg.steps)
-    train, ups = steps - warm, cfg.sac.updates_per_step
-    s = warm * rate.warmup_step + train * (rate.warmup_step + ups * (rate.update_step - rate.warmup_step))
+    start = min(max(start, 0), steps)
+    train, ups = steps - max(warm, start), cfg.sac.updates_per_step
+    s = (max(warm - start, 0) * rate.warmup_step
+         + train * (rate.warmup_step + ups * (rate.update_step - rate.warmup_step)))
     p = cfg.algo_params
     ratio = getattr(p, "enc_ratio", None)
     if rate.encoder_step and ratio is not None and train > 0:
-        pretrain = min(getattr(p, "n_pretrain", 0), math.ceil(ratio * warm))
+        # the pre-training runs once, at the end of the warm-up: a run resumed past it has done it
+        pretrain = min(getattr(p, "n_pretrain", 0), math.ceil(ratio * warm)) if start <= warm else 0
         s += (train * ups * ratio + pretrain) * rate.encoder_step
         diag_every = getattr(p, "diag_interval", 0) or cfg.eval.interval
-        s += (1 + train // diag_every) * rate.diagnostic
-    n_eval = steps // cfg.eval.interval + (steps % cfg.eval.interval != 0)
+        s += ((start <= warm) + train // diag_every) * rate.diagnostic
+    interval = cfg.eval.interval  # an evaluation at each multiple of it in (start, steps], and at the end
+    n_eval = steps // interval + (steps % interval != 0) - start // interval
     horizon = cfg.task.max_episode_steps or 500
     s += n_eval * len(cfg.eval.splits) * cfg.eval.episodes * horizon * rate.eval_env_step
     return s
@@ -137,22 +142,26 @@ def measured_twin(cfg: RunConfig) -> str:
 
 
 def estimate(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
-             rates: dict[tuple[str, str], Rate] | None = None) -> Estimate:
+             rates: dict[tuple[str, str], Rate] | None = None, start: Mapping[str, int] | None = None,
+             spare_threads: bool = True) -> Estimate:
     """Core-hours and wall hours of ``cfgs`` on ``cores`` cores: the local executor's ``workers``
-    processes (default ``executor.default_workers``), or with ``ray`` one run per core."""
+    processes (default ``executor.default_workers``), or with ``ray`` one run per core.  ``start`` maps a
+    config hash to the step its run resumes from; ``spare_threads`` False: each run keeps one thread
+    (``--threads 1``), as on Ray."""
     rates = load_rates() if rates is None else rates
+    start = start or {}
     hours, missing = [], []
     for c in cfgs:
         r = rates.get((c.algo, c.env)) or rates.get((c.algo, measured_twin(c)))
         if r is None:
             missing.append((c.algo, c.env))
         else:
-            hours.append(run_cpu_seconds(c, r) / 3600)
+            hours.append(run_cpu_seconds(c, r, start.get(c.config_hash(), 0)) / 3600)
     if ray:
         workers = cores
     elif workers is None:
         workers = _default_workers(len(hours), cores)
-    wall = wall_hours(hours, cores, workers, spare_threads=not ray) if hours else 0.0
+    wall = wall_hours(hours, cores, workers, spare_threads=spare_threads and not ray) if hours else 0.0
     return Estimate(len(hours), sum(hours), wall, cores, workers, tuple(dict.fromkeys(missing)))
 
 
@@ -205,16 +214,25 @@ def measured_note(rates: dict[tuple[str, str], Rate] | None = None) -> str:
 
 
 def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
-                  rates: dict[tuple[str, str], Rate] | None = None) -> str | None:
+                  rates: dict[tuple[str, str], Rate] | None = None, start: Mapping[str, int] | None = None,
+                  spare_threads: bool = True) -> str | None:
     """``bcpo train``'s line, e.g. "5 runs × 500k steps ≈ 61 core-hours here, 31 hours on 2 cores (3
-    workers)"; None when no run has a measured rate."""
+    workers)", with "(2 resuming, 740k steps left)" when ``start`` has runs resuming part-way; None when no
+    run has a measured rate."""
     rates = load_rates() if rates is None else rates
     # on a Ray cluster with a free CPU per run, every run trains at once: the longest run is the wall time
-    e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates)
+    e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates, start=start,
+                 spare_threads=spare_threads)
     if not e.runs:
         return None
     steps = sorted({c.steps for c in cfgs})
-    size = f"{len(cfgs)} runs × {_k(steps[0])} steps" if len(steps) == 1 else f"{len(cfgs)} runs"
+    runs = f"{len(cfgs)} run{'s' * (len(cfgs) != 1)}"
+    size = f"{runs} × {_k(steps[0])} steps" if len(steps) == 1 else runs
+    begun = {c.config_hash(): min(start[c.config_hash()], c.steps) for c in cfgs
+             if start and start.get(c.config_hash(), 0) > 0}
+    if begun:
+        left = sum(c.steps for c in cfgs) - sum(begun.values())
+        size += f" ({len(begun)} resuming, {_k(left) if left >= 1000 else left} steps left)"
     where = (f"at least {_hours(e.wall_hours)} hours on a Ray cluster with >= {len(cfgs)} free CPUs"
              if ray else f"{_hours(e.wall_hours)} hours on {cores} cores ({e.workers} workers)")
     machines = {r.measured.get("machine") for r in rates.values()}
@@ -225,20 +243,27 @@ def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = N
 
 
 def announce(cfgs: Sequence[RunConfig], workers: int | None, executor: str,
-             stream: TextIO | None = None, rates: dict[tuple[str, str], Rate] | None = None) -> None:
-    """Print ``estimate_line`` to stderr before a batch expected to run longer than ``LONG_WALL_HOURS``
-    (``bcpo train``; the run may later be skipped as COMPLETED or resumed part-way, which it ignores)."""
+             stream: TextIO | None = None, rates: dict[tuple[str, str], Rate] | None = None, *,
+             start: Mapping[str, int] | None = None, threads: int | None = None) -> None:
+    """Print ``estimate_line`` to stderr before a batch expected to run longer than ``LONG_WALL_HOURS``:
+    ``cfgs`` are the runs that will train (``launch`` leaves the COMPLETED ones out), ``start`` the step
+    each resumes from (its recorded checkpoint's), ``threads`` the ``--threads`` given (1: no spare
+    threads for a lone run)."""
     import sys
 
     from .cores import host_cores
 
+    if not cfgs:
+        return
     cores = host_cores()
     ray = executor == "ray"
     rates = load_rates() if rates is None else rates
-    e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates)
+    spare = threads is None or threads > 1
+    e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates, start=start,
+                 spare_threads=spare)
     if not e.runs or e.wall_hours < LONG_WALL_HOURS:
         return
-    line = estimate_line(cfgs, cores, workers, ray=ray, rates=rates)
+    line = estimate_line(cfgs, cores, workers, ray=ray, rates=rates, start=start, spare_threads=spare)
     if line:
         print(line, file=stream or sys.stderr, flush=True)
 

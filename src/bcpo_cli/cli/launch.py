@@ -13,7 +13,9 @@ from sqlalchemy.engine import make_url
 
 from .. import executor
 from ..config import RunConfig
+from ..cost import announce
 from ..limits import MAX_SEED, MAX_SEEDS, MAX_THREADS, MAX_WORKERS
+from ..store import ResultStore
 from ..training import RunResult, register
 from .common import RunProgress, bad_input, console, open_store, out, require_extra, resolve_artifacts_dir
 
@@ -82,14 +84,22 @@ def check_options(o: LaunchOptions) -> LaunchOptions:
     return replace(o, device=check_device(o.device))
 
 
-def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path) -> None:
-    """List what ``launch`` would do with each run, writing nothing (a missing SQLite file stays missing)."""
+def resume_step(store: ResultStore, run_id: int) -> int:
+    """The env step a run resumes from: its recorded checkpoint's (``training``), 0 if it has none."""
+    ckpt = store.artifact(run_id, "checkpoint")
+    return ckpt[1] if ckpt else 0
+
+
+def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOptions | None = None) -> None:
+    """List what ``launch`` would do with each run, writing nothing (a missing SQLite file stays missing),
+    after the estimate ``launch`` prints for the runs that would train."""
     path = Path(make_url(url).database or "") if make_url(url).get_backend_name() == "sqlite" else None
     store = open_store(url) if path is None or (path.name and path.exists()) else None
     t = Table(title=f"dry run: {len(cfgs)} runs")
     for col in ("algo", "env", "seed", "config_hash", "run", "would"):
         t.add_column(col)
-    n = 0
+    todo: list[RunConfig] = []
+    start: dict[str, int] = {}
     for cfg in cfgs:
         rec = store.find_run(cfg.config_hash()) if store else None
         if rec is None:
@@ -99,11 +109,17 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path) -> None:
         elif rec.status == "RUNNING" and not rec.stale:
             would = "skip (running in another process)"
         else:
-            would = f"resume from step {rec.steps_done}" if rec.steps_done else "run"
+            # the trainer rewinds to the recorded checkpoint: steps after it are trained again
+            at = start[cfg.config_hash()] = resume_step(store, rec.id) if store else 0
+            would = f"resume from step {at:,} ({rec.steps_done:,} stored)" if at else "run"
             if rec.stale:
                 would += f" (stale: {rec.stale_reason()})"
-        n += not would.startswith("skip")
+        if not would.startswith("skip"):
+            todo.append(cfg)
         t.add_row(cfg.algo, cfg.env, str(cfg.seed), cfg.config_hash(), str(rec.id) if rec else "-", would)
+    n = len(todo)
+    if opts is not None:
+        announce(todo, opts.workers, opts.executor, start=start, threads=opts.threads)
     out.print(t)
     console.print(f"artifacts directory: {artifacts}")
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
@@ -118,7 +134,7 @@ def launch(
     device, workers, executor_name = opts.device, opts.workers, opts.executor
     artifacts = resolve_artifacts_dir(opts.artifacts, url)
     if opts.dry_run:
-        dry_run(cfgs, url, artifacts)
+        dry_run(cfgs, url, artifacts, opts)
         return
     if executor_name == "ray":  # before any run is registered: an unreachable cluster writes nothing
         try:
@@ -129,6 +145,7 @@ def launch(
     todo: list[RunConfig] = []
     labels: dict[int, str] = {}
     totals: dict[int, int] = {}
+    start: dict[str, int] = {}
     for cfg in cfgs:
         rid, skip = register(cfg, store, device, (tags or {}).get(cfg.config_hash()))
         if skip:
@@ -137,10 +154,13 @@ def launch(
         todo.append(cfg)
         labels[rid] = f"run {rid} {cfg.algo}/{cfg.env} s{cfg.seed}"
         totals[rid] = cfg.steps
+        start[cfg.config_hash()] = resume_step(store, rid)
     store.close()
     if not todo:
         console.print("nothing to do")
         return
+    # "5 runs × 500k steps ≈ N core-hours ..." on stderr, for the runs that will train, from where they resume
+    announce(todo, workers, executor_name, start=start, threads=opts.threads)
     results: list[RunResult] = []
     try:
         with RunProgress(labels, totals) as ui:

@@ -8,7 +8,6 @@ import typer
 
 from ..algos import ALGOS
 from ..config import ConfigError
-from ..cost import announce
 from ..envs import TASKS
 from ..experiment import check_env, load_config_file, make_run_config
 from .common import ArtifactsOption, DBOption, bad_input, resolve_db
@@ -66,7 +65,6 @@ def train(
     labels = parse_tags(tag or [])
     opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads,
                                        artifacts))
-    announce(cfgs, opts.workers, opts.executor)  # "5 runs × 500k steps ≈ N core-hours ..." on stderr
     launch(cfgs, resolve_db(db), opts, {c.config_hash(): labels for c in cfgs} if labels else None)
 
 
