@@ -89,3 +89,58 @@ def test_replay_gap_takes_each_runs_last_split(db_url):
     assert len(g) == 1 and g.age0.iloc[0] == pytest.approx(0.95) and g.age4.iloc[0] == pytest.approx(0.55)
     assert g.c0.iloc[0] == 0.6 and g.share0.iloc[0] == 0.25 and g.probe_acc.iloc[0] == 0.7
     store.close()
+
+
+def _report(db_url: str, table: str, *extra: str):
+    from typer.testing import CliRunner
+
+    from bcpo_cli.cli import app
+
+    args = ["report", "--table", table, "--format", "markdown", "--db", db_url, *extra]
+    return CliRunner().invoke(app, args, env={"COLUMNS": "200"})
+
+
+def test_report_table_enc_ratio_renders_the_rule_and_its_decision(db_url):
+    """`bcpo report --table enc-ratio`: per ratio mean ± SE, per run, and the rule's decision (ratio 5 at
+    120 ± 5.8 against 20 at 220 ± 5.8 is out: 220 - 2 sqrt(2) 5.8 = 203.7 > 120, so 20)."""
+    store = ResultStore(db_url)
+    for ratio, base in ((5.0, 100.0), (20.0, 200.0)):
+        for seed in (0, 1, 2):
+            rows = [MetricRow("eval/test_return", s, base + seed * 10 + s / 100, 0.0) for s in (500, 1000)]
+            _run(store, "bcpo", seed, {"algo_params.enc_ratio": ratio}, {"study": "enc-ratio"}, rows)
+    store.close()
+    r = _report(db_url, "enc-ratio")
+    assert r.exit_code == 0, r.output
+    assert "| 5 | 3 | 120.0 ± 5.8 | 117.5 |" in r.stdout, r.stdout
+    assert "| 20 | 3 | 220.0 ± 5.8 |" in r.stdout
+    want = "Decision: enc_ratio = 20 (best R = 220.0 ± 5.8 at ratio 20; within 2 pooled SE: 20; smallest: 20)"
+    assert want in r.stdout
+    assert "Encoder-ratio study: per run" in r.stdout and "Rule (fixed before the runs)" in r.stdout
+
+
+def test_report_tables_spdrl_alpha_and_replay_gap(db_url):
+    store = ResultStore(db_url)
+    trace = [(100, 0, 0.0), (200, 1, 0.0), (300, 1, 0.0), (400, 2, 3.0), (500, 2, 0.0), (600, 3, 2.0)]
+    rows = [MetricRow(k, s, v, 0.0) for s, u, a in trace
+            for k, v in (("curriculum/teacher_updates", float(u)), ("curriculum/alpha", a))]
+    _run(store, "spdrl", 0, {}, None, rows)
+    _run(store, "spdrl", 1, {}, None, rows[:8])  # updates at 200 (alpha 0) and 400 (alpha 3): share 1/2
+    _run(store, "spdrl", 2, {}, None, rows[:4])  # one update, alpha 0: fails the check
+    for seed, acc in ((0, 0.8), (1, 0.4)):
+        ages = [MetricRow(f"ib/probe_acc_age{q}", 1000, acc - 0.1 * q, 0.0) for q in range(5)]
+        _run(store, "bcpo", seed, {}, None, [*ages, MetricRow("ib/probe_acc", 1000, acc, 0.0),
+                                             MetricRow("ib/probe_acc_c0", 1000, acc, 0.0),
+                                             MetricRow("ib/recent_share_c0", 1000, 0.5, 0.0)])
+    store.close()
+    r = _report(db_url, "spdrl-alpha")
+    assert r.exit_code == 0, r.output
+    assert "| 1 | CartPole | 0 | 3 | 2 | 0.67 | 400 |" in r.stdout, r.stdout
+    assert "2 of 3 runs have curriculum/alpha > 0 at ≥ 50% of their teacher updates" in r.stdout
+    g = _report(db_url, "replay-gap")
+    assert g.exit_code == 0, g.output
+    assert "| CartPole mean (n=2) | 0.60 | 0.60 | 0.50 | 0.40 | 0.30 | 0.20 |" in g.stdout, g.stdout
+    assert "| CartPole mean (n=2) | 0.60 (0.50) |" in g.stdout
+    bad = _report(db_url, "enc-ratio")  # no study runs here
+    assert bad.exit_code == 1 and "no COMPLETED run tagged study=enc-ratio" in bad.output
+    wrong = _report(db_url, "enc_ratio")
+    assert wrong.exit_code == 2 and "enc-ratio, spdrl-alpha, replay-gap" in wrong.output

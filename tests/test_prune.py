@@ -87,3 +87,4 @@ def test_the_cli_lists_every_table_the_bundle_renders():
     from bcpo_cli.cli import report
 
     assert report.TABLES == bundle.TABLES
+    assert report.DIAGNOSTIC_TABLES == bundle.DIAGNOSTIC_TABLES

@@ -13,13 +13,17 @@ from .common import DBOption, bad_input, console, open_for_reading, out, task_fi
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
 """Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
+DIAGNOSTIC_TABLES = ("enc-ratio", "spdrl-alpha", "replay-gap")
+"""= reports.bundle.DIAGNOSTIC_TABLES: issue 21's studies and diagnostics, --table only."""
 STATS = ("rliable",)
 BANDS = ("se", "range", "seeds", "ci")
 """Kept equal to reports.figures.BANDS (a test checks), as TABLES."""
 
 
 def report(
-    table: str | None = typer.Option(None, "--table", help=f"A table: {', '.join(TABLES)}."),
+    table: str | None = typer.Option(
+        None, "--table",
+        help=f"A table: {', '.join(TABLES)}; or a diagnostic: {', '.join(DIAGNOSTIC_TABLES)}."),
     figure: str | None = typer.Option(
         None, "--figure", help="A figure: eval-curves, train-curves, stress, beta, embedding, sac-baseline."),
     all_: bool = typer.Option(False, "--all", help="Every table and figure plus index.html into --out DIR."),
@@ -58,8 +62,8 @@ def report(
     if len(chosen) != 1:
         bad_input("give exactly one of --table, --figure or --all"
                   + (f" (got {' and '.join(chosen)})" if chosen else ""))
-    if table is not None and table not in TABLES:
-        bad_input(f"invalid --table {table!r}; valid: {', '.join(TABLES)}")
+    if table is not None and table not in TABLES + DIAGNOSTIC_TABLES:
+        bad_input(f"invalid --table {table!r}; valid: {', '.join(TABLES + DIAGNOSTIC_TABLES)}")
     if figure is not None and figure not in P.FIGURES:
         bad_input(f"invalid --figure {figure!r}; valid: {', '.join(P.FIGURES)}")
     if fmt not in fm.FORMATS:

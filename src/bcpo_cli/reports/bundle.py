@@ -22,6 +22,7 @@ from rich.console import Console
 from .. import outputs
 from ..store import ResultStore, redact
 from . import claims as C
+from . import diagnostics as D
 from . import figures as F
 from . import formats as fm
 from . import plots as P
@@ -30,6 +31,9 @@ from . import tables as T
 from .data import NoData, Selection
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
+DIAGNOSTIC_TABLES = ("enc-ratio", "spdrl-alpha", "replay-gap")
+"""Issue 21's diagnostics (``reports.diagnostics``): ``--table`` only, not in ``--all`` (most databases
+hold no study)."""
 SPLITS = {"testing": "test", "training": "train"}
 TABLE_FORMATS = ("md", "tex", "csv", "txt")
 FIGURE_FORMATS = ("png", "pdf")
@@ -64,6 +68,8 @@ def command(what: list[str], db: str, sel: Selection, k: int = T.LAST_K) -> str:
 
 def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[list[fm.Grid], pd.DataFrame]:
     """The grids and the tidy frame (for CSV) of one table."""
+    if name in DIAGNOSTIC_TABLES:
+        return diagnostic_grids(store, name, sel)
     if name == "sample-efficiency":
         t = T.sample_efficiency(store, sel, k)
         return [fm.sample_efficiency_grid(t)], t.drop(columns="has_runs")
@@ -92,6 +98,27 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
     if name == "testing":
         t = t.drop(columns="context")
     return [fm.results_grid(t, split, k)], t
+
+
+def diagnostic_grids(store: ResultStore, name: str, sel: Selection) -> tuple[list[fm.Grid], pd.DataFrame]:
+    """One of ``DIAGNOSTIC_TABLES``: the encoder-ratio study (runs tagged ``study=enc-ratio``, or
+    ``--tag``'s), SPDRL's target term per run, BCPO's probe by data age and context."""
+    if name == "enc-ratio":
+        tag = sel.tag or D.STUDY_TAG
+        study = D.enc_ratio_study(store, tag)
+        if study.empty:
+            raise NoData(f"no COMPLETED run tagged {tag}")
+        summary = D.ratio_summary(study)
+        return fm.enc_ratio_grids(summary, study, D.choose_ratio(summary), D.RULE), study
+    if name == "spdrl-alpha":
+        t = D.spdrl_alpha(store, sel)
+        if t.empty:
+            raise NoData("no COMPLETED SPDRL run")
+        return [fm.spdrl_alpha_grid(t, D.ALPHA_SHARE)], t
+    t = D.replay_gap(store, sel)
+    if t.empty:
+        raise NoData("no COMPLETED BCPO run with the probe split by data age (runs since issue 21)")
+    return fm.replay_gap_grids(t), t
 
 
 def stats_grids(store: ResultStore, name: str, sel: Selection, k: int,

@@ -19,6 +19,12 @@ STUDY_TAG = "study=enc-ratio"
 """Tag of the encoder-ratio study's runs (studies/enc-ratio/README.md)."""
 MIN_RATIO = 5.0
 """The rule's floor: Alg. 1's "N_enc >> N_rl" (ratio 2 is measured, never chosen)."""
+RULE = ("among the ratios ≥ 5 (Alg. 1's N_enc ≫ N_rl) with 3 seeds, the smallest r whose mean final test "
+        "return R(r) ≥ R(best) − 2·sqrt(SE(r)² + SE(best)²), best = the ratio with the highest R "
+        "(studies/enc-ratio/README.md).")
+"""``choose_ratio``'s rule in words, as the study's README fixed it before the runs."""
+ALPHA_SHARE = 0.5
+"""Issue 21's check of SPDRL: alpha > 0 over at least this share of a run's teacher updates."""
 
 
 def _final(m: pd.DataFrame) -> pd.DataFrame:

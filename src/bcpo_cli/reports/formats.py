@@ -508,3 +508,80 @@ def render(grids: list[Grid], fmt: str) -> str:
     if fmt == "latex":
         return "\n".join(to_latex(g) for g in grids)
     raise ValueError(f"render: unsupported format {fmt!r}")
+
+
+# -- issue 21's diagnostics (reports.diagnostics) -------------------------------------------------------
+def _g(x: float, fmt: str = ".3g") -> str:
+    """A number, or an em dash for a missing one."""
+    return format(x, fmt) if x is not None and math.isfinite(x) else "—"
+
+
+def _plain_grid(title: str, label: str, header: list[str], rows: list[tuple[str, list[str]]],
+                notes: list[str]) -> Grid:
+    body = [(lab, [Cell(c, _latex_escape(c)) for c in cells]) for lab, cells in rows]
+    return Grid(title, label, header, body, notes, ranked=False)
+
+
+def enc_ratio_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[float | None, str],
+                    rule: str) -> list[Grid]:
+    """The encoder-ratio study (``diagnostics.ratio_summary`` / ``enc_ratio_study``): per ratio, then per
+    run, the decision and its rule in the first grid's notes."""
+    rows = [(f"{r.ratio:g}", [str(int(r.seeds)), f"{_g(r.final_test, '.1f')} ± {_g(r.final_se, '.1f')}",
+                              _g(r.mean_test, ".1f"), _g(r.probe_acc), _g(r.nce_eval), _g(r.encoder_share),
+                              _g(r.wall_min, ".1f")])
+            for r in summary.itertuples()]
+    ratio, why = decision
+    notes = [f"Decision: enc_ratio = {ratio:g} ({why})." if ratio is not None else f"Decision: {why}.",
+             f"Rule (fixed before the runs): {rule}",
+             "Final test: the seed mean ± standard error (seed sd / √n) of the 50-rollout test evaluation at "
+             "the run's last step; mean test: over all of a run's test evaluations; probe, Î_NCE: the last "
+             "whole-buffer diagnostic (ib/probe_acc, ib/nce_eval); encoder share: time/encoder_share; wall: "
+             "minutes of the run's last stretch (ended − started), a share of a loaded machine."]
+    per_ratio = _plain_grid("Encoder-ratio study: per ratio", "tab:enc-ratio",
+                            ["Ratio", "Seeds", "Final test", "Mean test", "Probe", "Î_NCE (eval)",
+                             "Encoder share", "Wall (min)"], rows, notes)
+    runs = [(str(r.run_id), [f"{r.ratio:g}", str(r.seed), _g(r.final_test, ".1f"), _g(r.mean_test, ".1f"),
+                             _g(r.probe_acc), _g(r.nce_eval), _g(r.encoder_share), _g(r.wall_min, ".1f")])
+            for r in study.itertuples()]
+    per_run = _plain_grid("Encoder-ratio study: per run", "tab:enc-ratio-runs",
+                          ["Run", "Ratio", "Seed", "Final test", "Mean test", "Probe", "Î_NCE (eval)",
+                           "Encoder share", "Wall (min)"], runs, [])
+    return [per_ratio, per_run]
+
+
+def spdrl_alpha_grid(t: pd.DataFrame, need: float) -> Grid:
+    """SPDRL's target term per run (``diagnostics.spdrl_alpha``) and how many runs pass issue 21's check."""
+    rows = [(str(r.run_id), [env_label(r.env), str(r.seed), str(r.updates), str(r.alpha_on),
+                             _g(r.share, ".2f"), _g(r.first_alpha_step, ",.0f")]) for r in t.itertuples()]
+    ok = int((t.share >= need).sum())
+    notes = [f"{ok} of {len(t)} runs have curriculum/alpha > 0 at ≥ {need:.0%} of their teacher updates. "
+             "Teacher updates: logged iterations whose curriculum/teacher_updates count rose."]
+    return _plain_grid("SPDRL: teacher updates with the target term on (α > 0)", "tab:spdrl-alpha",
+                       ["Run", "Task", "Seed", "Teacher updates", "With α > 0", "Share", "First step α > 0"],
+                       rows, notes)
+
+
+def replay_gap_grids(t: pd.DataFrame) -> list[Grid]:
+    """BCPO's whole-buffer probe by data age and by context (``diagnostics.replay_gap``), per run and its
+    task's mean."""
+    ages = [c for c in ("age0", "age1", "age2", "age3", "age4") if c in t]
+    cells = sorted((c for c in t.columns if re.fullmatch(r"c\d+", c)), key=lambda c: int(c[1:]))
+    rows, ctx_rows = [], []
+    for env, g in t.groupby("env", sort=False):
+        for r in [*g.itertuples(), None]:
+            src = g.mean(numeric_only=True) if r is None else pd.Series(r._asdict())
+            lab = (f"{env_label(env)} mean (n={len(g)})" if r is None
+                   else f"{r.run_id} ({env_label(env)} s{r.seed})")
+            rows.append((lab, [_g(src.probe_acc, ".2f"), *(_g(src[a], ".2f") for a in ages)]))
+            ctx_rows.append((lab, [f"{_g(src[c], '.2f')} ({_g(src.get('share' + c[1:], math.nan), '.2f')})"
+                                   for c in cells]))
+    head = ["Run", "Whole buffer", "Newest fifth", "2nd", "3rd", "4th", "Oldest fifth"][:2 + len(ages)]
+    age = _plain_grid("BCPO's whole-buffer probe accuracy by data age", "tab:replay-gap-age", head, rows,
+                      ["The last diagnostic of each run: the probe's accuracy on the whole replay buffer, "
+                       "then on each fifth of it by insertion time (ib/probe_acc_age0 = newest)."])
+    ctx = _plain_grid("BCPO's whole-buffer probe accuracy by training context (share of D_rec)",
+                      "tab:replay-gap-context", ["Run", *(f"c{c[1:]}" for c in cells)], ctx_rows,
+                      ["Per context cell i: the probe's accuracy on its windows in the whole buffer "
+                       "(ib/probe_acc_c<i>), with the cell's share of the newest windows D_rec the encoder "
+                       "trains on (ib/recent_share_c<i>) in brackets."])
+    return [age, ctx]
