@@ -23,7 +23,10 @@ Numbers in the prose come from the database too (issue 21: a reader found stale 
 - ``stress-range ALGO ENV``: lowest and highest over kappa of the seed-mean stress return, "lo-hi";
 - ``wall ALGO ENV``: the mean over main COMPLETED runs of the recorded wall minutes (ended - started),
   "%.1f";
-- ``runs ALGO ENV``: the number of COMPLETED main runs.
+- ``runs ALGO ENV``: the number of COMPLETED main runs;
+- ``claim KEY ENV [ARM]``: the claims table's value and 95 % CI of claim KEY (``claims.CLAIMS``) on ENV,
+  "v [lo, hi]" as the table prints it (with ARM, ``--arm ARM``'s runs in place of the main ones);
+- ``verdict KEY ENV [ARM]``: that row's verdict.
 """
 
 from __future__ import annotations
@@ -80,7 +83,36 @@ def _runs(store, algo: str, env: str) -> str:
     return str(len(_main_runs(store, algo, env)))
 
 
-VALUES = {"curve": _curve, "stress-range": _stress_range, "wall": _wall, "runs": _runs}
+_CLAIMS: dict[str, object] = {}
+
+
+def _claim_row(store, key: str, env: str, arm: str = ""):
+    from bcpo_cli.reports.claims import CLAIMS, claims
+    from bcpo_cli.reports.data import Selection
+
+    if key not in CLAIMS:
+        raise SystemExit(f"unknown claim {key!r}; valid: {', '.join(CLAIMS)}")
+    if arm not in _CLAIMS:  # one claims table per arm and page: its bootstraps are the slow part
+        _CLAIMS[arm] = claims(store, Selection(arm=arm or None))
+    t = _CLAIMS[arm]
+    row = t[(t.claim == key) & (t.env == env)]
+    if row.empty:
+        where = f" (arm {arm})" if arm else ""
+        raise SystemExit(f"no claim {key!r} on {env!r} in the page's database{where}")
+    return row.iloc[0]
+
+
+def _claim(store, key: str, env: str, arm: str = "") -> str:
+    r = _claim_row(store, key, env, arm)
+    return f"{r.value:.3g} [{r.lo:.3g}, {r.hi:.3g}]"
+
+
+def _verdict(store, key: str, env: str, arm: str = "") -> str:
+    return str(_claim_row(store, key, env, arm).verdict)
+
+
+VALUES = {"curve": _curve, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "claim": _claim,
+          "verdict": _verdict}
 
 
 def value(store, spec: str) -> str:
@@ -140,6 +172,7 @@ def refresh(page: Path, check: bool = False) -> list[str]:
         from bcpo_cli.store import ResultStore
 
         store = ResultStore(PAGE_DB, migrate=False)
+        _CLAIMS.clear()
         try:
             def sub_value(m: re.Match[str]) -> str:
                 v = value(store, m.group(2))

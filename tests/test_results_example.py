@@ -82,6 +82,28 @@ def test_results_page_flags_a_stale_inline_number(tmp_path, monkeypatch):
     assert "-->366-488<!--" in page.read_text(encoding="utf-8")
 
 
+def test_results_page_inline_claims_are_the_claims_tables(tmp_path, monkeypatch):
+    """``claim KEY ENV`` and ``verdict KEY ENV`` regenerate a claim's value [CI] and verdict exactly as
+    `bcpo report --table claims` prints them (a wrong number in prose is flagged, then replaced)."""
+    spec = importlib.util.spec_from_file_location("results_page", ROOT / "scripts" / "results_page.py")
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.chdir(ROOT)
+    page = tmp_path / "p.md"
+    page.write_text("P = <!-- = claim bcpo-ahead-of-dr hopper -->9 [9, 9]<!-- /= -->, "
+                    "<!-- = verdict bcpo-ahead-of-dr hopper -->maybe<!-- /= -->\n", encoding="utf-8")
+    assert len(mod.refresh(page, check=True)) == 2
+    mod.refresh(page)
+    text = page.read_text(encoding="utf-8")
+    value = text.split("hopper -->")[1].split("<!--")[0]
+    verdict = text.split("hopper -->")[2].split("<!--")[0]
+    table = CliRunner().invoke(app, ["report", "--table", "claims", "--format", "markdown", "--db",
+                                     str(EXAMPLE)]).stdout
+    row = next(ln for ln in table.splitlines() if ln.startswith("| BCPO ahead of DR") and "Hopper" in ln)
+    assert f"| {value} |" in row and f"| {verdict} |" in row, (value, verdict, row)
+
+
 def _ablation_configs():
     from bcpo_cli.ablation import BETA_VARIANTS
     from bcpo_cli.experiment import make_run_config
