@@ -25,8 +25,7 @@ def test_a_bcpo_run_costs_its_parts():
     enc_ratio 20, n_pretrain 2,000, a diagnostic per evaluation interval:
       warm-up 3,000 x 0.001 = 3; training 497,000 x 0.01 = 4,970; encoder (497,000 x 20 + 2,000) x 0.002
       = 19,884; diagnostics 100 x 0.5 = 50; evaluations 100 x 100 x 500 x 1e-4 = 500: 25,407 s."""
-    cfg = make_run_config("bcpo", "hopper", 0, 500_000)
-    assert cfg.algo_params.enc_ratio == 20.0  # the default the docstring's arithmetic assumes
+    cfg = make_run_config("bcpo", "hopper", 0, 500_000, {"algo": {"enc_ratio": 20.0}})
     assert run_cpu_seconds(cfg, R) == pytest.approx(25_407)
 
 
@@ -46,7 +45,7 @@ def test_a_resumed_run_costs_what_is_left():
     diagnostics x 0.5 = 25; 50 evaluations x 100 x 500 x 1e-4 = 250: 12,775 s.  From step 1,000 (inside
     the warm-up) only 1,000 warm-up steps are gone (25,406 s); from step 5,000 the first evaluation is too:
     4,950 + 19,800 + 49.5 + 495 = 25,294.5 s."""
-    cfg = make_run_config("bcpo", "hopper", 0, 500_000)
+    cfg = make_run_config("bcpo", "hopper", 0, 500_000, {"algo": {"enc_ratio": 20.0}})
     assert run_cpu_seconds(cfg, R, 250_000) == pytest.approx(12_775)
     assert run_cpu_seconds(cfg, R, 1_000) == pytest.approx(25_406)
     assert run_cpu_seconds(cfg, R, 5_000) == pytest.approx(25_294.5)
@@ -80,10 +79,11 @@ def test_the_train_line():
                                         {"date": "2026-12-18", "machine": cost.cpu_model(),
                                          "loadavg_before": [2.0, 2.0, 2.0]})}
     cfgs = [make_run_config("bcpo", "walker2d", s, 500_000) for s in range(5)]
-    one = run_cpu_seconds(cfgs[0], rates["bcpo", "walker2d"]) / 3600  # 7.06 h
+    one = run_cpu_seconds(cfgs[0], rates["bcpo", "walker2d"]) / 3600  # 2.92 h at the default enc_ratio 5
     line = estimate_line(cfgs, 2, rates=rates)
+    h = cost._hours
     assert line is not None and line.startswith(
-        f"estimate: 5 runs × 500k steps ≈ {5 * one:.0f} core-hours here, {2.5 * one:.0f} hours on 2 cores "
+        f"estimate: 5 runs × 500k steps ≈ {h(5 * one)} core-hours here, {h(2.5 * one)} hours on 2 cores "
         "(3 workers)"), line
     assert "rates measured on" in line and "1-min load 2.0" in line
     ray = estimate_line(cfgs, 2, ray=True, rates=rates)
@@ -95,13 +95,13 @@ def test_the_train_line_of_resuming_runs_and_one_thread():
     """Two of 3 runs resume (from 250k and 400k): 1.5M - 650k = 850k steps left, each run costs what is left
     of it; --threads 1 gives a lone run no spare thread (wall = its one-thread hours, not / 1.3)."""
     rates = {("bcpo", "hopper"): R}
-    cfgs = [make_run_config("bcpo", "hopper", s, 500_000) for s in range(3)]
+    cfgs = [make_run_config("bcpo", "hopper", s, 500_000, {"algo": {"enc_ratio": 20.0}}) for s in range(3)]
     start = {cfgs[0].config_hash(): 250_000, cfgs[1].config_hash(): 400_000}
     left = (12_775 + run_cpu_seconds(cfgs[1], R, 400_000) + 25_407) / 3600
     line = estimate_line(cfgs, 2, 3, rates=rates, start=start)
     assert line is not None and line.startswith(
         f"estimate: 3 runs × 500k steps (2 resuming, 850k steps left) ≈ {left:.2g} core-hours"), line
-    one = make_run_config("bcpo", "hopper", 0, 500_000)
+    one = cfgs[0]
     assert estimate([one], 2, 1, rates=rates).wall_hours == pytest.approx(25_407 / 3600 / 1.3)
     assert estimate([one], 2, 1, rates=rates, spare_threads=False).wall_hours == pytest.approx(25_407 / 3600)
     lone = estimate_line([one], 2, 1, rates=rates, spare_threads=False)
@@ -195,3 +195,10 @@ def test_the_readmes_cost_numbers_come_from_the_rates_file():
     total = json.loads(paper.stdout)["total"]
     assert f"is {total['core_hours']:,.0f} core-hours" in readme
     assert f"on 64 CPUs at least {total['wall_hours']:.0f} hours" in readme
+    groups = json.loads(paper.stdout)["groups"]
+    bcpo = {g["env"]: g["core_hours"] for g in groups if g["algo"] == "bcpo"}
+    assert f"{sum(bcpo.values()):,.0f} of them BCPO's" in readme
+    names = {"cartpole": "CartPole", "hopper": "Hopper", "walker2d": "Walker2d", "halfcheetah": "HalfCheetah",
+             "ant": "Ant", "humanoid": "Humanoid"}
+    per_task = ", ".join(f"{names[e]} {h:,.0f}" for e, h in bcpo.items())
+    assert f"(per task: {per_task})" in " ".join(readme.split()), per_task

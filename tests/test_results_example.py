@@ -108,7 +108,8 @@ def _ablation_configs():
     from bcpo_cli.ablation import BETA_VARIANTS
     from bcpo_cli.experiment import make_run_config
 
-    return [make_run_config("bcpo", "cartpole", s, 30000, {"algo": v.overrides()})
+    # the ablation ran at enc_ratio 20, the default before issue 21's study (and beta over each run)
+    return [make_run_config("bcpo", "cartpole", s, 30000, {"algo": {**v.overrides(), "enc_ratio": 20.0}})
             for v in BETA_VARIANTS for s in range(2)]
 
 
@@ -118,10 +119,11 @@ def _sweep_configs(name: str):
     return list(load_sweep(ROOT / "sweeps" / name).configs())
 
 
-RERUNS_PENDING = {"space", "spdrl", "pearl"}
+RERUNS_PENDING = {"space", "spdrl", "pearl", "bcpo"}
 """Algorithms whose defaults issue 21 changed (SPaCE's ordering, SPDRL's budget-scaled teacher, PEARL's
-KL balance): the example still holds their runs under the earlier defaults until the re-runs
-(studies/issue21/) land; then this set must become empty (the strict xfail below turns red)."""
+KL balance; BCPO's encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000): the example still holds
+their runs under the earlier defaults until the re-runs (studies/issue21/) land; then this set must
+become empty (the strict xfail below turns red)."""
 
 
 def _missing(cfgs) -> list[str]:
@@ -149,8 +151,8 @@ def test_every_cell_of_the_reproduction_is_completed_and_stressed(part):
     assert not _missing([c for c in cfgs if c.algo not in RERUNS_PENDING])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 21's re-runs of SPaCE, SPDRL and PEARL are not in the example "
-                   "yet; when they are, empty RERUNS_PENDING")
+@pytest.mark.xfail(strict=True, reason="issue 21's re-runs of SPaCE, SPDRL, PEARL and BCPO are not in the "
+                   "example yet; when they are, empty RERUNS_PENDING")
 @pytest.mark.parametrize("part", ["cartpole-small.toml", "hopper-small.toml"])
 def test_the_pending_reruns_are_in_the_example(part):
     assert RERUNS_PENDING

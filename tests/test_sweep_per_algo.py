@@ -16,9 +16,9 @@ def _sweep(tmp_path, body: str):
 
 
 def test_per_algo_table_applies_to_its_algorithm_only(tmp_path):
-    s = _sweep(tmp_path, "[algo.bcpo]\nbeta_horizon = 500000\nenc_ratio = 5.0\n[sac]\nwarmup_steps = 100\n")
+    s = _sweep(tmp_path, "[algo.bcpo]\nbeta_horizon = 500000\nenc_ratio = 10.0\n[sac]\nwarmup_steps = 100\n")
     cfgs = {c.algo: c for c in s.configs()}
-    assert cfgs["bcpo"].algo_params.beta_horizon == 500_000 and cfgs["bcpo"].algo_params.enc_ratio == 5.0
+    assert cfgs["bcpo"].algo_params.beta_horizon == 500_000 and cfgs["bcpo"].algo_params.enc_ratio == 10.0
     assert not hasattr(cfgs["dr"].algo_params, "beta_horizon")
     assert cfgs["dr"].sac.warmup_steps == cfgs["bcpo"].sac.warmup_steps == 100
     plain = _sweep(tmp_path, "[sac]\nwarmup_steps = 100\n")

@@ -72,32 +72,30 @@ class BCPOConfig:
     """Encoder (IB) mini-batch |B| (Table 5: "Batch size 128")."""
     enc_lr: float = 3e-4
     """eta_phi, Adam step of encoder and bilinear critic W (ours: Table 4's SAC lr; not given)."""
-    enc_ratio: float = 20.0
+    enc_ratio: float = 5.0
     """N_enc / N_rl per episode (Alg. 1 "N_enc >> N_rl", the inner-first rule): N_enc = ceil(enc_ratio *
     N_rl), N_rl = the SAC steps of the episode that just ended (one per env step, Table 4), so a failing
-    20-step CartPole episode does not buy hundreds of encoder steps.  The paper gives no number; the default
-    comes from a small measured study (issue 9; CartPole, 8 discrete contexts, Table 4 SAC (3,000-step warm-
-    up), runs configured for 8,000 steps and read at step 5,000 (eval of 50 test contexts at 5,000;
-    diagnostics at the first episode end after it; beta at 5/8 of its schedule), so 2,000 SAC steps; seeds
-    0-2; mean ± std over seeds):
+    20-step CartPole episode does not buy hundreds of encoder steps.  The paper gives no number.  The
+    default is decided by test return (issue 21's study, ``studies/enc-ratio/README.md``; `bcpo report
+    --table enc-ratio`): CartPole, 8 discrete contexts, seeds 0-2, the full 30k steps with
+    ``beta_horizon = 500000``, Table 4's SAC and evaluation; final test = the 50-rollout test evaluation at
+    30k, mean ± SE over seeds:
 
-    ratio | whole-buffer probe acc | I_NCE (eval, log K = 2.079) | test return | encoder share | seeds
-        2 | 0.998 ± 0.002 | 1.80 ± 0.10 | 36.9 ± 16.6 | 0.45 | 3
-        5 | 0.991 ± 0.008 | 1.88 ± 0.06 | 48.1 ± 15.6 | 0.65 | 3
-       10 | 0.994 ± 0.010 | 1.89 ± 0.11 | 52.7 ± 6.7  | 0.78 | 3
-       20 | 1.000 ± 0.000 | 2.00 ± 0.04 | 44.5 ± 4.5  | 0.89 | 2 (seed 2 stopped for time)
-       20 | 1.000         | 2.02        | 52.6        | 0.88 | seed 2, run later on the issue-11 code
+    ratio | final test   | mean test (all evals) | whole-buffer probe | I_NCE (eval) | encoder share
+        5 | 296 ± 33.6   | 215                   | 0.635              | -2.70        | 0.57
+       10 | 304 ± 29.3   | 234                   | 0.599              | -5.97        | 0.72
+       20 | 324 ± 10.7   | 241                   | 0.603              | -4.35        | 0.84
 
-    Probe accuracy is at its ceiling for every ratio at this budget and test return is noise-dominated
-    after 2,000 SAC steps; I_NCE, the encoder's own objective, rises with the ratio (1.80, 1.88, 1.89,
-    2.00; the ceiling is log K = 2.08).  Rule, fixed before the 10x numbers came in: the smallest ratio
-    >= 5 whose I_NCE is within one seed-std (0.035) of the best; only 20x meets it (10x is 0.10 below).
-    The evidence is thin (2,000 SAC steps; 20x has 2 seeds); rerun the study at a real budget when the
-    machine allows.  The encoder's cost (the share of wall time above, 0.89 at 20x) is for the speed
-    work to cut, not a reason to leave Alg. 1.  Study DB: not kept in the repo."""
+    Rule, written before the runs: among ratios >= 5, the smallest whose R >= R(best) - 2 sqrt(SE^2 +
+    SE(best)^2).  Best is 20 (323.7 ± 10.7); 5 passes (296 >= 253.2), so 5.  At the same non-encoder time a
+    run costs 1 / (1 - share): ratio 20 costs (1 - 0.57) / (1 - 0.84) = 2.7x ratio 5.  More encoder steps
+    do not code the old data better (the whole-buffer probe is 0.60-0.64 at every ratio).  The earlier
+    default, 20, came from issue 9's study, which read the encoder's own objective (Î_NCE, rising with the
+    ratio by construction) after 2,000 SAC steps; its test returns (36.9 / 48.1 / 52.7 / 44.5 for 2 / 5 /
+    10 / 20) were noise."""
     n_pretrain: int = 2000
     """Encoder pre-training steps after warm-up (Alg. 1 "optimize phi on D for N_enc steps"; ours), capped
-    at enc_ratio steps per warm-up transition (2000 of at most 60,000 with Table 4's 3000-step warm-up)."""
+    at enc_ratio steps per warm-up transition (2000 of at most 15,000 with Table 4's 3000-step warm-up)."""
     recency: float = 0.2
     """gamma: D_rec is the newest gamma*|D| transitions (Alg. 1; value ours)."""
     min_recent: int = 5000
