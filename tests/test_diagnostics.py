@@ -64,12 +64,16 @@ def test_enc_ratio_study_reads_final_and_mean_test_return_per_ratio(db_url):
     store.close()
 
 
+SPDRL_TRACE = [MetricRow(k, s, v, 0.0) for s, u, a in
+               [(100, 0, 0.0), (200, 1, 0.0), (300, 1, 0.0), (400, 2, 3.0), (500, 2, 0.0), (600, 3, 2.0)]
+               for k, v in (("curriculum/teacher_updates", float(u)), ("curriculum/alpha", a))]
+"""An SPDRL run's curriculum rows: iteration ends at 100..600; teacher updates at 200 (alpha 0), 400
+(alpha 3) and 600 (alpha 2); none at 100/300/500."""
+
+
 def test_spdrl_alpha_counts_updates_with_alpha_on(db_url):
     store = ResultStore(db_url)
-    # iteration ends at 100..600; updates at 200 (alpha 0), 400 (alpha 3), 600 (alpha 2); none at 100/300/500
-    trace = [(100, 0, 0.0), (200, 1, 0.0), (300, 1, 0.0), (400, 2, 3.0), (500, 2, 0.0), (600, 3, 2.0)]
-    rows = [MetricRow(k, s, v, 0.0) for s, u, a in trace
-            for k, v in (("curriculum/teacher_updates", float(u)), ("curriculum/alpha", a))]
+    rows = SPDRL_TRACE
     _run(store, "spdrl", 0, {}, None, rows)
     t = spdrl_alpha(store)
     assert t[["updates", "alpha_on"]].iloc[0].tolist() == [3, 2]
@@ -120,9 +124,7 @@ def test_report_table_enc_ratio_renders_the_rule_and_its_decision(db_url):
 
 def test_report_tables_spdrl_alpha_and_replay_gap(db_url):
     store = ResultStore(db_url)
-    trace = [(100, 0, 0.0), (200, 1, 0.0), (300, 1, 0.0), (400, 2, 3.0), (500, 2, 0.0), (600, 3, 2.0)]
-    rows = [MetricRow(k, s, v, 0.0) for s, u, a in trace
-            for k, v in (("curriculum/teacher_updates", float(u)), ("curriculum/alpha", a))]
+    rows = SPDRL_TRACE
     _run(store, "spdrl", 0, {}, None, rows)
     _run(store, "spdrl", 1, {}, None, rows[:8])  # updates at 200 (alpha 0) and 400 (alpha 3): share 1/2
     _run(store, "spdrl", 2, {}, None, rows[:4])  # one update, alpha 0: fails the check

@@ -51,12 +51,18 @@ def test_every_table_and_figure_renders_from_the_example(tmp_path):
     assert db.read_bytes() == before  # a report changes nothing, not even the journal mode
 
 
-def test_results_page_is_what_its_commands_print(monkeypatch):
+def _page_script(monkeypatch):
+    """scripts/results_page.py as a module, run from the repository root as its markers expect."""
     spec = importlib.util.spec_from_file_location("results_page", ROOT / "scripts" / "results_page.py")
     assert spec and spec.loader
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     monkeypatch.chdir(ROOT)
+    return mod
+
+
+def test_results_page_is_what_its_commands_print(monkeypatch):
+    mod = _page_script(monkeypatch)
     text = PAGE.read_text(encoding="utf-8")
     blocks = mod.BLOCK.findall(text)
     assert sum("--table" in b[1] for b in blocks) >= 5 and sum("--figure" in b[1] for b in blocks) >= 6
@@ -68,11 +74,7 @@ def test_results_page_is_what_its_commands_print(monkeypatch):
 def test_results_page_flags_a_stale_inline_number(tmp_path, monkeypatch):
     """An inline number that no longer matches the database is reported by --check (red if the script
     ignored inline values)."""
-    spec = importlib.util.spec_from_file_location("results_page", ROOT / "scripts" / "results_page.py")
-    assert spec and spec.loader
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    monkeypatch.chdir(ROOT)
+    mod = _page_script(monkeypatch)
     page = tmp_path / "p.md"
     page.write_text("DR: <!-- = stress-range dr hopper -->370-470<!-- /= -->, "
                     "<!-- = runs dr hopper -->3<!-- /= --> runs\n", encoding="utf-8")
@@ -85,11 +87,7 @@ def test_results_page_flags_a_stale_inline_number(tmp_path, monkeypatch):
 def test_results_page_inline_claims_are_the_claims_tables(tmp_path, monkeypatch):
     """``claim KEY ENV`` and ``verdict KEY ENV`` regenerate a claim's value [CI] and verdict exactly as
     `bcpo report --table claims` prints them (a wrong number in prose is flagged, then replaced)."""
-    spec = importlib.util.spec_from_file_location("results_page", ROOT / "scripts" / "results_page.py")
-    assert spec and spec.loader
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    monkeypatch.chdir(ROOT)
+    mod = _page_script(monkeypatch)
     page = tmp_path / "p.md"
     page.write_text("P = <!-- = claim bcpo-ahead-of-dr hopper -->9 [9, 9]<!-- /= -->, "
                     "<!-- = verdict bcpo-ahead-of-dr hopper -->maybe<!-- /= -->\n", encoding="utf-8")
