@@ -79,6 +79,28 @@ def test_prune_refuses_bad_input_and_writes_nothing(tmp_path):
     assert r.exit_code == 2 and "does not exist" in r.output
 
 
+def test_prune_leaves_out_the_runs_of_an_excluded_tag(tmp_path):
+    """--exclude-tag arm=old drops exactly the runs tagged so (a superseded arm), keeps the others' rows."""
+    src_url = f"sqlite:///{tmp_path}/full.db"
+    full = _full(src_url)
+    done = [r.id for r in full.list_runs(status="COMPLETED")]
+    full.set_tags(done[0], {"arm": "old"})
+    full.set_tags(done[1], {"arm": "new"})  # same key, other value: kept
+    full.close()
+    dst = tmp_path / "pruned.db"
+    r = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(dst), "--exclude-tag", "arm=old"])
+    assert r.exit_code == 0, r.output
+    assert "1 runs by --exclude-tag" in r.output
+    con = sqlite3.connect(dst)
+    ids = [i for (i,) in con.execute("SELECT id FROM runs ORDER BY id")]
+    orphans = con.execute(f"SELECT count(*) FROM metrics WHERE run_id = {done[0]}").fetchone()
+    con.close()
+    assert ids == done[1:] and orphans == (0,)
+    bad = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(tmp_path / "b.db"),
+                              "--exclude-tag", "arm"])
+    assert bad.exit_code == 2 and "KEY=VALUE" in bad.output and not (tmp_path / "b.db").exists()
+
+
 def test_the_report_keys_cover_the_stored_vocabulary_the_reports_need():
     assert {"eval/test_return", "eval/train_return", "ib/beta", "latent/%"} <= set(REPORT_METRICS)
 

@@ -153,6 +153,9 @@ def prune(
     db: str | None = DBOption,
     force: bool = typer.Option(
         False, "--force", help="Replace an existing --out file or link (never the source database)."),
+    exclude_tag: list[str] | None = typer.Option(
+        None, "--exclude-tag", help="KEY=VALUE: leave out the runs with this tag (repeatable), e.g. a "
+        "superseded comparison arm."),
 ) -> None:
     """Write a copy of the store with only what `bcpo report` reads: COMPLETED runs with their params and
     tags, the metrics the reports use, and the stress evaluations (the source is not changed)."""
@@ -166,6 +169,12 @@ def prune(
         bad_input(str(e))
     if not out_path.parent.resolve().is_dir():
         bad_input(f"directory {str(out_path.parent)!r} of --out does not exist")
+    exclude = []
+    for item in exclude_tag or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            bad_input(f"--exclude-tag must be KEY=VALUE with both parts non-empty, got {item!r}")
+        exclude.append((key.strip(), value.strip()))
     store = open_for_reading(db)
     # --force replaces the link or file at --out, never the database it is pruning
     if store.sqlite_path == out_path.parent.resolve() / out_path.name:
@@ -173,11 +182,13 @@ def prune(
         bad_input(f"--out {str(out_path)!r} is the source database; valid: a new file")
     try:
         with console.status("copying"):
-            st = prune_copy(store, out_path, REPORT_METRICS, REPORT_SPLITS, replace=force)
+            st = prune_copy(store, out_path, REPORT_METRICS, REPORT_SPLITS, replace=force,
+                            exclude=tuple(exclude))
     finally:
         store.close()
     console.print(f"wrote {out_path} ({_human(st.bytes)}): {st.runs} COMPLETED runs, {st.metrics} metric "
-                  f"rows, {st.evaluations} evaluation rows; left out {st.dropped_runs} unfinished runs, "
+                  f"rows, {st.evaluations} evaluation rows; left out {st.dropped_runs - st.excluded} "
+                  f"unfinished runs{f', {st.excluded} runs by --exclude-tag' if exclude else ''}, "
                   f"{st.dropped_metrics} metric rows, {st.dropped_evaluations} evaluation rows",
                   highlight=False)
 

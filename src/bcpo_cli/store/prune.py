@@ -2,7 +2,8 @@
 
 The copy is a new SQLite file at the current schema (every migration applied), never the source itself:
 pruning cannot lose anything.  It keeps the COMPLETED runs with their ``params`` and ``tags``, the metric
-rows whose key matches one of the given SQL LIKE patterns, and the evaluation rows of the given splits.
+rows whose key matches one of the given SQL LIKE patterns, and the evaluation rows of the given splits;
+runs carrying one of the ``exclude`` tags (``key=value``, e.g. a superseded comparison arm) are left out.
 It drops ``artifacts`` rows (their paths point at files on the source machine) and the rows of runs that
 never finished.  Run ids are kept, so ``bcpo runs show ID`` names the same run in both files.  The caller
 chooses the patterns (the CLI passes the report's, ``reports.data.REPORT_METRICS``): the store knows nothing
@@ -32,20 +33,25 @@ class PruneStats(NamedTuple):
     metrics: int
     evaluations: int
     dropped_runs: int
+    """Runs not copied: the unfinished ones and the ``excluded``."""
     dropped_metrics: int
     dropped_evaluations: int
     bytes: int
+    excluded: int = 0
+    """COMPLETED runs left out for an ``exclude`` tag."""
 
 
 def prune_copy(src: ResultStore, dst: Path, metric_patterns: tuple[str, ...],
-               splits: tuple[str, ...], replace: bool = False) -> PruneStats:
+               splits: tuple[str, ...], replace: bool = False,
+               exclude: tuple[tuple[str, str], ...] = ()) -> PruneStats:
     """Write the pruned copy of ``src`` to the new SQLite file ``dst`` (which must not exist, or be a
-    file or link to replace when ``replace``)."""
+    file or link to replace when ``replace``), without the runs tagged with any (key, value) of
+    ``exclude``."""
     if not replace and (dst.exists() or dst.is_symlink()):
         raise FileExistsError(dst)
     with outputs.replacing(dst) as tmp:
         try:
-            stats = _prune_into(src, tmp, metric_patterns, splits)
+            stats = _prune_into(src, tmp, metric_patterns, splits, exclude)
         except BaseException:
             for side in ("-wal", "-shm", "-journal"):
                 tmp.with_name(tmp.name + side).unlink(missing_ok=True)
@@ -54,7 +60,7 @@ def prune_copy(src: ResultStore, dst: Path, metric_patterns: tuple[str, ...],
 
 
 def _prune_into(src: ResultStore, dst: Path, metric_patterns: tuple[str, ...],
-                splits: tuple[str, ...]) -> PruneStats:
+                splits: tuple[str, ...], exclude: tuple[tuple[str, str], ...] = ()) -> PruneStats:
     out = ResultStore(f"sqlite:///{dst.resolve()}")
     try:
         have = {t: {c["name"] for c in inspect(src.engine).get_columns(t)}
@@ -66,6 +72,12 @@ def _prune_into(src: ResultStore, dst: Path, metric_patterns: tuple[str, ...],
 
         with src.engine.connect() as s, out.engine.begin() as d:
             ids = [r for (r,) in s.execute(select(Run.id).where(Run.status == "COMPLETED").order_by(Run.id))]
+            out_ids: set[int] = set()
+            if exclude and Tag.__tablename__ in have:
+                tagged = or_(*[(Tag.key == k) & (Tag.value == v) for k, v in exclude])
+                out_ids = {r for (r,) in s.execute(select(Tag.run_id).where(tagged))}
+            excluded = sum(i in out_ids for i in ids)
+            ids = [i for i in ids if i not in out_ids]
             n_runs = s.execute(select(func.count()).select_from(Run)).scalar_one()
             n_met = s.execute(select(func.count()).select_from(Metric)).scalar_one()
             n_ev = s.execute(select(func.count()).select_from(Evaluation)).scalar_one()
@@ -95,7 +107,7 @@ def _prune_into(src: ResultStore, dst: Path, metric_patterns: tuple[str, ...],
     finally:
         con.close()
     return PruneStats(len(ids), kept["metrics"], kept["evaluations"], n_runs - len(ids),
-                      n_met - kept["metrics"], n_ev - kept["evaluations"], dst.stat().st_size)
+                      n_met - kept["metrics"], n_ev - kept["evaluations"], dst.stat().st_size, excluded)
 
 
 def _copy(src, dst, query, model) -> int:  # type: ignore[no-untyped-def]
