@@ -251,6 +251,8 @@ CASES = [
          files={"o.db": "x"}),
     Case("prune --out the source database with --force",
          ("runs", "prune", "--out", "results.db", "--db", "{db}", "--force"), "is the source database"),
+    Case("prune --exclude-tag without a value",
+         ("runs", "prune", "--out", "o.db", "--db", "{db}", "--exclude-tag", "arm"), "KEY=VALUE"),
     # -- results that would be lost
     Case("in-memory database for a command that writes", (*T[:-1], "sqlite://"), "in-memory database"),
     Case("in-memory database (eval)", ("eval", "--db", "sqlite://"), "in-memory database"),
