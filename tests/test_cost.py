@@ -106,6 +106,7 @@ def test_the_train_line_of_resuming_runs_and_one_thread():
     assert estimate([one], 2, 1, rates=rates, spare_threads=False).wall_hours == pytest.approx(25_407 / 3600)
     lone = estimate_line([one], 2, 1, rates=rates, spare_threads=False)
     assert lone is not None and lone.startswith("estimate: 1 run × 500k steps ≈ "), lone
+    assert f"{cost._hours(25_407 / 3600)} hours on 2 cores (1 worker) (" in lone, lone
 
 
 def test_train_estimates_from_the_recorded_checkpoint(tmp_path, monkeypatch):

@@ -234,7 +234,8 @@ def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = N
         left = sum(c.steps for c in cfgs) - sum(begun.values())
         size += f" ({len(begun)} resuming, {_k(left) if left >= 1000 else left} steps left)"
     where = (f"at least {_hours(e.wall_hours)} hours on a Ray cluster with >= {len(cfgs)} free CPUs"
-             if ray else f"{_hours(e.wall_hours)} hours on {cores} cores ({e.workers} workers)")
+             if ray else f"{_hours(e.wall_hours)} hours on {cores} cores ({e.workers} "
+                         f"worker{'s' * (e.workers != 1)})")
     machines = {r.measured.get("machine") for r in rates.values()}
     here = "here" if machines == {cpu_model()} else f"on the measured {'/'.join(sorted(map(str, machines)))}"
     gap = f"; no measured rate for {', '.join('/'.join(m) for m in e.missing)}" if e.missing else ""
