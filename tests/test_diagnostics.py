@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from bcpo_cli.reports.diagnostics import (
+    choose_order,
     choose_ratio,
     enc_ratio_study,
     ratio_summary,
@@ -145,4 +146,35 @@ def test_report_tables_spdrl_alpha_and_replay_gap(db_url):
     bad = _report(db_url, "enc-ratio")  # no study runs here
     assert bad.exit_code == 1 and "no COMPLETED run tagged study=enc-ratio" in bad.output
     wrong = _report(db_url, "enc_ratio")
-    assert wrong.exit_code == 2 and "enc-ratio, spdrl-alpha, replay-gap" in wrong.output
+    assert wrong.exit_code == 2 and "enc-ratio, space-order, spdrl-alpha, replay-gap" in wrong.output
+
+
+def test_choose_order_follows_the_study_rule():
+    def summ(a, i):
+        return pd.DataFrame([("absolute", 3, *a), ("improvement", 3, *i)],
+                            columns=["order", "seeds", "final_test", "final_se"])
+
+    # gap 30, noise 2 sqrt(10^2 + 10^2) = 28.3: absolute; the same gap the other way: improvement
+    assert choose_order(summ((330, 10), (300, 10)))[0] == "absolute"
+    assert choose_order(summ((300, 10), (330, 10)))[0] == "improvement"
+    # gap 20 within 28.3: not told apart -> improvement, even though absolute is ahead
+    order, why = choose_order(summ((320, 10), (300, 10)))
+    assert order == "improvement" and "within the noise 28.3" in why
+    short = pd.DataFrame([("improvement", 3, 300, 10)], columns=["order", "seeds", "final_test", "final_se"])
+    assert choose_order(short) == (None, "not decided: arms short of 3 seeds: absolute (0 of 3)")
+
+
+def test_report_table_space_order(db_url):
+    """Per arm mean ± SE from the study's tagged SPaCE runs (the order read from each run's params)."""
+    store = ResultStore(db_url)
+    for order, base in (("absolute", 300.0), ("improvement", 200.0)):
+        for seed in (0, 1, 2):
+            rows = [MetricRow("eval/test_return", 1000, base + 10 * seed, 0.0)]
+            _run(store, "space", seed, {"algo_params.order": order}, {"study": "space-order"}, rows)
+    store.close()
+    r = _report(db_url, "space-order")
+    assert r.exit_code == 0, r.output
+    assert "| absolute | 3 | 310.0 ± 5.8 | 310.0 |" in r.stdout
+    assert "| improvement | 3 | 210.0 ± 5.8 |" in r.stdout
+    want = "Decision: order = absolute (gap R(absolute) - R(improvement) = 100.0 beyond the noise 16.3"
+    assert want in r.stdout

@@ -31,7 +31,7 @@ from . import tables as T
 from .data import NoData, Selection
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
-DIAGNOSTIC_TABLES = ("enc-ratio", "spdrl-alpha", "replay-gap")
+DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap")
 """Issue 21's diagnostics (``reports.diagnostics``): ``--table`` only, not in ``--all`` (most databases
 hold no study)."""
 SPLITS = {"testing": "test", "training": "train"}
@@ -101,8 +101,9 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
 
 
 def diagnostic_grids(store: ResultStore, name: str, sel: Selection) -> tuple[list[fm.Grid], pd.DataFrame]:
-    """One of ``DIAGNOSTIC_TABLES``: the encoder-ratio study (runs tagged ``study=enc-ratio``, or
-    ``--tag``'s), SPDRL's target term per run, BCPO's probe by data age and context."""
+    """One of ``DIAGNOSTIC_TABLES``: the encoder-ratio and SPaCE-ordering studies (runs tagged
+    ``study=enc-ratio`` / ``study=space-order``, or ``--tag``'s), SPDRL's target term per run, BCPO's probe
+    by data age and context."""
     if name == "enc-ratio":
         tag = sel.tag or D.STUDY_TAG
         study = D.enc_ratio_study(store, tag)
@@ -110,6 +111,13 @@ def diagnostic_grids(store: ResultStore, name: str, sel: Selection) -> tuple[lis
             raise NoData(f"no COMPLETED run tagged {tag}")
         summary = D.ratio_summary(study)
         return fm.enc_ratio_grids(summary, study, D.choose_ratio(summary), D.RULE), study
+    if name == "space-order":
+        tag = sel.tag or D.SPACE_TAG
+        study = D.order_study(store, tag)
+        if study.empty:
+            raise NoData(f"no COMPLETED SPaCE run tagged {tag}")
+        summary = D.order_summary(study)
+        return fm.order_grids(summary, study, D.choose_order(summary), D.ORDER_RULE), study
     if name == "spdrl-alpha":
         t = D.spdrl_alpha(store, sel)
         if t.empty:

@@ -23,6 +23,12 @@ RULE = ("among the ratios ≥ 5 (Alg. 1's N_enc ≫ N_rl) with 3 seeds, the smal
         "return R(r) ≥ R(best) − 2·sqrt(SE(r)² + SE(best)²), best = the ratio with the highest R "
         "(studies/enc-ratio/README.md).")
 """``choose_ratio``'s rule in words, as the study's README fixed it before the runs."""
+SPACE_TAG = "study=space-order"
+"""Tag of the SPaCE-ordering study's runs (studies/space-order/README.md)."""
+ORDER_RULE = ("if |R(absolute) − R(improvement)| > 2·sqrt(SE(absolute)² + SE(improvement)²), the arm with "
+              "the higher R; otherwise improvement, the paper's rule as reported "
+              "(studies/space-order/README.md).")
+"""``choose_order``'s rule in words, as the study's README fixed it before the runs."""
 ALPHA_SHARE = 0.5
 """Issue 21's check of SPDRL: alpha > 0 over at least this share of a run's teacher updates."""
 
@@ -30,6 +36,19 @@ ALPHA_SHARE = 0.5
 def _final(m: pd.DataFrame) -> pd.DataFrame:
     """Each run's value at its last step (one row per run_id)."""
     return m.sort_values("step").groupby("run_id", as_index=False).last()
+
+
+def _returns(store: ResultStore, runs: pd.DataFrame) -> pd.DataFrame:
+    """Per run: ``run_id, final_test`` (its last test evaluation), ``mean_test`` (over all of them) and
+    ``wall_min`` (the last stretch's ended - started)."""
+    test = curves(store, runs, "test")
+    out = _final(test)[["run_id", "value"]].rename(columns={"value": "final_test"})
+    out = out.merge(test.groupby("run_id", as_index=False).value.mean().rename(
+        columns={"value": "mean_test"}), on="run_id")
+    walls = {r.id: (r.ended_at - r.started_at).total_seconds() / 60 if r.ended_at and r.started_at
+             else math.nan for r in store.list_runs(ids=[int(i) for i in runs.run_id])}
+    out["wall_min"] = out.run_id.map(walls)
+    return out
 
 
 def enc_ratio_study(store: ResultStore, tag: str = STUDY_TAG) -> pd.DataFrame:
@@ -44,18 +63,11 @@ def enc_ratio_study(store: ResultStore, tag: str = STUDY_TAG) -> pd.DataFrame:
     if runs.empty:
         return pd.DataFrame(columns=cols)
     runs = runs.assign(ratio=[float(p["algo_params.enc_ratio"]) for p in runs.params])
-    test = curves(store, runs, "test")
-    out = runs[["run_id", "seed", "ratio"]].merge(
-        _final(test)[["run_id", "value"]].rename(columns={"value": "final_test"}), on="run_id")
-    out = out.merge(test.groupby("run_id", as_index=False).value.mean().rename(
-        columns={"value": "mean_test"}), on="run_id")
+    out = runs[["run_id", "seed", "ratio"]].merge(_returns(store, runs), on="run_id")
     for key, name in (("ib/probe_acc", "probe_acc"), ("ib/nce_eval", "nce_eval"),
                       ("time/encoder_share", "encoder_share")):
         m = _final(metric_frame(store, runs, key))[["run_id", "value"]].rename(columns={"value": name})
         out = out.merge(m, on="run_id", how="left")
-    walls = {r.id: (r.ended_at - r.started_at).total_seconds() / 60 if r.ended_at and r.started_at
-             else math.nan for r in store.list_runs(ids=[int(i) for i in runs.run_id])}
-    out["wall_min"] = out.run_id.map(walls)
     return out[cols].sort_values(["ratio", "seed"]).reset_index(drop=True)
 
 
@@ -87,6 +99,43 @@ def choose_ratio(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[float | Non
     r = float(ok.ratio.min())
     return r, (f"best R = {best.final_test:.1f} ± {best.final_se:.1f} at ratio {best.ratio:g}; "
                f"within 2 pooled SE: {', '.join(f'{x:g}' for x in sorted(ok.ratio))}; smallest: {r:g}")
+
+
+def order_study(store: ResultStore, tag: str = SPACE_TAG) -> pd.DataFrame:
+    """One row per COMPLETED run of the SPaCE-ordering study: ``run_id, seed, order, final_test, mean_test,
+    wall_min`` (as ``enc_ratio_study``)."""
+    runs = completed(load_runs(store, Selection("space", tag=tag)))
+    cols = ["run_id", "seed", "order", "final_test", "mean_test", "wall_min"]
+    if runs.empty:
+        return pd.DataFrame(columns=cols)
+    runs = runs.assign(order=[str(p["algo_params.order"]).strip('"') for p in runs.params])
+    out = runs[["run_id", "seed", "order"]].merge(_returns(store, runs), on="run_id")
+    return out[cols].sort_values(["order", "seed"]).reset_index(drop=True)
+
+
+def order_summary(study: pd.DataFrame) -> pd.DataFrame:
+    """Per ordering: seeds, mean and standard error of the final test return, mean curve, mean wall."""
+    g = study.groupby("order")
+    out = g.agg(seeds=("run_id", "size"), final_test=("final_test", "mean"), final_sd=("final_test", "std"),
+                mean_test=("mean_test", "mean"), wall_min=("wall_min", "mean")).reset_index()
+    out["final_se"] = out.final_sd / np.sqrt(out.seeds)
+    return out
+
+
+def choose_order(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[str | None, str]:
+    """The SPaCE-ordering rule (``ORDER_RULE``): (order, why); None while an arm lacks ``min_seeds``."""
+    arms = summary.set_index("order")
+    short = [f"{o} ({int(arms.seeds.get(o, 0))} of {min_seeds})" for o in ("absolute", "improvement")
+             if arms.seeds.get(o, 0) < min_seeds]
+    if short:
+        return None, f"not decided: arms short of {min_seeds} seeds: {', '.join(short)}"
+    a, i = arms.loc["absolute"], arms.loc["improvement"]
+    gap, noise = a.final_test - i.final_test, 2 * math.sqrt(a.final_se ** 2 + i.final_se ** 2)
+    if abs(gap) > noise:
+        pick = "absolute" if gap > 0 else "improvement"
+        return pick, f"gap R(absolute) - R(improvement) = {gap:.1f} beyond the noise {noise:.1f}: {pick}"
+    return "improvement", (f"gap R(absolute) - R(improvement) = {gap:.1f} within the noise {noise:.1f}: "
+                           "not told apart, so the paper's rule, improvement")
 
 
 def spdrl_alpha(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:

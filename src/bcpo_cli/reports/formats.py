@@ -549,6 +549,26 @@ def enc_ratio_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[
     return [per_ratio, per_run]
 
 
+def order_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[str | None, str],
+                rule: str) -> list[Grid]:
+    """The SPaCE-ordering study (``diagnostics.order_summary`` / ``order_study``): per arm, then per run."""
+    rows = [(r.order, [str(int(r.seeds)), f"{_g(r.final_test, '.1f')} ± {_g(r.final_se, '.1f')}",
+                       _g(r.mean_test, ".1f"), _g(r.wall_min, ".1f")]) for r in summary.itertuples()]
+    order, why = decision
+    notes = [f"Decision: order = {order} ({why})." if order is not None else f"Decision: {why}.",
+             f"Rule (fixed before the runs): {rule}",
+             "Final test: the seed mean ± standard error of the 50-rollout test evaluation at the run's "
+             "last step; mean test: over all of a run's test evaluations; wall: minutes of the run's last "
+             "stretch."]
+    per_arm = _plain_grid("SPaCE ordering study: per arm", "tab:space-order",
+                          ["Order", "Seeds", "Final test", "Mean test", "Wall (min)"], rows, notes)
+    runs = [(str(r.run_id), [r.order, str(r.seed), _g(r.final_test, ".1f"), _g(r.mean_test, ".1f"),
+                             _g(r.wall_min, ".1f")]) for r in study.itertuples()]
+    per_run = _plain_grid("SPaCE ordering study: per run", "tab:space-order-runs",
+                          ["Run", "Order", "Seed", "Final test", "Mean test", "Wall (min)"], runs, [])
+    return [per_arm, per_run]
+
+
 def spdrl_alpha_grid(t: pd.DataFrame, need: float) -> Grid:
     """SPDRL's target term per run (``diagnostics.spdrl_alpha``) and how many runs pass issue 21's check."""
     rows = [(str(r.run_id), [env_label(r.env), str(r.seed), str(r.updates), str(r.alpha_on),
