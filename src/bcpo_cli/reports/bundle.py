@@ -100,24 +100,26 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
     return [fm.results_grid(t, split, k)], t
 
 
+STUDIES = {
+    "enc-ratio": (D.STUDY_TAG, D.enc_ratio_study, D.ratio_summary, D.choose_ratio, D.RULE, fm.enc_ratio_grids),
+    "space-order": (D.SPACE_TAG, D.order_study, D.order_summary, D.choose_order, D.ORDER_RULE, fm.order_grids),
+}
+"""The studies among DIAGNOSTIC_TABLES: default tag, per-run reader, per-arm summary, the rule fixed before
+the runs, its words, and the grids."""
+
+
 def diagnostic_grids(store: ResultStore, name: str, sel: Selection) -> tuple[list[fm.Grid], pd.DataFrame]:
     """One of ``DIAGNOSTIC_TABLES``: the encoder-ratio and SPaCE-ordering studies (runs tagged
     ``study=enc-ratio`` / ``study=space-order``, or ``--tag``'s), SPDRL's target term per run, BCPO's probe
     by data age and context."""
-    if name == "enc-ratio":
-        tag = sel.tag or D.STUDY_TAG
-        study = D.enc_ratio_study(store, tag)
+    if name in STUDIES:
+        default_tag, runs_of, summarise, decide, rule, grids = STUDIES[name]
+        tag = sel.tag or default_tag
+        study = runs_of(store, tag)
         if study.empty:
             raise NoData(f"no COMPLETED run tagged {tag}")
-        summary = D.ratio_summary(study)
-        return fm.enc_ratio_grids(summary, study, D.choose_ratio(summary), D.RULE), study
-    if name == "space-order":
-        tag = sel.tag or D.SPACE_TAG
-        study = D.order_study(store, tag)
-        if study.empty:
-            raise NoData(f"no COMPLETED SPaCE run tagged {tag}")
-        summary = D.order_summary(study)
-        return fm.order_grids(summary, study, D.choose_order(summary), D.ORDER_RULE), study
+        summary = summarise(study)
+        return grids(summary, study, decide(summary), rule), study
     if name == "spdrl-alpha":
         t = D.spdrl_alpha(store, sel)
         if t.empty:
