@@ -101,8 +101,10 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
 
 
 STUDIES = {
-    "enc-ratio": (D.STUDY_TAG, D.enc_ratio_study, D.ratio_summary, D.choose_ratio, D.RULE, fm.enc_ratio_grids),
-    "space-order": (D.SPACE_TAG, D.order_study, D.order_summary, D.choose_order, D.ORDER_RULE, fm.order_grids),
+    "enc-ratio": (D.STUDY_TAG, D.enc_ratio_study, D.ratio_summary, D.choose_ratio, D.RULE,
+                  fm.enc_ratio_grids),
+    "space-order": (D.SPACE_TAG, D.order_study, D.order_summary, D.choose_order, D.ORDER_RULE,
+                    fm.order_grids),
 }
 """The studies among DIAGNOSTIC_TABLES: default tag, per-run reader, per-arm summary, the rule fixed before
 the runs, its words, and the grids."""
