@@ -85,20 +85,21 @@ def test_space_orderings():
     assert order_instances(v, prev, "rel-improvement").tolist() == [0, 1, 2]  # 2, 1, 0
 
 
-def test_space_default_order_is_automl_space_default_lowest_value_first(monkeypatch):
-    """Issue 21: the default ordering is automl/SPaCE's ``--spl_mode absolute`` (``np.argsort(evals)``,
-    ascending V) at every update; ranked by improvement (V_t - V_{t-1}, V_0 = 0) both orders would differ."""
+def test_space_default_order_is_the_papers_largest_improvement_first(monkeypatch):
+    """Issue 21 (studies/space-order: the orderings were not told apart, so the paper's rule): the default
+    ranks by improvement V_t - V_{t-1} (V_0 = 0), largest first, at every update; absolute (argsort V
+    ascending, automl/SPaCE's --spl_mode default) would give other orders at both updates."""
     a = _agent("space", "cartpole")
     v1 = np.array([3.0, 1.0, 2.0, 8.0, 7.0, 6.0, 5.0, 4.0])
-    v2 = v1 + np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5])  # 6.0 twice: the stable sort keeps 1 first
+    v2 = v1 + np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5])  # gains: 5 at 1, 0.5 at 7, ties keep order
     script = iter([v1, v2])
     monkeypatch.setattr(a, "instance_values", lambda: next(script))
     a.iter_start = 0
     out = a._iterate(_ep(1.0, 10))
-    assert a.order.tolist() == [1, 2, 0, 7, 6, 5, 4, 3]  # improvement from 0: [3, 4, 5, 6, 7, 0, 2, 1]
-    assert out["curriculum/instance0"] == CARTPOLE_DISCRETE[1]
+    assert a.order.tolist() == [3, 4, 5, 6, 7, 0, 2, 1]  # absolute: [1, 2, 0, 7, 6, 5, 4, 3]
+    assert out["curriculum/instance0"] == CARTPOLE_DISCRETE[3]
     a._iterate(_ep(1.0, 20))
-    assert a.order.tolist() == [2, 0, 7, 6, 1, 5, 4, 3]  # improvement (gains of v2): [1, 7, 0, 2, ...]
+    assert a.order.tolist() == [1, 7, 0, 2, 3, 4, 5, 6]  # absolute: [2, 0, 7, 6, 1, 5, 4, 3]
 
 
 def test_space_agent_grows_on_scripted_values_and_round_trips(monkeypatch):
@@ -150,7 +151,7 @@ def test_space_trains_every_active_instance_with_episodes_longer_than_an_iterati
     """Issue 9: 500-step episodes with the default config.  Between two curriculum updates every instance
     of the active set must get an episode (the old step-counted iteration trained only order[0])."""
     a = _agent("space", "cartpole")
-    assert a.p.iteration == "adaptive" and a.p.order == "absolute"
+    assert a.p.iteration == "adaptive" and a.p.order == "improvement"
     monkeypatch.setattr(a, "instance_values", lambda: np.full(8, 5.0))  # flat: grows at every update
     trained, checked = [], 0
     for k, active, out in _space_episodes(a, 60):

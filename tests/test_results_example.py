@@ -117,11 +117,12 @@ def _sweep_configs(name: str):
     return list(load_sweep(ROOT / "sweeps" / name).configs())
 
 
-RERUNS_PENDING = {"space", "spdrl", "pearl", "bcpo"}
-"""Algorithms whose defaults issue 21 changed (SPaCE's ordering, SPDRL's budget-scaled teacher, PEARL's
-KL balance; BCPO's encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000): the example still holds
-their runs under the earlier defaults until the re-runs (studies/issue21/) land; then this set must
-become empty (the strict xfail below turns red)."""
+RERUNS_PENDING = {"spdrl", "pearl", "bcpo"}
+"""Algorithms whose defaults issue 21 changed (SPDRL's budget-scaled teacher, PEARL's KL balance; BCPO's
+encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000): the example still holds their runs under
+the earlier defaults until the re-runs (studies/issue21/) land; then this set must become empty (the
+strict xfail below turns red).  SPaCE left it when studies/space-order returned its default to
+improvement, the ordering of the example's SPaCE runs."""
 
 
 def _missing(cfgs) -> list[str]:
@@ -149,8 +150,8 @@ def test_every_cell_of_the_reproduction_is_completed_and_stressed(part):
     assert not _missing([c for c in cfgs if c.algo not in RERUNS_PENDING])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 21's re-runs of SPaCE, SPDRL, PEARL and BCPO are not in the "
-                   "example yet; when they are, empty RERUNS_PENDING")
+@pytest.mark.xfail(strict=True, reason="issue 21's re-runs of SPDRL, PEARL and BCPO are not in the example "
+                   "yet; when they are, empty RERUNS_PENDING")
 @pytest.mark.parametrize("part", ["cartpole-small.toml", "hopper-small.toml"])
 def test_the_pending_reruns_are_in_the_example(part):
     assert RERUNS_PENDING

@@ -23,10 +23,11 @@ adaptive``; the ordering is discussed below):
    the original's quirk: ``last_mean`` is overwritten *before* the test, so the threshold is relative to the
    new mean.  At the first iteration there is no previous mean and the set does not grow.
 5. All N instances are re-ordered by value and the active set is the first ``size`` of that order:
-   ``order = "absolute"`` (default, the original's ``--spl_mode`` default): ``argsort(V)`` ascending
-   (lowest value first); ``"improvement"``: largest ``V_t - V_{t-1}`` first (``V_0 = 0``, as the
-   original's ``last_evals = np.zeros``); ``"rel-improvement"``: that over ``|V_{t-1}|`` (the original
-   divides by the signed ``V_{t-1}``: inf/NaN at ``V_0 = 0``).
+   ``order = "improvement"`` (default, the paper's rule as reported; see below): largest
+   ``V_t - V_{t-1}`` first (``V_0 = 0``, as the original's ``last_evals = np.zeros``); ``"absolute"``
+   (the original's ``--spl_mode`` default): ``argsort(V)`` ascending (lowest value first);
+   ``"rel-improvement"``: that over ``|V_{t-1}|`` (the original divides by the signed ``V_{t-1}``:
+   inf/NaN at ``V_0 = 0``).
 
    Which ordering is SPaCE's (issue 21; what each source says):
 
@@ -52,10 +53,12 @@ adaptive``; the ordering is discussed below):
      V_{t-1}(s_0, c_i)`` (our ``improvement``) and that the authors' code ranks by value instead
      (``--spl_mode absolute``).
 
-   So the paper (as reported) and its code disagree.  Unread, the paper cannot set the default: it is the
-   code's own default, ``absolute``, with which the published runs are consistent; ``improvement`` is the
-   reported paper rule.  studies/space-order compares the two on 3 CartPole seeds, with its decision
-   rule written before the runs.
+   So the paper (as reported) and its code disagree.  studies/space-order compared the two on CartPole
+   (3 seeds, 30k steps, Table 4's evaluation; `bcpo report --table space-order`): final test return
+   251.4 ± 38.5 (absolute) against 247.1 ± 18.5 (improvement), a gap of 4.3 within the noise of 85.4
+   (2 pooled standard errors).  By the rule written before the runs, orderings not told apart take the
+   paper's rule as reported: the default is ``improvement`` (it was ``absolute``, the code's default,
+   while the study ran).
 
 The value signal (an honest departure, see ``valuation``): the original's V(s0) after resetting to each
 instance differs across instances because its observation does; here s0 and the critic's input do not
@@ -113,10 +116,11 @@ class SPaCEConfig:
     """Growth threshold: grow when the change of the mean value is <= eta * |mean value|."""
     kappa: int = 1
     """Instances added per growth."""
-    order: str = "absolute"
-    """Instance ordering: absolute (ascending value, lowest first: automl/SPaCE's ``--spl_mode`` default),
-    improvement (largest V_t - V_{t-1} first: the paper's Algorithm 1 as reported at second hand),
-    rel-improvement (that over |V_{t-1}|).  Evidence: the module docstring."""
+    order: str = "improvement"
+    """Instance ordering: improvement (largest V_t - V_{t-1} first: the paper's Algorithm 1 as reported at
+    second hand; the default by studies/space-order's rule), absolute (ascending value, lowest first:
+    automl/SPaCE's ``--spl_mode`` default), rel-improvement (that over |V_{t-1}|).  Evidence: the module
+    docstring."""
     iteration: str = "adaptive"
     """Iteration length: adaptive (one pass through the active set = ``size`` episodes, what the original's
     ``n_instances * 100`` steps are on its 100-step episodes) or fixed (``fixed_steps`` env steps)."""
