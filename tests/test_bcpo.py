@@ -534,8 +534,10 @@ def test_iw_clip_config():
 def test_beta_horizon_is_hash_neutral_at_its_default():
     """A run stored before beta_horizon existed keeps its identity (the default is left out of the hash);
     a non-default horizon is a new run; config_json stores the field either way."""
-    plain = make_run_config("bcpo", "cartpole", 0, 30000, {})
-    paper = make_run_config("bcpo", "cartpole", 0, 30000, {"algo": {"beta_horizon": 500_000}})
+    # enc_ratio 20: the default when the reproduction's runs were made (issue 21's study made it 5)
+    plain = make_run_config("bcpo", "cartpole", 0, 30000, {"algo": {"enc_ratio": 20.0}})
+    paper = make_run_config("bcpo", "cartpole", 0, 30000,
+                            {"algo": {"enc_ratio": 20.0, "beta_horizon": 500_000}})
     assert "beta_horizon" not in plain.canonical_json() and "beta_horizon" in paper.canonical_json()
     assert plain.config_hash() != paper.config_hash()
     assert plain.to_dict()["algo_params"]["beta_horizon"] == 0
