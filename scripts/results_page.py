@@ -17,13 +17,18 @@ only checks that the command still runs).
 
 Numbers in the prose come from the database too (issue 21: a reader found stale hand-written ones):
 ``<!-- = KIND ARGS -->366-488<!-- /= -->`` is rewritten with ``VALUES[KIND](store, *ARGS)``, and
-``--check`` reports one that differs.  The kinds (the database is the page's ``--db``, ``PAGE_DB``):
+``--check`` reports one that differs.  The kinds (the database is the page's ``--db``, ``PAGE_DB``; the
+runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm ARM`` in their place):
 
-- ``curve ALGO ENV SPLIT STEP``: the seed mean of ``eval/{SPLIT}_return`` at STEP (main runs), "%.0f";
-- ``stress-range ALGO ENV``: lowest and highest over kappa of the seed-mean stress return, "lo-hi";
-- ``wall ALGO ENV``: the mean over main COMPLETED runs of the recorded wall minutes (ended - started),
+- ``curve ALGO ENV SPLIT STEP [ARM]``: the seed mean of ``eval/{SPLIT}_return`` at STEP, "%.0f";
+- ``asym ALGO ENV SPLIT [ARM]``: the seed mean of the asymptotic return (each run's last 5 evaluations,
+  as Tables 2 and 6 take it), "%.1f";
+- ``per-run ALGO ENV SPLIT [ARM]``: each run's asymptotic return, lowest first, "%.0f, %.0f, ...";
+- ``last ALGO ENV KEY [ARM]``: the mean over runs of metric KEY's last logged value, "%.3g";
+- ``stress-range ALGO ENV [ARM]``: lowest and highest over kappa of the seed-mean stress return, "lo-hi";
+- ``wall ALGO ENV [ARM]``: the mean over the runs of the recorded wall minutes (ended - started),
   "%.1f";
-- ``runs ALGO ENV``: the number of COMPLETED main runs;
+- ``runs ALGO ENV [ARM]``: the number of runs;
 - ``claim KEY ENV [ARM]``: the claims table's value and 95 % CI of claim KEY (``claims.CLAIMS``) on ENV,
   "v [lo, hi]" as the table prints it (with ARM, ``--arm ARM``'s runs in place of the main ones);
 - ``verdict KEY ENV [ARM]``: that row's verdict.
@@ -45,42 +50,66 @@ VALUE = re.compile(r"(<!-- = ([^\n]*?) -->)(.*?)(<!-- /= -->)", re.S)
 PAGE_DB = "sqlite:///results.db.example"
 
 
-def _main_runs(store, algo: str, env: str):
+def _main_runs(store, algo: str, env: str, arm: str = ""):
     from bcpo_cli.reports.data import Selection, completed, load_runs
 
-    runs = completed(load_runs(store, Selection(algo, env)))
+    runs = completed(load_runs(store, Selection(algo, env, arm=arm or None)))
     if runs.empty:
-        raise SystemExit(f"no COMPLETED main {algo}/{env} run in the page's database")
+        raise SystemExit(f"no COMPLETED {'main' if not arm else arm} {algo}/{env} run in the page's database")
     return runs
 
 
-def _curve(store, algo: str, env: str, split: str, step: str) -> str:
+def _curve(store, algo: str, env: str, split: str, step: str, arm: str = "") -> str:
     from bcpo_cli.reports.data import curves
 
-    c = curves(store, _main_runs(store, algo, env), split)
+    c = curves(store, _main_runs(store, algo, env, arm), split)
     at = c[c.step == int(step)]
     if at.empty:
         raise SystemExit(f"no {split} evaluation of {algo}/{env} at step {step}")
     return f"{at.value.mean():.0f}"
 
 
-def _stress_range(store, algo: str, env: str) -> str:
+def _scores(store, algo: str, env: str, split: str, arm: str = ""):
+    from bcpo_cli.reports.data import curves
+    from bcpo_cli.reports.tables import asymptotic_returns
+
+    return asymptotic_returns(curves(store, _main_runs(store, algo, env, arm), split)).score
+
+
+def _asym(store, algo: str, env: str, split: str, arm: str = "") -> str:
+    return f"{_scores(store, algo, env, split, arm).mean():.1f}"
+
+
+def _per_run(store, algo: str, env: str, split: str, arm: str = "") -> str:
+    return ", ".join(f"{v:,.0f}" for v in sorted(_scores(store, algo, env, split, arm)))
+
+
+def _last(store, algo: str, env: str, key: str, arm: str = "") -> str:
+    from bcpo_cli.reports.data import metric_frame
+
+    m = metric_frame(store, _main_runs(store, algo, env, arm), key)
+    if m.empty:
+        raise SystemExit(f"no {key} rows of {algo}/{env} in the page's database")
+    return f"{m.sort_values('step').groupby('run_id').value.last().mean():.3g}"
+
+
+def _stress_range(store, algo: str, env: str, arm: str = "") -> str:
     from bcpo_cli.reports.data import evaluation_rows
 
-    e = evaluation_rows(store, _main_runs(store, algo, env), "stress")
+    e = evaluation_rows(store, _main_runs(store, algo, env, arm), "stress")
     per_kappa = e.groupby(["seed", "kappa"]).episode_return.mean().groupby("kappa").mean()
     return f"{per_kappa.min():.0f}-{per_kappa.max():.0f}"
 
 
-def _wall(store, algo: str, env: str) -> str:
-    ids = [int(i) for i in _main_runs(store, algo, env).run_id]
+def _wall(store, algo: str, env: str, arm: str = "") -> str:
+    ids = [int(i) for i in _main_runs(store, algo, env, arm).run_id]
     mins = [(r.ended_at - r.started_at).total_seconds() / 60 for r in store.list_runs(ids=ids)
             if r.ended_at and r.started_at]
     return f"{sum(mins) / len(mins):.1f}"
 
 
-def _runs(store, algo: str, env: str) -> str:
-    return str(len(_main_runs(store, algo, env)))
+def _runs(store, algo: str, env: str, arm: str = "") -> str:
+    return str(len(_main_runs(store, algo, env, arm)))
 
 
 _CLAIMS: dict[str, object] = {}
@@ -103,16 +132,18 @@ def _claim_row(store, key: str, env: str, arm: str = ""):
 
 
 def _claim(store, key: str, env: str, arm: str = "") -> str:
+    from bcpo_cli.reports.formats import claim_value
+
     r = _claim_row(store, key, env, arm)
-    return f"{r.value:.3g} [{r.lo:.3g}, {r.hi:.3g}]"
+    return claim_value(r.value, r.lo, r.hi)
 
 
 def _verdict(store, key: str, env: str, arm: str = "") -> str:
     return str(_claim_row(store, key, env, arm).verdict)
 
 
-VALUES = {"curve": _curve, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "claim": _claim,
-          "verdict": _verdict}
+VALUES = {"curve": _curve, "asym": _asym, "per-run": _per_run, "last": _last, "stress-range": _stress_range,
+          "wall": _wall, "runs": _runs, "claim": _claim, "verdict": _verdict}
 
 
 def value(store, spec: str) -> str:

@@ -253,6 +253,9 @@ CASES = [
          ("runs", "prune", "--out", "results.db", "--db", "{db}", "--force"), "is the source database"),
     Case("prune --exclude-tag without a value",
          ("runs", "prune", "--out", "o.db", "--db", "{db}", "--exclude-tag", "arm"), "KEY=VALUE"),
+    Case("prune --exclude-tag that no run carries (a typo would keep the arm)",
+         ("runs", "prune", "--out", "o.db", "--db", "{db}", "--exclude-tag", "arm=typo"),
+         "no run carries it"),
     # -- results that would be lost
     Case("in-memory database for a command that writes", (*T[:-1], "sqlite://"), "in-memory database"),
     Case("in-memory database (eval)", ("eval", "--db", "sqlite://"), "in-memory database"),

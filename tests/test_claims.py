@@ -178,3 +178,17 @@ def test_metric_reads_are_limited_to_the_listed_keys(store):
     with pytest.raises(ValueError, match="REPORT_SPLITS"):
         evaluation_rows(store, runs, "test")
     assert not metric_frame(store, runs, "eval/test_return").empty
+
+
+def test_paper_says_reads_the_papers_own_cells():
+    """The claims table's "the paper, this task" column from Tables 2 and 6 (issue 21: Table 2 has DR
+    ahead of BCPO on CartPole and Hopper, which the claim's wording hides)."""
+    from bcpo_cli.reports.claims import paper_says
+
+    assert paper_says("bcpo-ahead-of-dr", "cartpole") == "Table 2: BCPO 365.2, DR 383.6 (DR ahead)"
+    assert paper_says("bcpo-ahead-of-dr", "halfcheetah") == "Table 2: BCPO 3129.1, DR 2449.7 (BCPO ahead)"
+    # 31.11 / 1167.83 and 1266.34 / 1331.84
+    assert paper_says("mse-degrades-ood", "hopper") == "Tables 2/6: test / train return MSE 0.03, DR 0.95"
+    assert paper_says("obsaug-strong", "cartpole") == "Table 2: ObsAug 418.8, rank 1 of 8"
+    assert paper_says("latent-clusters", "hopper").startswith("— (Fig. 7 shows CartPole only)")
+    assert paper_says("bcpo-ahead-of-dr", "pendulum") == "—"

@@ -51,6 +51,9 @@ def test_a_resumed_run_costs_what_is_left():
     assert run_cpu_seconds(cfg, R, 5_000) == pytest.approx(25_294.5)
     assert run_cpu_seconds(cfg, R, 500_000) == 0
     assert run_cpu_seconds(cfg, R, 0) == run_cpu_seconds(cfg, R)
+    # a finished run whose length is not a multiple of the evaluation interval has no evaluation left
+    odd = make_run_config("bcpo", "hopper", 0, 502_500, {"algo": {"enc_ratio": 20.0}})
+    assert run_cpu_seconds(odd, R, 502_500) == 0
 
 
 def test_updates_per_step_scale_the_update_part_only():
@@ -113,17 +116,26 @@ def test_train_estimates_from_the_recorded_checkpoint(tmp_path, monkeypatch):
     """A KILLED run whose store records a checkpoint at step 250,000: `train --dry-run` says it resumes from
     there and the estimate counts only what is left (no training needed: the record is written directly)."""
     from bcpo_cli.store import ResultStore
-    from bcpo_cli.training import register
+    from bcpo_cli.training import register, resolve_artifacts
 
     monkeypatch.chdir(tmp_path)
     url = f"sqlite:///{tmp_path / 'r.db'}"
     cfgs = [make_run_config("bcpo", "walker2d", s, 500_000) for s in range(2)]
     store = ResultStore(url)
     rid, _ = register(cfgs[0], store, "cpu")
-    store.set_artifact(rid, "checkpoint", str(tmp_path / "ckpt.pt"), 250_000)
+    # the file where the trainer looks for it: <artifacts root>/<config hash>/state-<step>.pt
+    ckpt = resolve_artifacts(None, tmp_path / "r.db") / cfgs[0].config_hash() / "state-250000.pt"
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"")
+    store.set_artifact(rid, "checkpoint", str(ckpt), 250_000)
+    store.finish_run(rid, "KILLED")
     store.close()
-    r = CliRunner().invoke(app, ["train", "--algo", "bcpo", "--env", "walker2d", "--seeds", "2", "--dry-run",
-                                 "--db", url], env={"COLUMNS": "200"})
+
+    def dry():
+        return CliRunner().invoke(app, ["train", "--algo", "bcpo", "--env", "walker2d", "--seeds", "2",
+                                        "--dry-run", "--db", url], env={"COLUMNS": "200"})
+
+    r = dry()
     assert r.exit_code == 0, r.output
     assert "resume from step 250,000" in r.stdout, r.stdout
     assert "estimate: 2 runs × 500k steps (1 resuming, 750k steps left) ≈ " in r.stderr, r.stderr
@@ -131,6 +143,11 @@ def test_train_estimates_from_the_recorded_checkpoint(tmp_path, monkeypatch):
     rate = rates["bcpo", "walker2d"]
     want = (run_cpu_seconds(cfgs[0], rate, 250_000) + run_cpu_seconds(cfgs[1], rate)) / 3600
     assert f"≈ {cost._hours(want)} core-hours" in r.stderr, (want, r.stderr)
+    # its file gone, the trainer starts over (training.recorded_checkpoint), and so does the estimate
+    ckpt.unlink()
+    r = dry()
+    assert r.exit_code == 0 and "resume from" not in r.stdout, r.stdout
+    assert "estimate: 2 runs × 500k steps ≈ " in r.stderr, r.stderr
 
 
 def test_the_shipped_rates_cover_the_paper_grid():

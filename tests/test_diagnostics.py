@@ -145,6 +145,9 @@ def test_report_tables_spdrl_alpha_and_replay_gap(db_url):
     assert "| CartPole mean (n=2) | 0.60 (0.50) |" in g.stdout
     bad = _report(db_url, "enc-ratio")  # no study runs here
     assert bad.exit_code == 1 and "no COMPLETED run tagged study=enc-ratio" in bad.output
+    for extra in (["--env", "hopper"], ["--algo", "bcpo"], ["--arm", "x"]):
+        refused = _report(db_url, "enc-ratio", *extra)  # a filter the study table cannot honour: refused
+        assert refused.exit_code == 2 and f"{extra[0]} does not apply" in refused.output, refused.output
     wrong = _report(db_url, "enc_ratio")
     assert wrong.exit_code == 2 and "enc-ratio, space-order, spdrl-alpha, replay-gap" in wrong.output
 
@@ -178,3 +181,29 @@ def test_report_table_space_order(db_url):
     assert "| improvement | 3 | 210.0 ± 5.8 |" in r.stdout
     want = "Decision: order = absolute (gap R(absolute) - R(improvement) = 100.0 beyond the noise 16.3"
     assert want in r.stdout
+
+
+def test_diagnostic_tables_in_latex_are_plain_ascii(db_url):
+    """Every diagnostic table escapes all its Unicode for pdflatex (alpha, sqrt, >>, superscripts: a
+    character missing from formats.LATEX_CHARS reaches the .tex as itself and [T1]fontenc cannot set it)."""
+    store = ResultStore(db_url)
+    for ratio, base in ((5.0, 100.0), (20.0, 200.0)):
+        for seed in (0, 1, 2):
+            rows = [MetricRow("eval/test_return", 1000, base + seed, 0.0),
+                    MetricRow("time/encoder_share", 1000, ratio / 25, 0.0)]
+            _run(store, "bcpo", seed, {"algo_params.enc_ratio": ratio}, {"study": "enc-ratio"}, rows)
+    for order in ("absolute", "improvement"):
+        for seed in (0, 1, 2):
+            _run(store, "space", seed, {"algo_params.order": order}, {"study": "space-order"},
+                 [MetricRow("eval/test_return", 1000, 100.0 + seed, 0.0)])
+    _run(store, "spdrl", 0, {}, None, SPDRL_TRACE)
+    ages = [MetricRow(f"ib/probe_acc_age{q}", 1000, 0.8 - 0.1 * q, 0.0) for q in range(5)]
+    _run(store, "bcpo", 9, {}, None, [*ages, MetricRow("ib/probe_acc", 1000, 0.7, 0.0),
+                                      MetricRow("ib/probe_acc_c0", 1000, 0.7, 0.0),
+                                      MetricRow("ib/recent_share_c0", 1000, 0.5, 0.0)])
+    store.close()
+    for table in ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap"):
+        r = _report(db_url, table, "--format", "latex")
+        assert r.exit_code == 0, r.output
+        bad = sorted({ch for ch in r.stdout if not ch.isascii()})
+        assert not bad, (table, bad)

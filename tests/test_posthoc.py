@@ -209,6 +209,23 @@ def test_eval_without_final_policy_exits_2(db_url, trained):
     assert _digest(db_url) == before
 
 
+def test_stress_skips_a_stressed_run_without_policy_and_goes_on(db_url, trained):
+    """A run that already holds the grid needs no policy: an old run that kept none is skipped, not an
+    error that stops the stress test of every other run (as it did over the reproduction's database)."""
+    _, rid = trained
+    grid = ("--kappa", "0.1:5.0:4", "--episodes", "2")
+    assert _invoke("stress", "--db", db_url, *grid).exit_code == 0
+    second = training.run(make_run_config("dr", "cartpole", 1, 300, tiny_overrides()), db_url)
+    store = ResultStore(db_url)
+    store.delete_artifact(rid, "policy")
+    store.close()
+    r = _invoke("stress", "--db", db_url, *grid)
+    assert r.exit_code == 0 and "skipping 1 run(s)" in r.text, r.output
+    assert len([e for e in ResultStore(db_url).evaluations(second.run_id) if e["split"] == "stress"]) == 8
+    forced = _invoke("stress", "--db", db_url, *grid, "--force")  # --force needs the policy: an error
+    assert forced.exit_code == 2 and "no final policy" in forced.text, forced.output
+
+
 def test_eval_finds_the_policy_of_a_database_moved_elsewhere(db_url, trained, tmp_path):
     moved = tmp_path / "moved"
     moved.mkdir()

@@ -96,6 +96,16 @@ def test_prune_leaves_out_the_runs_of_an_excluded_tag(tmp_path):
     orphans = con.execute(f"SELECT count(*) FROM metrics WHERE run_id = {done[0]}").fetchone()
     con.close()
     assert ids == done[1:] and orphans == (0,)
+    both = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(tmp_path / "both.db"),
+                               "--exclude-tag", "arm=old", "--exclude-tag", "arm=new"])
+    assert both.exit_code == 0 and "2 runs by --exclude-tag" in both.output, both.output
+    con = sqlite3.connect(tmp_path / "both.db")
+    assert [i for (i,) in con.execute("SELECT id FROM runs ORDER BY id")] == done[2:]
+    con.close()
+    typo = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(tmp_path / "t.db"),
+                               "--exclude-tag", "arm=olde"])
+    assert typo.exit_code == 2 and "valid values of 'arm': new, old" in typo.output, typo.output
+    assert not (tmp_path / "t.db").exists()
     bad = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(tmp_path / "b.db"),
                               "--exclude-tag", "arm"])
     assert bad.exit_code == 2 and "KEY=VALUE" in bad.output and not (tmp_path / "b.db").exists()

@@ -33,6 +33,9 @@ def test_example_opens_at_the_current_schema(tmp_path):
         assert {s for (s,) in c.exec_driver_sql("SELECT DISTINCT status FROM runs")} == {"COMPLETED"}
     store.close()
     assert EXAMPLE.stat().st_size < 20 * 2**20
+    # rollback-journal mode, as prune leaves it: one self-contained file that opens read-only (header
+    # bytes 18-19 are 2 in WAL mode, which a write-mode open of the committed file would leave behind)
+    assert EXAMPLE.read_bytes()[18:20] == b"\x01\x01"
 
 
 def test_every_table_and_figure_renders_from_the_example(tmp_path):
@@ -145,9 +148,14 @@ def _missing(cfgs) -> list[str]:
 ])
 def test_every_cell_of_the_reproduction_is_completed_and_stressed(part):
     """Issue 12's done-when: every cell of both sweeps (and of the beta ablation) COMPLETED in the
-    example, each with its stress test; the cells of RERUNS_PENDING's algorithms are checked below."""
-    cfgs = _ablation_configs() if part == "beta-ablation" else _sweep_configs(part)
-    assert not _missing([c for c in cfgs if c.algo not in RERUNS_PENDING])
+    example, each with its stress test; the sweeps' cells of RERUNS_PENDING's algorithms are checked
+    below, the beta ablation's (all BCPO) here in full."""
+    if part == "beta-ablation":  # pinned to the settings it ran under: no re-run replaces it
+        cfgs = _ablation_configs()
+        assert len(cfgs) == 12
+    else:
+        cfgs = [c for c in _sweep_configs(part) if c.algo not in RERUNS_PENDING]
+    assert not _missing(cfgs)
 
 
 @pytest.mark.xfail(strict=True, reason="issue 21's re-runs of SPDRL, PEARL and BCPO are not in the example "
@@ -156,3 +164,33 @@ def test_every_cell_of_the_reproduction_is_completed_and_stressed(part):
 def test_the_pending_reruns_are_in_the_example(part):
     assert RERUNS_PENDING
     assert not _missing([c for c in _sweep_configs(part) if c.algo in RERUNS_PENDING])
+
+
+def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
+    """asym / per-run / curve / last on a store of known rows, and an ARM in place of the main runs: run A
+    has test returns 10..60 at steps 1k..6k (last 5: mean 40), run B 100..600 (400); the arm's run C is
+    7 throughout.  Breaking the last-5 window, the sort, or the arm selection turns this red."""
+    from bcpo_cli.store import MetricRow
+
+    mod = _page_script(monkeypatch)
+    url = f"sqlite:///{tmp_path / 'k.db'}"
+    store = ResultStore(url)
+    for seed, scale, arm in ((0, 10.0, None), (1, 100.0, None), (2, 0.0, "other")):
+        rows = [MetricRow("eval/test_return", 1000 * i, 7.0 if arm else scale * i, 0.0) for i in range(1, 7)]
+        rows += [MetricRow("time/encoder_share", 6000, 0.25 * (seed + 1), 0.0),
+                 MetricRow("time/encoder_share", 3000, 0.9, 0.0)]
+        p = {"algo": "bcpo", "env": "cartpole", "seed": seed, "steps": 6000}
+        rid = store.create_run(config_hash=f"k{seed}", algo="bcpo", env="cartpole", seed=seed, steps=6000,
+                               config=p, params=p, provenance={})
+        if arm:
+            store.set_tags(rid, {"arm": arm})
+        store.record(rid, rows, steps_done=6000)
+        store.finish_run(rid, "COMPLETED")
+    monkeypatch.setattr(mod, "PAGE_DB", url)
+    assert mod.value(store, "asym bcpo cartpole test") == "220.0"  # (40 + 400) / 2
+    assert mod.value(store, "per-run bcpo cartpole test") == "40, 400"
+    assert mod.value(store, "curve bcpo cartpole test 2000") == "110"
+    assert mod.value(store, "last bcpo cartpole time/encoder_share") == "0.375"  # (0.25 + 0.5) / 2
+    assert mod.value(store, "asym bcpo cartpole test other") == "7.0"
+    assert mod.value(store, "runs bcpo cartpole other") == "1"
+    store.close()

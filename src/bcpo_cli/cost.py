@@ -15,7 +15,10 @@ update step, BCPO's encoder step and diagnostic, evaluation env step) and shippe
               (n_eval = evaluations every eval.interval and at the end; full-length episodes, as a trained
               policy runs them: an upper bound for policies that fall early)
 
-so the estimate follows a config's ``enc_ratio`` (BCPO's encoder is most of its time at the default 20).
+so the estimate follows a config's ``enc_ratio`` (BCPO's encoder is over half its time at the default 5).
+A run resumed from step ``start`` costs only what is left: the terms above over (start, steps], the
+pre-training and the first diagnostic only if ``start`` is within the warm-up, and no evaluation at all
+once ``start`` reaches ``steps``.
 Wall time: ``wall_hours`` plays the runs through the local executor's model (``executor.makespan``: k
 processes share the cores, a lone run gets the spare threads at ``TWO_THREAD_SPEEDUP``), or one run per CPU
 and no spare threads for a Ray cluster (``--cpus-per-run 1``).  Both ignore a busy machine: the rates are CPU
@@ -88,7 +91,7 @@ def run_cpu_seconds(cfg: RunConfig, rate: Rate, start: int = 0) -> float:
         diag_every = getattr(p, "diag_interval", 0) or cfg.eval.interval
         s += ((start <= warm) + train // diag_every) * rate.diagnostic
     interval = cfg.eval.interval  # an evaluation at each multiple of it in (start, steps], and at the end
-    n_eval = steps // interval + (steps % interval != 0) - start // interval
+    n_eval = steps // interval + (steps % interval != 0) - start // interval if start < steps else 0
     horizon = cfg.task.max_episode_steps or 500
     s += n_eval * len(cfg.eval.splits) * cfg.eval.episodes * horizon * rate.eval_env_step
     return s

@@ -263,6 +263,19 @@ def _first_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text.splitlines()[0] if text else ''}"
 
 
+def recorded_checkpoint(store: ResultStore, run_id: int, ckpt_dir: Path) -> tuple[Path, int] | None:
+    """The file and env step of the checkpoint the store records for a run, if its file is still in the
+    run's checkpoint directory ``ckpt_dir`` (``<artifacts>/<config hash>``); None when the run has none
+    or its file is gone (it then trains from step 0).  The one place that decides where a run resumes:
+    ``Trainer`` loads it, ``bcpo train``'s estimate and dry run count from its step."""
+    recorded = store.artifact(run_id, "checkpoint")
+    if recorded is None:
+        return None
+    name = Path(recorded[0]).name
+    path = ckpt_dir / (name if name.startswith("state-") else "state.pt")  # state.pt: before 2026-12-15
+    return (path, recorded[1]) if path.exists() else None
+
+
 class Trainer:
     def __init__(
         self, cfg: RunConfig, store: ResultStore, run_id: int, ckpt_dir: Path,
@@ -410,18 +423,14 @@ class Trainer:
         directory, held ``state.pt`` and named no chunks: their chunks are those ending at or before the
         state's ``buffer_t`` (and such a state, renamed into place just before a crash kept it from being
         recorded, may be newer than the record)."""
-        recorded = self.store.artifact(self.run_id, "checkpoint")
-        if recorded is None:
+        found = recorded_checkpoint(self.store, self.run_id, self.ckpt_dir)
+        if found is None:
             return None
-        name = Path(recorded[0]).name
-        if name.startswith("state-"):
-            path = self.ckpt_dir / name
-            if not path.exists():  # the artifacts were deleted: start over, as if there were none
-                return None
+        path, step = found
+        if path.name.startswith("state-"):
             return checkpoint.load(path, self.device), path
-        path = self.ckpt_dir / "state.pt"  # the format before 2026-12-15
-        state = checkpoint.load(path, self.device) if path.exists() else None
-        if state is None or recorded[1] > state["step"]:
+        state = checkpoint.load(path, self.device)  # the format before 2026-12-15
+        if state is None or step > state["step"]:
             return None
         state["chunks"] = sorted(f.name for f in self.ckpt_dir.glob("buffer-*.pt")
                                  if _chunk_end(f.name) <= state["buffer_t"])

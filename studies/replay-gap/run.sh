@@ -6,5 +6,5 @@ db=${1:?usage: run.sh DB_URL}
 cd "$(dirname "$0")/../.."
 for s in 0 1 2; do
   echo "bcpo train --algo bcpo --env cartpole --steps 30000 --seed-start $s --seeds 1 --workers 1 --threads 1 \
---config studies/replay-gap/recency-1.toml --tag study=replay-gap --db $db"
+--config studies/replay-gap/recency-1.toml --tag study=replay-gap --tag arm=replay-gap-recency-1 --db $db"
 done | xargs -P 2 -I{} sh -c '{} > /dev/null'

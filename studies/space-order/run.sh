@@ -6,9 +6,11 @@ db=${1:?usage: run.sh DB_URL}
 cd "$(dirname "$0")/../.."
 jobs=()
 for o in absolute improvement; do
+  # improvement is the default since the study (the reproduction's SPaCE cell); absolute is an arm
+  arm=""; [ "$o" = improvement ] || arm="--tag arm=space-$o"
   for s in 0 1 2; do
     jobs+=("bcpo train --algo space --env cartpole --steps 30000 --seed-start $s --seeds 1 --workers 1 \
---threads 1 --config studies/space-order/order-$o.toml --tag study=space-order --tag order=$o --db $db")
+--threads 1 --config studies/space-order/order-$o.toml --tag study=space-order --tag order=$o $arm --db $db")
   done
 done
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c '{} > /dev/null'

@@ -13,6 +13,7 @@ from ..envs import TASKS
 from ..policy import PolicyError
 from ..posthoc import (
     CONTEXTS,
+    POSTHOC,
     STRESS_PER_KAPPA,
     STRESS_POINTS,
     EvalPlan,
@@ -153,6 +154,11 @@ def _run_plan(
             try:
                 cfg, agent = load_run_policy(store, rec, root, dev)
             except PolicyError as e:
+                # a run that already holds this grid needs no policy (an old run kept none): skip it
+                if not force and plan.grid is not None and any(
+                        already_evaluated(store, rec, s, plan.kappas(None, None))  # type: ignore[arg-type]
+                        for s in (plan.label, plan.label + POSTHOC)):
+                    continue
                 bad_input(str(e))
             # never the training-time rows: a label the run trained with is stored as <label>@posthoc
             split = stored_split(plan.label, cfg)

@@ -16,7 +16,7 @@ from ..config import RunConfig
 from ..cost import announce
 from ..limits import MAX_SEED, MAX_SEEDS, MAX_THREADS, MAX_WORKERS
 from ..store import ResultStore
-from ..training import RunResult, register
+from ..training import RunResult, recorded_checkpoint, register
 from .common import RunProgress, bad_input, console, open_store, out, require_extra, resolve_artifacts_dir
 
 EXECUTORS = ("local", "ray")
@@ -84,10 +84,11 @@ def check_options(o: LaunchOptions) -> LaunchOptions:
     return replace(o, device=check_device(o.device))
 
 
-def resume_step(store: ResultStore, run_id: int) -> int:
-    """The env step a run resumes from: its recorded checkpoint's (``training``), 0 if it has none."""
-    ckpt = store.artifact(run_id, "checkpoint")
-    return ckpt[1] if ckpt else 0
+def resume_step(store: ResultStore, run_id: int, cfg: RunConfig, artifacts: Path) -> int:
+    """The env step a run resumes from, as the trainer decides it (``training.recorded_checkpoint``): its
+    recorded checkpoint's, 0 if it has none or the file is gone."""
+    found = recorded_checkpoint(store, run_id, artifacts / cfg.config_hash())
+    return found[1] if found else 0
 
 
 def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOptions | None = None) -> None:
@@ -110,7 +111,7 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOp
             would = "skip (running in another process)"
         else:
             # the trainer rewinds to the recorded checkpoint: steps after it are trained again
-            at = start[cfg.config_hash()] = resume_step(store, rec.id) if store else 0
+            at = start[cfg.config_hash()] = resume_step(store, rec.id, cfg, artifacts) if store else 0
             would = f"resume from step {at:,} ({rec.steps_done:,} stored)" if at else "run"
             if rec.stale:
                 would += f" (stale: {rec.stale_reason()})"
@@ -154,7 +155,7 @@ def launch(
         todo.append(cfg)
         labels[rid] = f"run {rid} {cfg.algo}/{cfg.env} s{cfg.seed}"
         totals[rid] = cfg.steps
-        start[cfg.config_hash()] = resume_step(store, rid)
+        start[cfg.config_hash()] = resume_step(store, rid, cfg, artifacts)
     store.close()
     if not todo:
         console.print("nothing to do")

@@ -104,6 +104,10 @@ def report(
         bad_input(str(e))
     if table is not None and out_path is not None:
         bad_input("--out goes with --figure or --all; tables print to stdout (redirect them)")
+    if table in bundle.STUDIES and (algo, env, arm) != (None, None, None):
+        given = ", ".join(f for f, v in (("--algo", algo), ("--env", env), ("--arm", arm)) if v is not None)
+        bad_input(f"--table {table} reads its study's runs (tagged {bundle.STUDIES[table][0]}) and takes "
+                  f"only --tag; {given} does not apply")
 
     store = open_for_reading(db)
     env = _check_filters(store, algo, env)

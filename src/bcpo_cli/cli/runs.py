@@ -180,6 +180,12 @@ def prune(
     if store.sqlite_path == out_path.parent.resolve() / out_path.name:
         store.close()
         bad_input(f"--out {str(out_path)!r} is the source database; valid: a new file")
+    for key, value in exclude:  # a typo would silently keep the arm it meant to leave out
+        if not store.list_runs(tag=f"{key}={value}"):
+            known = sorted({store.tags(r.id)[key] for r in store.list_runs(tag=key)})
+            store.close()
+            bad_input(f"--exclude-tag {key}={value}: no run carries it; valid values of {key!r}: "
+                      f"{', '.join(known) or 'none (no run has the tag)'}")
     try:
         with console.status("copying"):
             st = prune_copy(store, out_path, REPORT_METRICS, REPORT_SPLITS, replace=force,

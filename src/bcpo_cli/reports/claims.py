@@ -71,6 +71,35 @@ CLAIMS: dict[str, str] = {
 }
 
 
+def paper_says(claim: str, env: str) -> str:
+    """What the paper itself shows for ``claim`` on ``env``: its Table 2 / Table 6 cells where the claim
+    rests on them (issue 21: "BCPO ahead of DR" is our reading of the abstract, while Table 2 has DR ahead
+    on CartPole and Hopper), else where the paper says it in words.  "—" where the paper has no cell."""
+    t2, t6 = paper.TABLE2, paper.TABLE6
+    if claim == "bcpo-ahead-of-dr":
+        if ("bcpo", env) not in t2 or ("dr", env) not in t2:
+            return "—"
+        b, d = t2["bcpo", env][0], t2["dr", env][0]
+        return f"Table 2: BCPO {b:.1f}, DR {d:.1f} ({'BCPO' if b > d else 'DR'} ahead)"
+    if claim == "mse-degrades-ood":
+        cells = [("mse", env) in t and ("dr", env) in t for t in (t2, t6)]
+        if not all(cells):
+            return "—"
+        keep = {a: t2[a, env][0] / t6[a, env][0] for a in ("mse", "dr")}
+        return f"Tables 2/6: test / train return MSE {keep['mse']:.2f}, DR {keep['dr']:.2f}"
+    if claim == "obsaug-strong":
+        rank = paper.paper_rank("test", "obsaug", env)
+        n = sum(e == env for _, e in t2)
+        return "—" if rank is None else f"Table 2: ObsAug {t2['obsaug', env][0]:.1f}, rank {rank} of {n}"
+    if claim == "latent-clusters":  # Fig. 7 is CartPole's alone
+        return ("Fig. 7: six compact, well-separated clusters at 85 % of training (in words)"
+                if env == "cartpole" else "— (Fig. 7 shows CartPole only)")
+    return {"bcpo-graceful-stress": "Sec. 7.2, Fig. 5: declines smoothly, no collapse at the boundary "
+                                    "(all six tasks, in words)",
+            "nce-approaches-log-n": "Sec. 6: a diagnostic to monitor (in words, no number)"}.get(claim, "—")
+
+
+
 # -- our numbers beside the paper's ---------------------------------------------------------------------
 def vs_paper(store: ResultStore, split: str, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
     """Per (algo, env) with a COMPLETED run and a cell in the paper's table: ``algo, env, n, mean, cov,
@@ -374,4 +403,5 @@ def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) ->
             + nce_approaches_log_n(store, runs, envs))
     t = pd.DataFrame(rows, columns=CLAIM_COLUMNS)
     t["env_label"] = t.env.map(env_label)
+    t["paper"] = [paper_says(c, e) for c, e in zip(t.claim, t.env, strict=True)]
     return t

@@ -233,21 +233,29 @@ def efficiency_vs_paper_grid(t: pd.DataFrame) -> Grid:
                 ["", *[env_label(e) for e in envs]], rows, notes, ranked=False)
 
 
+def claim_value(value: float, lo: float, hi: float) -> str:
+    """A claim's statistic and 95 % CI as the claims table prints it ("—" when it has none)."""
+    return f"{value:.3g} [{lo:.3g}, {hi:.3g}]" if math.isfinite(value) else "—"
+
+
 def claims_grid(t: pd.DataFrame) -> Grid:
     from .claims import CLAIMS
 
     rows = []
     for r in t.itertuples():
-        val = (f"{r.value:.3g} [{r.lo:.3g}, {r.hi:.3g}]" if math.isfinite(r.value) else "—")
+        val = claim_value(r.value, r.lo, r.hi)
         thr = f"{r.threshold:.3g}" if math.isfinite(r.threshold) else "—"
-        cells = [env_label(r.env), r.statistic or "—", r.n, val, thr, r.verdict, r.detail]
+        cells = [env_label(r.env), r.paper, r.statistic or "—", r.n, val, thr, r.verdict, r.detail]
         rows.append((CLAIMS.get(r.claim, r.claim), [Cell(c, _latex_escape(c)) for c in cells]))
-    notes = ["Value: the statistic with its 95 % stratified-bootstrap CI over runs (rliable; IQM of a "
+    notes = ["The paper, this task: the paper's own cells (Tables 2 and 6, ~5e5 steps) where the claim rests "
+             "on them, else where it says so in words. "
+             "Value: the statistic with its 95 % stratified-bootstrap CI over runs (rliable; IQM of a "
              "per-run score, or the probability of improvement P(X > Y)). n: runs (X/Y for a comparison). "
              "Verdict: holds / does not hold when the CI lies wholly above / below the threshold, "
              "not resolved when it straddles it or a side has fewer than 3 runs (docs/reports.md)."]
     return Grid("The paper's claims, measured", "tab:claims",
-                ["Claim", "Task", "Statistic", "n", "Value [95 % CI]", "Threshold", "Verdict", "Detail"],
+                ["Claim", "Task", "The paper, this task", "Statistic (ours)", "n", "Value [95 % CI]",
+                 "Threshold", "Verdict", "Detail"],
                 rows, notes, ranked=False, wrap=True)
 
 
@@ -287,6 +295,9 @@ LATEX_CHARS: dict[str, str] = {
     "κ": r"$\kappa$", "β": r"$\beta$", "±": r"$\pm$", "†": r"$^\dagger$", "×": r"$\times$", "∈": r"$\in$",
     "−": "$-$", "—": "---", "–": "--", "’": "'", "Î": r"$\hat{I}$", "≥": r"$\geq$", "≤": r"$\leq$",
     "≈": r"$\approx$", "·": r"$\cdot$", "½": r"$\frac{1}{2}$", "↗": r"$\nearrow$", "→": r"$\to$",
+    "α": r"$\alpha$", "φ": r"$\phi$", "μ": r"$\mu$", "σ": r"$\sigma$", "Σ": r"$\Sigma$", "√": r"$\surd$",
+    "≫": r"$\gg$", "¹": r"$^{1}$", "²": r"$^{2}$", "³": r"$^{3}$", "₁": r"$_{1}$", "₂": r"$_{2}$",
+    "ᵀ": r"$^{\top}$", "✓": r"$\checkmark$",
 }
 """Every character of plain text that LaTeX would not print as itself (``~`` is a tie, ``%`` a comment,
 ``_``/``^`` math-only, ``&`` a column, ``#`` a parameter), and the Unicode our texts use, which pdflatex's
@@ -327,17 +338,36 @@ def latex_width_pt(g: Grid) -> float:
     return CHAR_PT * sum(chars) + COLSEP_PT * (len(chars) - 1)
 
 
-def _wrap_spec(g: Grid) -> str:
-    """Column spec of a ``wrap`` grid's longtable: short columns ``l``; the long ones ``p`` columns that
-    share what is left of the line by their text, between 24 characters' share (room for a word such as
-    "Verdict") and 40's."""
+def _wrap_spec(g: Grid, char_pt: float = WRAP_CHAR_PT) -> tuple[str, bool]:
+    """Column spec of a ``wrap`` grid's longtable at ``char_pt`` points a character, and whether it fits
+    the line: short columns ``l``; the long ones ``p`` columns that share what is left of the line by their
+    text (between 24 characters' share and 40's), each at least as wide as its longest word (a ``p``
+    column cannot break a word: an overfull box)."""
     chars = _col_chars(g)
     long = {i: min(max(c, 24), 40) for i, c in enumerate(chars) if c > WRAP_MIN_CHARS}
-    fixed = sum(WRAP_CHAR_PT * c for i, c in enumerate(chars) if i not in long)
+    fixed = sum(char_pt * c for i, c in enumerate(chars) if i not in long)
     free = 0.97 - (fixed + 2 * WRAP_COLSEP_PT * (len(chars) - 1)) / TEXT_WIDTH_PT  # 3 %: estimate's slack
-    share = {i: free * w / sum(long.values()) for i, w in long.items()}
-    return "".join(f">{{\\raggedright\\arraybackslash}}p{{{share[i]:.3f}\\linewidth}}" if i in long else "l"
+    texts = [[g.header[0], *(lab for lab, _ in g.rows)]] + [
+        [g.header[i + 1], *(cs[i].text for _, cs in g.rows)] for i in range(len(g.header) - 1)]
+    floor = {i: 1.1 * char_pt * max(len(w) for s in texts[i] for w in s.split()) / TEXT_WIDTH_PT
+             for i in long}
+    held: dict[int, float] = {}  # columns at their floor; the others share what they leave
+    while True:
+        rest = {i: w for i, w in long.items() if i not in held}
+        left = free - sum(held.values())
+        share = {**held, **{i: left * w / sum(rest.values()) for i, w in rest.items()}}
+        low = [i for i in rest if share[i] < floor[i]]
+        if not low:
+            break
+        held.update({i: floor[i] for i in low})
+    spec = "".join(f">{{\\raggedright\\arraybackslash}}p{{{share[i]:.3f}\\linewidth}}" if i in long else "l"
                    for i in range(len(chars)))
+    return spec, sum(share.values()) <= free + 1e-9
+
+
+WRAP_SIZES = (("\\footnotesize", WRAP_CHAR_PT), ("\\scriptsize", 3.5), ("\\tiny", 2.8))
+"""Type sizes a ``wrap`` grid tries, largest first, with their points a character: the first whose
+columns fit the line (more columns, such as the claims' paper column, need smaller type)."""
 
 
 def _latex_rows(g: Grid) -> tuple[list[str], list[str]]:
@@ -384,8 +414,12 @@ def to_latex(g: Grid) -> str:
     needs = ", ".join(f"\\usepackage{p if p.startswith('[') else '{' + p + '}'}" for p in packages)
     out = [f"% Generated by `bcpo report`. Needs {needs}."]
     if g.wrap:
-        out += ["{\\footnotesize\\setlength{\\tabcolsep}{" + f"{WRAP_COLSEP_PT:g}pt" + "}",
-                f"\\begin{{longtable}}{{@{{}}{_wrap_spec(g)}@{{}}}}",
+        for size, char_pt in WRAP_SIZES:  # noqa: B007 (the size the loop stops at is used; the last if none fits)
+            spec, fits = _wrap_spec(g, char_pt)
+            if fits:
+                break
+        out += ["{" + size + "\\setlength{\\tabcolsep}{" + f"{WRAP_COLSEP_PT:g}pt" + "}",
+                f"\\begin{{longtable}}{{@{{}}{spec}@{{}}}}",
                 f"  {caption}\\label{{{g.label}}} \\\\", *head, "  \\endfirsthead", *head, "  \\endhead",
                 "    \\bottomrule", "  \\endlastfoot", *body, "\\end{longtable}}"]
         return "\n".join(out) + "\n"
