@@ -120,12 +120,13 @@ def _sweep_configs(name: str):
     return list(load_sweep(ROOT / "sweeps" / name).configs())
 
 
-RERUNS_PENDING = {"spdrl", "pearl", "bcpo"}
-"""Algorithms whose defaults issue 21 changed (SPDRL's budget-scaled teacher, PEARL's KL balance; BCPO's
-encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000): the example still holds their runs under
-the earlier defaults until the re-runs (studies/issue21/) land; then this set must become empty (the
-strict xfail below turns red).  SPaCE left it when studies/space-order returned its default to
-improvement, the ordering of the example's SPaCE runs."""
+RERUNS_PENDING: dict[str, set[str]] = {"cartpole-small.toml": {"pearl"}, "hopper-small.toml": {"pearl"}}
+"""Per sweep, the algorithms whose defaults issue 21 changed (SPDRL's budget-scaled teacher, PEARL's KL
+balance; BCPO's encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000) and whose re-runs are not
+all in the example yet (studies/issue21/): their cells are checked by the strict xfail below, which
+turns red once they are in; then take the algorithm out here.  BCPO and SPDRL left when their 5 + 3
+re-runs landed (2026-12-18); SPaCE when studies/space-order returned its default to improvement, the
+ordering of the example's SPaCE runs."""
 
 
 def _missing(cfgs) -> list[str]:
@@ -154,16 +155,15 @@ def test_every_cell_of_the_reproduction_is_completed_and_stressed(part):
         cfgs = _ablation_configs()
         assert len(cfgs) == 12
     else:
-        cfgs = [c for c in _sweep_configs(part) if c.algo not in RERUNS_PENDING]
+        cfgs = [c for c in _sweep_configs(part) if c.algo not in RERUNS_PENDING[part]]
     assert not _missing(cfgs)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 21's re-runs of SPDRL, PEARL and BCPO are not in the example "
-                   "yet; when they are, empty RERUNS_PENDING")
-@pytest.mark.parametrize("part", ["cartpole-small.toml", "hopper-small.toml"])
+@pytest.mark.xfail(strict=True, reason="issue 21's re-runs of these algorithms are not all in the example "
+                   "yet; when they are, take them out of RERUNS_PENDING")
+@pytest.mark.parametrize("part", [p for p, algos in RERUNS_PENDING.items() if algos])
 def test_the_pending_reruns_are_in_the_example(part):
-    assert RERUNS_PENDING
-    assert not _missing([c for c in _sweep_configs(part) if c.algo in RERUNS_PENDING])
+    assert not _missing([c for c in _sweep_configs(part) if c.algo in RERUNS_PENDING[part]])
 
 
 def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
@@ -194,3 +194,43 @@ def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
     assert mod.value(store, "asym bcpo cartpole test other") == "7.0"
     assert mod.value(store, "runs bcpo cartpole other") == "1"
     store.close()
+
+
+def test_every_spdrl_run_in_the_example_has_its_target_term_on():
+    """Issue 21's done-when: every SPDRL run in the example stores curriculum/alpha, > 0 over at least
+    half of its teacher updates (the earlier runs, alpha = 0 throughout, are left out of the example)."""
+    from bcpo_cli.reports.diagnostics import ALPHA_SHARE, spdrl_alpha
+
+    store = ResultStore(f"sqlite:///{EXAMPLE}", migrate=False)
+    ids = {r.id for r in store.list_runs(algo="spdrl")}
+    t = spdrl_alpha(store)
+    store.close()
+    assert ids and set(t.run_id) == ids, "an SPDRL run of the example is not a main run"
+    assert (t.updates > 0).all() and (t.share >= ALPHA_SHARE).all(), t.to_string()
+
+
+def test_the_example_holds_the_encoder_ratio_study():
+    """Issue 21's done-when: BCPO CartPole runs at >= 3 encoder ratios with >= 3 seeds each at 30k, the
+    study the default ratio cites, and its rule picks the default."""
+    from bcpo_cli.algos.bcpo import BCPOConfig
+    from bcpo_cli.reports.diagnostics import choose_ratio, enc_ratio_study, ratio_summary
+
+    store = ResultStore(f"sqlite:///{EXAMPLE}", migrate=False)
+    study = enc_ratio_study(store)
+    store.close()
+    seeds = study.groupby("ratio").seed.nunique()
+    assert (seeds >= 3).sum() >= 3, seeds
+    assert choose_ratio(ratio_summary(study))[0] == BCPOConfig().enc_ratio
+
+
+def test_an_arms_claims_read_its_own_latent_snapshots():
+    """The cluster claim of --arm beta-over-run reads the arm's BCPO runs' snapshots (it read 'no data'
+    while embedding_frame looked only among the main runs)."""
+    from bcpo_cli.reports.claims import claims
+    from bcpo_cli.reports.data import Selection
+
+    store = ResultStore(f"sqlite:///{EXAMPLE}", migrate=False)
+    t = claims(store, Selection(arm="beta-over-run"))
+    store.close()
+    row = t[(t.claim == "latent-clusters") & (t.env == "cartpole")].iloc[0]
+    assert row.verdict != "no data" and str(row.n) == "5", row.to_dict()

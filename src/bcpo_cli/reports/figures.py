@@ -236,9 +236,11 @@ def embedding_frame(store: ResultStore, sel: Selection = Selection(), run_id: in
     ``warmup``, and then marked ``before_training``."""
     if sel.algo and sel.algo != "bcpo":
         raise NoData("the embedding figure shows BCPO's latent snapshots only (--algo bcpo)")
-    runs = completed(load_runs(store, Selection("bcpo", sel.env, sel.tag)))
-    if run_id is not None:
+    if run_id is not None:  # a named run, main or not (the claims read an arm's runs through it)
+        runs = completed(load_runs(store, Selection("bcpo", sel.env), main_only=False))
         runs = runs[runs.run_id == run_id]
+    else:
+        runs = completed(load_runs(store, Selection("bcpo", sel.env, sel.tag, sel.arm)))
     m = metric_frame(store, runs, "latent/%", like=True)
     if m.empty:
         raise NoData("no COMPLETED BCPO run stored latent/ snapshots" + _hint(sel))
