@@ -3,6 +3,7 @@ replay-gap split, as known answers on stores written through ResultStore."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import pandas as pd
@@ -11,6 +12,7 @@ import pytest
 from bcpo_cli.reports.diagnostics import (
     choose_order,
     choose_ratio,
+    choose_recency,
     enc_ratio_study,
     ratio_summary,
     replay_gap,
@@ -22,7 +24,8 @@ from bcpo_cli.store import MetricRow, ResultStore
 def _run(store: ResultStore, algo: str, seed: int, params: dict, tags: dict | None = None,
          rows: list[MetricRow] = (), env: str = "cartpole") -> int:
     p = {"algo": algo, "env": env, "seed": seed, "steps": 1000, **params}
-    rid = store.create_run(config_hash=f"{algo}-{seed}-{sorted(params.items())}"[:64], algo=algo, env=env,
+    key = f"{algo}-{env}-{seed}-{sorted(params.items())}-{sorted((tags or {}).items())}"
+    rid = store.create_run(config_hash=hashlib.sha256(key.encode()).hexdigest(), algo=algo, env=env,
                            seed=seed, steps=1000, config=p, params=p, provenance={})
     if tags:
         store.set_tags(rid, tags)
@@ -167,6 +170,60 @@ def test_choose_order_follows_the_study_rule():
     assert choose_order(short) == (None, "not decided: arms short of 3 seeds: absolute (0 of 3)")
 
 
+def test_choose_recency_follows_the_ablation_reading():
+    def summ(default, whole):
+        cols = ["recency", "seeds", "probe_acc", "probe_se", "age4", "age4_se"]
+        return pd.DataFrame([(0.2, 3, *default), (1.0, 3, *whole)], columns=cols)
+
+    # probe +0.15 against 2 sqrt(0.02^2 + 0.02^2) = 0.057, oldest fifth +0.30 against 0.085: data age
+    verdict, why = choose_recency(summ((0.60, 0.02, 0.30, 0.03), (0.75, 0.02, 0.60, 0.03)))
+    assert verdict == "data age explains the gap", why
+    assert "= +0.15 against the noise 0.06; oldest fifth +0.30 against 0.08" in why
+    # probe +0.04 within 0.057: data age alone does not explain it (whatever the oldest fifth does)
+    assert choose_recency(summ((0.60, 0.02, 0.30, 0.03), (0.64, 0.02, 0.60, 0.03)))[0] == \
+        "data age alone does not explain the gap"
+    # probe beyond the noise, oldest fifth +0.05 within its 0.085: only part
+    assert choose_recency(summ((0.60, 0.02, 0.30, 0.03), (0.75, 0.02, 0.35, 0.03)))[0] == \
+        "data age explains part of the gap"
+    # the whole buffer codes worse beyond the noise
+    assert choose_recency(summ((0.60, 0.02, 0.30, 0.03), (0.45, 0.02, 0.30, 0.03)))[0] == \
+        "data age does not explain the gap"
+    short = summ((0.6, 0.02, 0.3, 0.03), (0.7, 0.02, 0.5, 0.03)).assign(seeds=[5, 2])
+    assert choose_recency(short) == (None, "not decided: each arm needs 3 runs; have recency 0.2 (5), "
+                                           "recency 1 (2)")
+
+
+def _probe_rows(probe: float, old: float) -> list[MetricRow]:
+    ages = [MetricRow(f"ib/probe_acc_age{q}", 1000, 0.9 - (0.9 - old) * q / 4, 0.0) for q in range(5)]
+    return [*ages, MetricRow("ib/probe_acc", 1000, probe, 0.0), MetricRow("ib/nce_eval", 1000, 1.0, 0.0),
+            MetricRow("eval/test_return", 1000, 100.0 + 100 * probe, 0.0)]
+
+
+def test_report_table_replay_ablation(db_url):
+    """The ablation's tagged runs beside the main BCPO runs of the same task at the same encoder ratio
+    and beta horizon (a main run at another ratio, on another task, or a study arm stays out)."""
+    store = ResultStore(db_url)
+    same = {"algo_params.enc_ratio": 5.0, "algo_params.beta_horizon": 500000}
+    for seed, (p, old) in enumerate(((0.60, 0.30), (0.62, 0.32), (0.58, 0.28))):
+        _run(store, "bcpo", seed, {**same, "algo_params.recency": 0.2}, None, _probe_rows(p, old))
+    for seed, (p, old) in enumerate(((0.80, 0.70), (0.82, 0.72), (0.78, 0.68))):
+        _run(store, "bcpo", seed, {**same, "algo_params.recency": 1.0},
+             {"study": "replay-gap", "arm": "replay-gap-recency-1"}, _probe_rows(p, old))
+    _run(store, "bcpo", 7, {"algo_params.enc_ratio": 20.0, "algo_params.beta_horizon": 500000,
+                            "algo_params.recency": 0.2}, None, _probe_rows(0.1, 0.1))
+    _run(store, "bcpo", 8, {**same, "algo_params.recency": 0.2}, None, _probe_rows(0.1, 0.1), env="hopper")
+    _run(store, "bcpo", 9, {**same, "algo_params.recency": 0.2}, {"arm": "other"}, _probe_rows(0.1, 0.1))
+    store.close()
+    r = _report(db_url, "replay-ablation")
+    assert r.exit_code == 0, r.output
+    assert "| 0.2 | 3 | 0.60 ± 0.01 | 0.90 | 0.30 ± 0.01 | 1.00 | 160.0 ± 1.2 |" in r.stdout, r.stdout
+    assert "| 1 | 3 | 0.80 ± 0.01 | 0.90 | 0.70 ± 0.01 | 1.00 | 180.0 ± 1.2 |" in r.stdout, r.stdout
+    assert "Reading: data age explains the gap (probe P(recency 1) − P(recency 0.2) = +0.20" in r.stdout
+    assert r.stdout.count("CartPole s") == 6  # the per-run grid: the six compared runs only
+    refused = _report(db_url, "replay-ablation", "--env", "cartpole")
+    assert refused.exit_code == 2 and "--env does not apply" in refused.output
+
+
 def test_report_table_space_order(db_url):
     """Per arm mean ± SE from the study's tagged SPaCE runs (the order read from each run's params)."""
     store = ResultStore(db_url)
@@ -198,11 +255,13 @@ def test_diagnostic_tables_in_latex_are_plain_ascii(db_url):
                  [MetricRow("eval/test_return", 1000, 100.0 + seed, 0.0)])
     _run(store, "spdrl", 0, {}, None, SPDRL_TRACE)
     ages = [MetricRow(f"ib/probe_acc_age{q}", 1000, 0.8 - 0.1 * q, 0.0) for q in range(5)]
-    _run(store, "bcpo", 9, {}, None, [*ages, MetricRow("ib/probe_acc", 1000, 0.7, 0.0),
-                                      MetricRow("ib/probe_acc_c0", 1000, 0.7, 0.0),
-                                      MetricRow("ib/recent_share_c0", 1000, 0.5, 0.0)])
+    _run(store, "bcpo", 9, {"algo_params.recency": 0.2}, None,
+         [*ages, MetricRow("ib/probe_acc", 1000, 0.7, 0.0), MetricRow("ib/probe_acc_c0", 1000, 0.7, 0.0),
+          MetricRow("ib/recent_share_c0", 1000, 0.5, 0.0)])
+    _run(store, "bcpo", 10, {"algo_params.recency": 1.0}, {"study": "replay-gap"},
+         [*ages, MetricRow("ib/probe_acc", 1000, 0.7, 0.0), MetricRow("eval/test_return", 1000, 1.0, 0.0)])
     store.close()
-    for table in ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap"):
+    for table in ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation"):
         r = _report(db_url, table, "--format", "latex")
         assert r.exit_code == 0, r.output
         bad = sorted({ch for ch in r.stdout if not ch.isascii()})

@@ -31,7 +31,7 @@ from . import tables as T
 from .data import NoData, Selection
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
-DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap")
+DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation")
 """Issue 21's diagnostics (``reports.diagnostics``): ``--table`` only, not in ``--all`` (most databases
 hold no study)."""
 SPLITS = {"testing": "test", "training": "train"}
@@ -105,6 +105,8 @@ STUDIES = {
                   fm.enc_ratio_grids),
     "space-order": (D.SPACE_TAG, D.order_study, D.order_summary, D.choose_order, D.ORDER_RULE,
                     fm.order_grids),
+    "replay-ablation": (D.REPLAY_TAG, D.recency_study, D.recency_summary, D.choose_recency, D.REPLAY_RULE,
+                        fm.recency_grids),
 }
 """The studies among DIAGNOSTIC_TABLES: default tag, per-run reader, per-arm summary, the rule fixed before
 the runs, its words, and the grids."""

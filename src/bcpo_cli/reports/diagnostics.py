@@ -29,6 +29,14 @@ ORDER_RULE = ("if |R(absolute) − R(improvement)| > 2·sqrt(SE(absolute)² + SE
               "the higher R; otherwise improvement, the paper's rule as reported "
               "(studies/space-order/README.md).")
 """``choose_order``'s rule in words, as the study's README fixed it before the runs."""
+REPLAY_TAG = "study=replay-gap"
+"""Tag of the replay-gap ablation's runs (studies/replay-gap/README.md)."""
+REPLAY_RULE = ("P = the mean whole-buffer probe at the last diagnostic, noise = 2·sqrt(SE(recency 1)² + "
+               "SE(default)²): data age explains the gap if P(recency 1) − P(default) > noise and the oldest "
+               "fifth's accuracy rises by more than its own noise; if the difference is within the noise, "
+               "data age alone does not explain it and the curriculum is the next test "
+               "(studies/replay-gap/README.md).")
+"""``choose_recency``'s rule in words, as the ablation's README fixed it before the runs."""
 ALPHA_SHARE = 0.5
 """Issue 21's check of SPDRL: alpha > 0 over at least this share of a run's teacher updates."""
 
@@ -136,6 +144,71 @@ def choose_order(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[str | None,
         return pick, f"gap R(absolute) - R(improvement) = {gap:.1f} beyond the noise {noise:.1f}: {pick}"
     return "improvement", (f"gap R(absolute) - R(improvement) = {gap:.1f} within the noise {noise:.1f}: "
                            "not told apart, so the paper's rule, improvement")
+
+
+def recency_study(store: ResultStore, tag: str = REPLAY_TAG) -> pd.DataFrame:
+    """The replay-gap ablation (issue 21): one row per COMPLETED run, its runs (tagged ``tag``) beside the
+    main BCPO runs of the same tasks at the same encoder ratio and β horizon, the comparison the README
+    fixed: ``run_id, env, seed, recency, probe_acc, age0, age4, nce_eval, final_test, mean_test,
+    wall_min`` (the diagnostics at each run's last one, as ``replay_gap``)."""
+    cols = ["run_id", "env", "seed", "recency", "probe_acc", "age0", "age4", "nce_eval", "final_test",
+            "mean_test", "wall_min"]
+    arm = completed(load_runs(store, Selection("bcpo", tag=tag)))
+    if arm.empty:
+        return pd.DataFrame(columns=cols)
+
+    def setting(p: dict) -> tuple:
+        return p.get("algo_params.enc_ratio"), p.get("algo_params.beta_horizon")
+
+    same = {setting(p) for p in arm.params}
+    main = completed(load_runs(store, Selection("bcpo")))
+    main = main[main.env.isin(set(arm.env)) & np.array([setting(p) in same for p in main.params], dtype=bool)]
+    runs = pd.concat([arm, main[~main.run_id.isin(arm.run_id)]], ignore_index=True)
+    runs = runs.assign(recency=[float(p["algo_params.recency"]) for p in runs.params])
+    gap = replay_gap(store, Selection("bcpo", tag=tag))
+    gap = pd.concat([gap, replay_gap(store, Selection("bcpo"))], ignore_index=True).drop_duplicates("run_id")
+    out = runs[["run_id", "env", "seed", "recency"]].merge(
+        gap[["run_id", "probe_acc", "age0", "age4"]], on="run_id")
+    nce = _final(metric_frame(store, runs, "ib/nce_eval"))[["run_id", "value"]].rename(
+        columns={"value": "nce_eval"})
+    out = out.merge(nce, on="run_id", how="left").merge(_returns(store, runs), on="run_id")
+    return out[cols].sort_values(["recency", "env", "seed"]).reset_index(drop=True)
+
+
+def recency_summary(study: pd.DataFrame) -> pd.DataFrame:
+    """Per recency: seeds, the mean and standard error (seed sd / sqrt n) of the whole-buffer probe, its
+    oldest fifth and the final test return, the means of the other columns."""
+    g = study.groupby("recency")
+    out = g.agg(seeds=("run_id", "size"), probe_acc=("probe_acc", "mean"), probe_sd=("probe_acc", "std"),
+                age0=("age0", "mean"), age4=("age4", "mean"), age4_sd=("age4", "std"),
+                nce_eval=("nce_eval", "mean"), final_test=("final_test", "mean"),
+                final_sd=("final_test", "std"), wall_min=("wall_min", "mean")).reset_index()
+    for m in ("probe", "age4", "final"):
+        out[f"{m}_se"] = out[f"{m}_sd"] / np.sqrt(out.seeds)
+    return out
+
+
+def choose_recency(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[str | None, str]:
+    """The replay-gap ablation's reading (``REPLAY_RULE``): (verdict, why); None while an arm lacks
+    ``min_seeds`` runs.  The default arm is the smallest recency, the ablation's the largest (1.0)."""
+    if len(summary) < 2 or (summary.seeds < min_seeds).any():
+        have = ", ".join(f"recency {r:g} ({int(n)})" for r, n in zip(summary.recency, summary.seeds,
+                                                                    strict=True))
+        return None, f"not decided: each arm needs {min_seeds} runs; have {have or 'none'}"
+    d, a = summary.iloc[0], summary.iloc[-1]
+    gap, noise = a.probe_acc - d.probe_acc, 2 * math.sqrt(a.probe_se ** 2 + d.probe_se ** 2)
+    old, old_noise = a.age4 - d.age4, 2 * math.sqrt(a.age4_se ** 2 + d.age4_se ** 2)
+    head = (f"probe P(recency {a.recency:g}) − P(recency {d.recency:g}) = {gap:+.2f} against the noise "
+            f"{noise:.2f}; oldest fifth {old:+.2f} against {old_noise:.2f}")
+    if gap > noise and old > old_noise:
+        return "data age explains the gap", f"{head}: both beyond the noise"
+    if abs(gap) <= noise:
+        return ("data age alone does not explain the gap",
+                f"{head}: the probe within the noise, so the curriculum is the next test")
+    if gap > noise:
+        return ("data age explains part of the gap",
+                f"{head}: the probe rises beyond the noise, the oldest fifth not beyond its own")
+    return "data age does not explain the gap", f"{head}: coding the whole buffer lowers the probe"
 
 
 def spdrl_alpha(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:
