@@ -128,11 +128,21 @@ def test_runs_list_shows_rate_and_eta_of_running_runs_only(db_url):
     assert abs(rows[live]["eta_s"] - ((500_000 - 21_000) / 5.0 - 10.0)) < 5.0
     assert rows[dead]["rate_sps"] is None and rows[dead]["progress_note"] == STALE
     assert rows[done]["rate_sps"] is None and rows[done]["eta_s"] is None
-    table = CliRunner().invoke(app, ["runs", "list", "--db", db_url], env={"COLUMNS": "200"}).output
-    line = {int(ln.split("│")[1]): ln for ln in table.splitlines() if ln.count("│") > 3 and
-            ln.split("│")[1].strip().isdigit()}
-    assert " 5 " in line[live] and "26:36:" in line[live], table  # 95,790 s = 26:36:30
-    assert "stale" in line[dead] and "COMPLETED" in line[done] and line[done].count(" - ") >= 2, table
+    # the table in an 80-column terminal (CI's, a pager's): every cell whole, none cut to "…"
+    table = CliRunner().invoke(app, ["runs", "list", "--db", db_url], env={"COLUMNS": "80"}).output
+    assert "…" not in table and max(map(len, table.splitlines())) <= 80, table
+    line = {int(ln.split()[0]): ln.split() for ln in table.splitlines() if ln.split()[:1] != []
+            and ln.split()[0].isdigit()}
+    head = next(ln.split() for ln in table.splitlines() if ln.split()[:2] == ["id", "algo"])
+    assert head == ["id", "algo", "env", "seed", "status", "steps", "sps", "ETA", "train", "test"], table
+    cell = {rid: dict(zip(head, cells, strict=False)) for rid, cells in line.items()}
+    assert cell[live]["sps"] == "5" and cell[live]["ETA"].startswith("26:36:"), table  # 95,790 s
+    assert cell[dead]["sps"] == "stale" and cell[dead]["ETA"] == "-", table
+    assert cell[done]["status"] == "COMPLETED" and cell[done]["sps"] == cell[done]["ETA"] == "-", table
+    # with no RUNNING run, rate and ETA are no columns at all
+    quiet = CliRunner().invoke(app, ["runs", "list", "--status", "COMPLETED", "--db", db_url],
+                               env={"COLUMNS": "80"}).output
+    assert "sps" not in quiet and "ETA" not in quiet and "COMPLETED" in quiet, quiet
 
 
 def _set(store: ResultStore, rid: int, started: float, steps_done: int, beat: float) -> None:

@@ -51,19 +51,24 @@ def list_runs(
     if as_json:
         out.print_json(json.dumps(rows))
         return
-    t = Table(title=f"{len(rows)} runs")
-    for c in ("id", "algo", "env", "seed", "status", "steps", "sps", "ETA", "train ret", "test ret"):
-        t.add_column(c, no_wrap=c in ("status", "env", "algo", "steps", "ETA"))
+    # Fits an 80-column terminal without cutting a cell to "…": rate and ETA only while some run is
+    # RUNNING (they are "-" for every other run), one space between columns, no box.
+    live = any(r["status"] == "RUNNING" for r in rows)
+    cols = ["id", "algo", "env", "seed", "status", "steps", *(["sps", "ETA"] if live else []), "train",
+            "test"]
+    t = Table(title=f"{len(rows)} runs", caption="train, test: the last evaluation's mean return",
+              box=None, padding=(0, 1), collapse_padding=True, pad_edge=False, header_style="bold")
+    for c in cols:
+        t.add_column(c, no_wrap=True, justify="right" if c in ("id", "seed", "sps", "train", "test")
+                     else "left")
     for r in rows:
         running = r["status"] == "RUNNING"
-        t.add_row(
-            str(r["id"]), r["algo"], r["env"], str(r["seed"]), r["status"],
-            f"{r['steps_done']}/{r['steps']}",
-            (f"{r['rate_sps']:.3g}" if r["rate_sps"] is not None else r["progress_note"] or "?")
-            if running else "-",
-            (format_eta(r["eta_s"]) if running and r["progress_note"] != "stale" else "-"),
-            _fmt(r["eval_train_return"]), _fmt(r["eval_test_return"]),
-        )
+        rate = (f"{r['rate_sps']:.3g}" if r["rate_sps"] is not None else r["progress_note"] or "?") \
+            if running else "-"
+        eta = format_eta(r["eta_s"]) if running and r["progress_note"] != "stale" else "-"
+        t.add_row(str(r["id"]), r["algo"], r["env"], str(r["seed"]), r["status"],
+                  f"{r['steps_done']}/{r['steps']}", *([rate, eta] if live else []),
+                  _fmt(r["eval_train_return"]), _fmt(r["eval_test_return"]))
     out.print(t)
 
 
