@@ -23,7 +23,8 @@ runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm
 - ``curve ALGO ENV SPLIT STEP [ARM]``: the seed mean of ``eval/{SPLIT}_return`` at STEP, "%.0f";
 - ``asym ALGO ENV SPLIT [ARM]``: the seed mean of the asymptotic return (each run's last 5 evaluations,
   as Tables 2 and 6 take it), "%.1f";
-- ``per-run ALGO ENV SPLIT [ARM]``: each run's asymptotic return, lowest first, "%.0f, %.0f, ...";
+- ``per-run ALGO ENV SPLIT [ARM]``: each run's asymptotic return, lowest first, "{:,.0f}" joined by
+  ", " (so 1,234);
 - ``last ALGO ENV KEY [ARM]``: the mean over runs of metric KEY's last logged value, "%.3g";
 - ``stress-range ALGO ENV [ARM]``: lowest and highest over kappa of the seed-mean stress return, "lo-hi";
 - ``wall ALGO ENV [ARM]``: the mean over the runs of the recorded wall minutes (ended - started),
@@ -56,6 +57,13 @@ def _main_runs(store, algo: str, env: str, arm: str = ""):
     runs = completed(load_runs(store, Selection(algo, env, arm=arm or None)))
     if runs.empty:
         raise SystemExit(f"no COMPLETED {'main' if not arm else arm} {algo}/{env} run in the page's database")
+    # an arm stands in only for the (algo, env) it covers: elsewhere --arm gives the main runs, which
+    # would put a main number where the page means the arm's
+    if arm and not any(t.get("arm") == arm for t in runs.tags):
+        arms = sorted({t["arm"] for t in load_runs(store, Selection(algo, env), main_only=False).tags
+                       if "arm" in t})
+        raise SystemExit(f"arm {arm!r} has no COMPLETED {algo}/{env} run; arms there: "
+                         f"{', '.join(arms) or 'none'}")
     return runs
 
 
@@ -73,7 +81,10 @@ def _scores(store, algo: str, env: str, split: str, arm: str = ""):
     from bcpo_cli.reports.data import curves
     from bcpo_cli.reports.tables import asymptotic_returns
 
-    return asymptotic_returns(curves(store, _main_runs(store, algo, env, arm), split)).score
+    scores = asymptotic_returns(curves(store, _main_runs(store, algo, env, arm), split)).score
+    if scores.empty:
+        raise SystemExit(f"no {split} evaluations of {algo}/{env}{f' (arm {arm})' if arm else ''}")
+    return scores
 
 
 def _asym(store, algo: str, env: str, split: str, arm: str = "") -> str:
@@ -148,10 +159,19 @@ VALUES = {"curve": _curve, "asym": _asym, "per-run": _per_run, "last": _last, "s
 
 def value(store, spec: str) -> str:
     """The text of one inline number ``KIND ARGS``."""
+    import inspect
+
     kind, *args = shlex.split(spec)
     if kind not in VALUES:
         raise SystemExit(f"unknown inline value {kind!r}; valid: {', '.join(VALUES)}")
-    return VALUES[kind](store, *args)
+    f = VALUES[kind]
+    try:
+        inspect.signature(f).bind(store, *args)
+    except TypeError:
+        params = list(inspect.signature(f).parameters.values())[1:]
+        want = " ".join(p.name.upper() if p.default is p.empty else f"[{p.name.upper()}]" for p in params)
+        raise SystemExit(f"inline value {spec!r}: {kind} takes {want}") from None
+    return f(store, *args)
 
 
 def run(command: str) -> str:

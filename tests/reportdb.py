@@ -117,3 +117,24 @@ def _latent(env: str) -> list[MetricRow]:
                     vals[f"cov{d}_{e}"] = (0.05 + 0.2 * (1 - f)) if d == e else 0.01
             rows += [MetricRow(f"latent/c{c}/{k}", step, v, 0.0) for k, v in vals.items()]
     return rows
+
+
+SIX_TASKS = ("cartpole", "hopper", "walker2d", "halfcheetah", "ant", "humanoid")
+
+
+def build_six(url: str) -> ResultStore:
+    """BCPO and DR, 3 seeds each, on every paper task (issue 24: the report's columns beyond CartPole and
+    Hopper): test curve A = 100 (task index + 1) for BCPO and 0.9 of it for DR, train 1.1 A, a stress
+    grid at every kappa of ``STRESS_KAPPAS``."""
+    store = ResultStore(url)
+    for i, env in enumerate(SIX_TASKS):
+        for algo, scale in (("bcpo", 1.0), ("dr", 0.9)):
+            a = 100.0 * (i + 1) * scale
+            for seed, off in zip(SEEDS, OFFSETS, strict=True):
+                rid = _run(store, algo, env, seed)
+                evals = [EvalRow(STEPS, "stress", j, k, [k], a * (1 - abs(k - 1.4) / 4) + off, 500)
+                         for j, k in enumerate(STRESS_KAPPAS)]
+                store.record(rid, _curve(a, off, "test") + _curve(1.1 * a, off, "train"), evals,
+                             steps_done=STEPS)
+                store.finish_run(rid, "COMPLETED")
+    return store

@@ -189,6 +189,9 @@ def test_paper_says_reads_the_papers_own_cells():
     assert paper_says("bcpo-ahead-of-dr", "halfcheetah") == "Table 2: BCPO 3129.1, DR 2449.7 (BCPO ahead)"
     # 31.11 / 1167.83 and 1266.34 / 1331.84
     assert paper_says("mse-degrades-ood", "hopper") == "Tables 2/6: test / train return MSE 0.03, DR 0.95"
+    # a user's own task is not the paper's: nothing it says, in words or cells
+    assert {paper_says(c, "pendulum") for c in ("bcpo-graceful-stress", "nce-approaches-log-n",
+                                               "latent-clusters", "bcpo-ahead-of-dr")} == {"—"}
     assert paper_says("obsaug-strong", "cartpole") == "Table 2: ObsAug 418.8, rank 1 of 8"
     assert paper_says("latent-clusters", "hopper").startswith("— (Fig. 7 shows CartPole only)")
     assert paper_says("bcpo-ahead-of-dr", "pendulum") == "—"

@@ -191,6 +191,13 @@ def test_choose_recency_follows_the_ablation_reading():
     short = summ((0.6, 0.02, 0.3, 0.03), (0.7, 0.02, 0.5, 0.03)).assign(seeds=[5, 2])
     assert choose_recency(short) == (None, "not decided: each arm needs 3 runs; have recency 0.2 (5), "
                                            "recency 1 (2)")
+    # two tasks are read apart, never pooled
+    two = pd.concat([summ((0.60, 0.02, 0.30, 0.03), (0.75, 0.02, 0.60, 0.03)).assign(env="cartpole"),
+                     summ((0.60, 0.02, 0.30, 0.03), (0.61, 0.02, 0.30, 0.03)).assign(env="hopper")])
+    verdict, why = choose_recency(two)
+    assert verdict == ("CartPole: data age explains the gap; Hopper: data age alone does not explain the "
+                       "gap"), verdict
+    assert why.startswith("CartPole: probe P(recency 1) − P(recency 0.2) = +0.15") and "Hopper: probe" in why
 
 
 def _probe_rows(probe: float, old: float) -> list[MetricRow]:
@@ -211,13 +218,15 @@ def test_report_table_replay_ablation(db_url):
              {"study": "replay-gap", "arm": "replay-gap-recency-1"}, _probe_rows(p, old))
     _run(store, "bcpo", 7, {"algo_params.enc_ratio": 20.0, "algo_params.beta_horizon": 500000,
                             "algo_params.recency": 0.2}, None, _probe_rows(0.1, 0.1))
+    _run(store, "bcpo", 6, {**same, "algo_params.recency": 0.2, "steps": 500000}, None,
+         _probe_rows(0.1, 0.1))  # the same settings at another budget: not the comparison
     _run(store, "bcpo", 8, {**same, "algo_params.recency": 0.2}, None, _probe_rows(0.1, 0.1), env="hopper")
     _run(store, "bcpo", 9, {**same, "algo_params.recency": 0.2}, {"arm": "other"}, _probe_rows(0.1, 0.1))
     store.close()
     r = _report(db_url, "replay-ablation")
     assert r.exit_code == 0, r.output
-    assert "| 0.2 | 3 | 0.60 ± 0.01 | 0.90 | 0.30 ± 0.01 | 1.00 | 160.0 ± 1.2 |" in r.stdout, r.stdout
-    assert "| 1 | 3 | 0.80 ± 0.01 | 0.90 | 0.70 ± 0.01 | 1.00 | 180.0 ± 1.2 |" in r.stdout, r.stdout
+    assert "| 0.2 | CartPole | 3 | 0.60 ± 0.01 | 0.90 | 0.30 ± 0.01 | 1.00 | 160.0 ± 1.2 |" in r.stdout
+    assert "| 1 | CartPole | 3 | 0.80 ± 0.01 | 0.90 | 0.70 ± 0.01 | 1.00 | 180.0 ± 1.2 |" in r.stdout
     assert "Reading: data age explains the gap (probe P(recency 1) − P(recency 0.2) = +0.20" in r.stdout
     assert r.stdout.count("CartPole s") == 6  # the per-run grid: the six compared runs only
     refused = _report(db_url, "replay-ablation", "--env", "cartpole")

@@ -106,12 +106,12 @@ def test_runs_list_shows_rate_and_eta_of_running_runs_only(db_url):
     now = time.time()
     started = now - 2000.0
 
-    def run(seed: int) -> int:
-        return store.create_run(config_hash=f"h{seed}", algo="bcpo", env="hopper", seed=seed,
+    def run(seed: int, algo: str = "bcpo", env: str = "hopper") -> int:
+        return store.create_run(config_hash=f"h{seed}", algo=algo, env=env, seed=seed,
                                 steps=500_000, config={"sac": {"warmup_steps": 3000}}, params={},
                                 provenance={"host": "elsewhere", "pid": 1})
 
-    live, dead, done = run(0), run(1), run(2)
+    live, dead, done = run(0), run(1), run(12, "obsaug", "halfcheetah")  # the widest names
     for rid in (live, dead, done):
         store.start_run(rid, {"host": "elsewhere", "pid": 1})
     old = [MetricRow("time/sps", s, 1.0, started - 9000.0 + s / 10) for s in range(1000, 15001, 1000)]
@@ -120,6 +120,8 @@ def test_runs_list_shows_rate_and_eta_of_running_runs_only(db_url):
     store.record(live, old + new, [], 15000)
     _set(store, live, started, 21_000, beat)
     _set(store, dead, started, 8000, now - 3600.0)  # heartbeat an hour old: stale (limit 120 s)
+    store.record(done, [MetricRow("eval/train_return", 500_000, 12345.6, now),
+                        MetricRow("eval/test_return", 500_000, -1234.4, now)], [], 500_000)
     store.finish_run(done, "COMPLETED")
     store.close()
     rows = {r["id"]: r for r in json.loads(CliRunner().invoke(app, ["runs", "list", "--json", "--db",
@@ -139,6 +141,8 @@ def test_runs_list_shows_rate_and_eta_of_running_runs_only(db_url):
     assert cell[live]["sps"] == "5" and cell[live]["ETA"].startswith("26:36:"), table  # 95,790 s
     assert cell[dead]["sps"] == "stale" and cell[dead]["ETA"] == "-", table
     assert cell[done]["status"] == "COMPLETED" and cell[done]["sps"] == cell[done]["ETA"] == "-", table
+    assert cell[live]["steps"] == "21k/500k" and cell[done]["steps"] == "500k/500k", table
+    assert (cell[done]["train"], cell[done]["test"]) == ("12346", "-1234"), table  # never 1.235e+04
     # with no RUNNING run, rate and ETA are no columns at all
     quiet = CliRunner().invoke(app, ["runs", "list", "--status", "COMPLETED", "--db", db_url],
                                env={"COLUMNS": "80"}).output

@@ -106,6 +106,10 @@ def test_prune_leaves_out_the_runs_of_an_excluded_tag(tmp_path):
                                "--exclude-tag", "arm=olde"])
     assert typo.exit_code == 2 and "valid values of 'arm': new, old" in typo.output, typo.output
     assert not (tmp_path / "t.db").exists()
+    star = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(tmp_path / "t.db"),
+                               "--exclude-tag", "arm=ol*"])  # list_runs' prefix match would let it through
+    assert star.exit_code == 2 and "no run carries it" in star.output, star.output
+    assert not (tmp_path / "t.db").exists()
     bad = runner.invoke(app, ["runs", "prune", "--db", src_url, "--out", str(tmp_path / "b.db"),
                               "--exclude-tag", "arm"])
     assert bad.exit_code == 2 and "KEY=VALUE" in bad.output and not (tmp_path / "b.db").exists()

@@ -217,6 +217,33 @@ def test_latex_resizes_only_a_table_wider_than_the_text(store):
         tables.testing_table(store), "test"))
 
 
+def _wrap_grid(*columns: str) -> fm.Grid:
+    """A ``wrap`` grid (as the claims table is): header Claim + one column per text, one row "x"."""
+    head = ["Claim", *(f"c{i}" for i in range(len(columns)))]
+    return fm.Grid("t", "tab:t", head, [("x", [fm.Cell(c, c) for c in columns])], ranked=False, wrap=True)
+
+
+def test_wrap_columns_share_the_line_and_hold_their_longest_word():
+    """Known answers of formats._wrap_spec at 4 pt a character (345 pt line, 3 % slack, 2 pt gaps): the
+    label column "Claim" is fixed (5 chars = 20 pt), so the long columns share 0.97 - (20 + 4 n) / 345.
+    One column takes it all; of two equal ones (weights 40 and 40), one whose longest word (40 chars)
+    needs 1.1 * 4 * 40 / 345 = 0.510 of the line is held there and the other gets the rest, 0.379."""
+    spec, fits = fm._wrap_spec(_wrap_grid("word " * 6), 4.0)
+    assert fits and spec == "l>{\\raggedright\\arraybackslash}p{0.900\\linewidth}", spec
+    spec, fits = fm._wrap_spec(_wrap_grid("w" * 40, "word " * 8), 4.0)
+    assert fits and "p{0.510\\linewidth}" in spec and spec.endswith("p{0.379\\linewidth}"), spec
+
+
+def test_a_wrap_table_takes_the_largest_type_whose_columns_hold_their_words():
+    """Three columns each holding one unbreakable word: 26 characters fit at \\scriptsize (3.5 pt: 3 x
+    0.290 = 0.870 of the 0.884 left) but not at \\footnotesize (3 x 0.332 = 0.995 > 0.877); 30 characters
+    need \\tiny; short words stay at \\footnotesize."""
+    assert fm.to_latex(_wrap_grid(*["word " * 4] * 3)).count("{\\footnotesize") == 1
+    assert "{\\scriptsize" in fm.to_latex(_wrap_grid(*["w" * 26] * 3))
+    assert "{\\tiny" in fm.to_latex(_wrap_grid(*["w" * 30] * 3))
+    assert not fm._wrap_spec(_wrap_grid(*["w" * 26] * 3), 4.0)[1]
+
+
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-base)")
 def test_all_writes_a_tables_tex_that_compiles(store, tmp_path):
     out = tmp_path / "rep"

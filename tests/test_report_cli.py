@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bcpo_cli.cli import app
-from reportdb import build
+from reportdb import SIX_TASKS, build, build_six
 
 EXAMPLE = Path(__file__).parent / "data" / "smoke-0001.db"
 """The smoke sweep (sweeps/smoke.toml) at schema 0001, before tags: what an old database looks like."""
@@ -80,6 +80,30 @@ def test_all_writes_every_output_and_index(db, tmp_path):
             assert (out / f"{name}.{ext}").is_file()
     assert f"bcpo report --table testing --format latex --db {db}" in page
     assert "Not produced" not in page
+
+
+def test_all_renders_a_column_for_every_task_with_runs(db_url, tmp_path):
+    """Issue 24: all six paper tasks' columns, in the tables, the paper comparison and the claims (the
+    asymptotic return, last 5 evaluations of A * step / 1000, is 0.8 A: BCPO 80 (i + 1), DR 72 (i + 1))."""
+    build_six(db_url).close()
+    out = tmp_path / "report"
+    r = invoke("--all", "--out", str(out), "--db", db_url)
+    assert r.exit_code == 0, r.output
+    t = pd.read_csv(out / "testing.csv")
+    assert sorted(t.env.unique()) == sorted(SIX_TASKS)
+    for i, env in enumerate(SIX_TASKS):
+        got = t[t.env == env].set_index("algo")["mean"]
+        assert got.to_dict() == pytest.approx({"bcpo": 80.0 * (i + 1), "dr": 72.0 * (i + 1)}), env
+    md = (out / "testing.md").read_text(encoding="utf-8")
+    head = next(ln for ln in md.splitlines() if ln.startswith("| Method"))
+    assert [h.strip() for h in head.split("|")[2:-1]] == ["CartPole", "Hopper", "Walker", "Cheetah", "Ant",
+                                                          "Humanoid"], head
+    assert "| BCPO (ours) | **80.00 ± 0.12**¹ | **160.00 ± 0.06**¹ | **240.00 ± 0.04**¹ |" in md, md
+    vs = invoke("--table", "vs-paper", "--format", "csv", "--db", db_url)
+    assert vs.exit_code == 0 and {"walker2d", "humanoid"} <= set(pd.read_csv(io.StringIO(vs.stdout)).env)
+    claims = invoke("--table", "claims", "--format", "csv", "--db", db_url)
+    assert claims.exit_code == 0, claims.output
+    assert set(SIX_TASKS) <= set(pd.read_csv(io.StringIO(claims.stdout)).env), claims.stdout
 
 
 def test_all_on_an_old_smoke_sweep_database(tmp_path):

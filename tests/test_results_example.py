@@ -193,6 +193,13 @@ def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
     assert mod.value(store, "last bcpo cartpole time/encoder_share") == "0.375"  # (0.25 + 0.5) / 2
     assert mod.value(store, "asym bcpo cartpole test other") == "7.0"
     assert mod.value(store, "runs bcpo cartpole other") == "1"
+    # an arm that does not cover bcpo/cartpole would give the main runs' number: refused, naming the arms
+    with pytest.raises(SystemExit, match="arm 'othre' has no COMPLETED bcpo/cartpole run; arms there: other"):
+        mod.value(store, "asym bcpo cartpole test othre")
+    with pytest.raises(SystemExit, match=r"asym takes ALGO ENV SPLIT \[ARM\]"):
+        mod.value(store, "asym bcpo cartpole")
+    with pytest.raises(SystemExit, match="no train evaluations of bcpo/cartpole"):
+        mod.value(store, "asym bcpo cartpole train")
     store.close()
 
 

@@ -106,10 +106,16 @@ class EvalPlan:
     def kappas(self, train_set: ContextSet, task: TaskSpec) -> np.ndarray:
         """The contexts to roll out in: the grid's, or a stratified sample of a split of ``task``."""
         if self.grid is not None:
-            return np.repeat(self.grid.values(), self.episodes)
+            return self.grid_kappas()
         split_set = {"train": train_set, "test": ContextSet(*task.test_range),
                      "stress": ContextSet(*task.stress_range)}
         return split_set[str(self.contexts)].stratified(self.episodes)
+
+    def grid_kappas(self) -> np.ndarray:
+        """A ``--kappa`` plan's contexts, ``episodes`` per grid point (no run needed to know them)."""
+        if self.grid is None:
+            raise ConfigError("a --contexts plan's contexts depend on the run: use kappas()")
+        return np.repeat(self.grid.values(), self.episodes)
 
     def n_rollouts(self) -> int:
         return self.episodes * (self.grid.n if self.grid is not None else 1)

@@ -266,8 +266,9 @@ def _first_line(e: BaseException) -> str:
 def recorded_checkpoint(store: ResultStore, run_id: int, ckpt_dir: Path) -> tuple[Path, int] | None:
     """The file and env step of the checkpoint the store records for a run, if its file is still in the
     run's checkpoint directory ``ckpt_dir`` (``<artifacts>/<config hash>``); None when the run has none
-    or its file is gone (it then trains from step 0).  The one place that decides where a run resumes:
-    ``Trainer`` loads it, ``bcpo train``'s estimate and dry run count from its step."""
+    or its file is gone (it then trains from step 0).  ``Trainer`` loads it and ``bcpo train``'s estimate
+    and dry run count from its step, so the three agree; only an old-format ``state.pt`` (before
+    2026-12-15) whose own step disagrees with the record can still be refused by ``Trainer`` on load."""
     recorded = store.artifact(run_id, "checkpoint")
     if recorded is None:
         return None

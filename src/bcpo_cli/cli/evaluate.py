@@ -156,7 +156,7 @@ def _run_plan(
             except PolicyError as e:
                 # a run that already holds this grid needs no policy (an old run kept none): skip it
                 if not force and plan.grid is not None and any(
-                        already_evaluated(store, rec, s, plan.kappas(None, None))  # type: ignore[arg-type]
+                        already_evaluated(store, rec, s, plan.grid_kappas())
                         for s in (plan.label, plan.label + POSTHOC)):
                     continue
                 bad_input(str(e))

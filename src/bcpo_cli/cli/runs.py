@@ -67,8 +67,8 @@ def list_runs(
             if running else "-"
         eta = format_eta(r["eta_s"]) if running and r["progress_note"] != "stale" else "-"
         t.add_row(str(r["id"]), r["algo"], r["env"], str(r["seed"]), r["status"],
-                  f"{r['steps_done']}/{r['steps']}", *([rate, eta] if live else []),
-                  _fmt(r["eval_train_return"]), _fmt(r["eval_test_return"]))
+                  _steps(r["steps_done"], r["steps"]), *([rate, eta] if live else []),
+                  _ret(r["eval_train_return"]), _ret(r["eval_test_return"]))
     out.print(t)
 
 
@@ -186,8 +186,8 @@ def prune(
         store.close()
         bad_input(f"--out {str(out_path)!r} is the source database; valid: a new file")
     for key, value in exclude:  # a typo would silently keep the arm it meant to leave out
-        if not store.list_runs(tag=f"{key}={value}"):
-            known = sorted({store.tags(r.id)[key] for r in store.list_runs(tag=key)})
+        known = sorted({store.tags(r.id)[key] for r in store.list_runs(tag=key)})
+        if value not in known:  # exact values only: prune matches exactly ("arm=beta*" is no pattern)
             store.close()
             bad_input(f"--exclude-tag {key}={value}: no run carries it; valid values of {key!r}: "
                       f"{', '.join(known) or 'none (no run has the tag)'}")
@@ -245,3 +245,15 @@ def _human(n: int) -> str:
 
 def _fmt(v: float | None) -> str:
     return "-" if v is None else f"{v:.4g}"
+
+
+def _ret(v: float | None) -> str:
+    """A return in at most 6 characters: one decimal below 1,000, whole numbers above (never 1.2e+04)."""
+    return "-" if v is None else f"{v:.1f}" if abs(v) < 1000 else f"{v:.0f}"
+
+
+def _steps(done: int, total: int) -> str:
+    """Progress as done/total, in thousands from 100k steps on (21k/500k), so it stays 12 characters."""
+    if total < 100_000:
+        return f"{done}/{total}"
+    return f"{done / 1000:.1f}".removesuffix(".0") + "k/" + f"{total / 1000:.1f}".removesuffix(".0") + "k"

@@ -27,6 +27,7 @@ from ..store import ResultStore
 from . import paper
 from . import stats as S
 from .data import (
+    PAPER_ENVS,
     NoData,
     Selection,
     algo_label,
@@ -74,7 +75,10 @@ CLAIMS: dict[str, str] = {
 def paper_says(claim: str, env: str) -> str:
     """What the paper itself shows for ``claim`` on ``env``: its Table 2 / Table 6 cells where the claim
     rests on them (issue 21: "BCPO ahead of DR" is our reading of the abstract, while Table 2 has DR ahead
-    on CartPole and Hopper), else where the paper says it in words.  "—" where the paper has no cell."""
+    on CartPole and Hopper), else where the paper says it in words.  "—" where the paper has no cell
+    and on a task that is not the paper's (a user's own)."""
+    if env not in PAPER_ENVS:
+        return "—"
     t2, t6 = paper.TABLE2, paper.TABLE6
     if claim == "bcpo-ahead-of-dr":
         if ("bcpo", env) not in t2 or ("dr", env) not in t2:
@@ -97,7 +101,6 @@ def paper_says(claim: str, env: str) -> str:
     return {"bcpo-graceful-stress": "Sec. 7.2, Fig. 5: declines smoothly, no collapse at the boundary "
                                     "(all six tasks, in words)",
             "nce-approaches-log-n": "Sec. 6: a diagnostic to monitor (in words, no number)"}.get(claim, "—")
-
 
 
 # -- our numbers beside the paper's ---------------------------------------------------------------------
@@ -388,8 +391,8 @@ def nce_approaches_log_n(store: ResultStore, runs: pd.DataFrame, envs: list[str]
 
 
 def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
-    """Every claim of CLAIMS on every task with runs: one row per (claim, task), ``CLAIM_COLUMNS``
-    (bootstrap repetitions: stats.IQM_REPS / POI_REPS)."""
+    """Every claim of CLAIMS on every task with runs: one row per (claim, task), ``CLAIM_COLUMNS`` and
+    ``env_label``, ``paper`` (``paper_says``) (bootstrap repetitions: stats.IQM_REPS / POI_REPS)."""
     runs = completed(load_runs(store, sel))
     if runs.empty:
         raise NoData("no COMPLETED runs to test the paper's claims on")

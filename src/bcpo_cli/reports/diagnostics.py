@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..store import ResultStore
-from .data import Selection, completed, curves, load_runs, metric_frame
+from .data import Selection, completed, curves, env_label, load_runs, metric_frame
 
 STUDY_TAG = "study=enc-ratio"
 """Tag of the encoder-ratio study's runs (studies/enc-ratio/README.md)."""
@@ -34,8 +34,10 @@ REPLAY_TAG = "study=replay-gap"
 REPLAY_RULE = ("P = the mean whole-buffer probe at the last diagnostic, noise = 2·sqrt(SE(recency 1)² + "
                "SE(default)²): data age explains the gap if P(recency 1) − P(default) > noise and the oldest "
                "fifth's accuracy rises by more than its own noise; if the difference is within the noise, "
-               "data age alone does not explain it and the curriculum is the next test "
-               "(studies/replay-gap/README.md).")
+               "data age alone does not explain it and the curriculum is the next test; a probe beyond the "
+               "noise with the oldest fifth within its own: data age explains part of it; a probe lower "
+               "beyond the noise: data age does not explain it (studies/replay-gap/README.md; the last two "
+               "cases were written down before the runs finished).")
 """``choose_recency``'s rule in words, as the ablation's README fixed it before the runs."""
 ALPHA_SHARE = 0.5
 """Issue 21's check of SPDRL: alpha > 0 over at least this share of a run's teacher updates."""
@@ -146,51 +148,76 @@ def choose_order(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[str | None,
                            "not told apart, so the paper's rule, improvement")
 
 
+UNMATCHED = ("seed", "algo_params.recency")
+"""What may differ between the ablation's runs and the main runs they are compared with."""
+
+
+def _comparable(p: dict, q: dict) -> bool:
+    """Two runs' configs agree on every key both store but ``UNMATCHED`` (a key one lacks is one a later
+    version added, such as ``spec``: it cannot differ in substance)."""
+    return all(p[k] == q[k] for k in (p.keys() & q.keys()) - set(UNMATCHED))
+
+
 def recency_study(store: ResultStore, tag: str = REPLAY_TAG) -> pd.DataFrame:
     """The replay-gap ablation (issue 21): one row per COMPLETED run, its runs (tagged ``tag``) beside the
-    main BCPO runs of the same tasks at the same encoder ratio and β horizon, the comparison the README
-    fixed: ``run_id, env, seed, recency, probe_acc, age0, age4, nce_eval, final_test, mean_test,
-    wall_min`` (the diagnostics at each run's last one, as ``replay_gap``)."""
+    main BCPO runs whose config agrees with one of them on everything but seed and ``recency`` (task,
+    steps, encoder ratio, β horizon, ...: the comparison the README fixed): ``run_id, env, seed,
+    recency, probe_acc, age0, age4, nce_eval, final_test, mean_test, wall_min`` (the diagnostics at each
+    run's last one, as ``replay_gap``).  Runs without the age split are left out."""
     cols = ["run_id", "env", "seed", "recency", "probe_acc", "age0", "age4", "nce_eval", "final_test",
             "mean_test", "wall_min"]
     arm = completed(load_runs(store, Selection("bcpo", tag=tag)))
     if arm.empty:
         return pd.DataFrame(columns=cols)
-
-    def setting(p: dict) -> tuple:
-        return p.get("algo_params.enc_ratio"), p.get("algo_params.beta_horizon")
-
-    same = {setting(p) for p in arm.params}
     main = completed(load_runs(store, Selection("bcpo")))
-    main = main[main.env.isin(set(arm.env)) & np.array([setting(p) in same for p in main.params], dtype=bool)]
-    runs = pd.concat([arm, main[~main.run_id.isin(arm.run_id)]], ignore_index=True)
+    main = main[~main.run_id.isin(arm.run_id)]
+    main = main[np.array([any(_comparable(p, q) for q in arm.params) for p in main.params], dtype=bool)]
+    runs = pd.concat([arm, main], ignore_index=True)
+    # a run stored before recency was a parameter predates the age split too: it has nothing to add
+    runs = runs[["algo_params.recency" in p for p in runs.params]]
     runs = runs.assign(recency=[float(p["algo_params.recency"]) for p in runs.params])
-    gap = replay_gap(store, Selection("bcpo", tag=tag))
-    gap = pd.concat([gap, replay_gap(store, Selection("bcpo"))], ignore_index=True).drop_duplicates("run_id")
+    gap = pd.concat([replay_gap(store, Selection("bcpo", tag=tag)), replay_gap(store, Selection("bcpo"))],
+                    ignore_index=True)
+    if gap.empty:
+        return pd.DataFrame(columns=cols)
     out = runs[["run_id", "env", "seed", "recency"]].merge(
-        gap[["run_id", "probe_acc", "age0", "age4"]], on="run_id")
+        gap.drop_duplicates("run_id")[["run_id", "probe_acc", "age0", "age4"]], on="run_id")
     nce = _final(metric_frame(store, runs, "ib/nce_eval"))[["run_id", "value"]].rename(
         columns={"value": "nce_eval"})
     out = out.merge(nce, on="run_id", how="left").merge(_returns(store, runs), on="run_id")
-    return out[cols].sort_values(["recency", "env", "seed"]).reset_index(drop=True)
+    return out[cols].sort_values(["env", "recency", "seed"]).reset_index(drop=True)
 
 
 def recency_summary(study: pd.DataFrame) -> pd.DataFrame:
-    """Per recency: seeds, the mean and standard error (seed sd / sqrt n) of the whole-buffer probe, its
-    oldest fifth and the final test return, the means of the other columns."""
-    g = study.groupby("recency")
+    """Per task and recency: runs, the mean and standard error (seed sd / sqrt n) of the whole-buffer
+    probe, its oldest fifth and the final test return, the means of the other columns."""
+    g = study.groupby(["env", "recency"], sort=False)
     out = g.agg(seeds=("run_id", "size"), probe_acc=("probe_acc", "mean"), probe_sd=("probe_acc", "std"),
                 age0=("age0", "mean"), age4=("age4", "mean"), age4_sd=("age4", "std"),
                 nce_eval=("nce_eval", "mean"), final_test=("final_test", "mean"),
-                final_sd=("final_test", "std"), wall_min=("wall_min", "mean")).reset_index()
+                final_sd=("final_test", "std"), mean_test=("mean_test", "mean"),
+                wall_min=("wall_min", "mean")).reset_index()
     for m in ("probe", "age4", "final"):
         out[f"{m}_se"] = out[f"{m}_sd"] / np.sqrt(out.seeds)
-    return out
+    return out.sort_values(["env", "recency"]).reset_index(drop=True)
 
 
 def choose_recency(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[str | None, str]:
-    """The replay-gap ablation's reading (``REPLAY_RULE``): (verdict, why); None while an arm lacks
-    ``min_seeds`` runs.  The default arm is the smallest recency, the ablation's the largest (1.0)."""
+    """The replay-gap ablation's reading (``REPLAY_RULE``), per task: (verdict, why); None while an arm
+    lacks ``min_seeds`` runs.  The default arm is a task's smallest recency, the ablation's its largest."""
+    if "env" not in summary:
+        summary = summary.assign(env="")
+    readings = [_read_recency(g, min_seeds) for _, g in summary.groupby("env", sort=False)]
+    if len(readings) == 1:
+        return readings[0]
+    tasks = list(summary.env.unique())
+    if any(v is None for v, _ in readings):
+        return None, "; ".join(f"{env_label(e)}: {w}" for e, (_, w) in zip(tasks, readings, strict=True))
+    return ("; ".join(f"{env_label(e)}: {v}" for e, (v, _) in zip(tasks, readings, strict=True)),
+            "; ".join(f"{env_label(e)}: {w}" for e, (_, w) in zip(tasks, readings, strict=True)))
+
+
+def _read_recency(summary: pd.DataFrame, min_seeds: int) -> tuple[str | None, str]:
     if len(summary) < 2 or (summary.seeds < min_seeds).any():
         have = ", ".join(f"recency {r:g} ({int(n)})" for r, n in zip(summary.recency, summary.seeds,
                                                                     strict=True))

@@ -605,14 +605,15 @@ def order_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[str 
 
 def recency_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[str | None, str],
                   rule: str) -> list[Grid]:
-    """The replay-gap ablation (``diagnostics.recency_summary`` / ``recency_study``): per recency, then per
-    run, the reading and its rule in the first grid's notes."""
+    """The replay-gap ablation (``diagnostics.recency_summary`` / ``recency_study``): per task and
+    recency, then per run, the reading and its rule in the first grid's notes."""
     def pm(m: float, se: float, f: str) -> str:
         return f"{_g(m, f)} ± {_g(se, f)}"
 
-    rows = [(f"{r.recency:g}", [str(int(r.seeds)), pm(r.probe_acc, r.probe_se, ".2f"), _g(r.age0, ".2f"),
-                                pm(r.age4, r.age4_se, ".2f"), _g(r.nce_eval, ".2f"),
-                                pm(r.final_test, r.final_se, ".1f"), _g(r.wall_min, ".1f")])
+    rows = [(f"{r.recency:g}", [env_label(r.env), str(int(r.seeds)), pm(r.probe_acc, r.probe_se, ".2f"),
+                                _g(r.age0, ".2f"), pm(r.age4, r.age4_se, ".2f"), _g(r.nce_eval, ".2f"),
+                                pm(r.final_test, r.final_se, ".1f"), _g(r.mean_test, ".1f"),
+                                _g(r.wall_min, ".1f")])
             for r in summary.itertuples()]
     verdict, why = decision
     notes = [f"Reading: {verdict} ({why})." if verdict is not None else f"Reading: {why}.",
@@ -620,17 +621,18 @@ def recency_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[st
              "Recency: the newest share of the buffer the encoder's inner steps draw from (0.2, the "
              "default: D_rec; 1: the whole buffer). Probe: the last whole-buffer diagnostic (ib/probe_acc), "
              "newest and oldest fifth its split by insertion time; mean ± standard error over runs. Final "
-             "test: the "
-             "50-rollout test evaluation at the run's last step; wall: minutes of the run's last stretch."]
+             "test: the test evaluation at the run's last step; mean test: over all of a run's test "
+             "evaluations; wall: minutes of the run's last stretch."]
     per_arm = _plain_grid("Replay-gap ablation: per recency", "tab:replay-ablation",
-                          ["Recency", "Runs", "Probe", "Newest fifth", "Oldest fifth", "Î_NCE (eval)",
-                           "Final test", "Wall (min)"], rows, notes)
+                          ["Recency", "Task", "Runs", "Probe", "Newest fifth", "Oldest fifth", "Î_NCE (eval)",
+                           "Final test", "Mean test", "Wall (min)"], rows, notes)
     runs = [(str(r.run_id), [f"{r.recency:g}", f"{env_label(r.env)} s{r.seed}", _g(r.probe_acc, ".2f"),
                              _g(r.age0, ".2f"), _g(r.age4, ".2f"), _g(r.nce_eval, ".2f"),
-                             _g(r.final_test, ".1f"), _g(r.wall_min, ".1f")]) for r in study.itertuples()]
+                             _g(r.final_test, ".1f"), _g(r.mean_test, ".1f"), _g(r.wall_min, ".1f")])
+            for r in study.itertuples()]
     per_run = _plain_grid("Replay-gap ablation: per run", "tab:replay-ablation-runs",
                           ["Run", "Recency", "Task, seed", "Probe", "Newest fifth", "Oldest fifth",
-                           "Î_NCE (eval)", "Final test", "Wall (min)"], runs, [])
+                           "Î_NCE (eval)", "Final test", "Mean test", "Wall (min)"], runs, [])
     return [per_arm, per_run]
 
 
