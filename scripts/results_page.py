@@ -23,6 +23,8 @@ runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm
 - ``curve ALGO ENV SPLIT STEP [ARM]``: the seed mean of ``eval/{SPLIT}_return`` at STEP, "%.0f";
 - ``asym ALGO ENV SPLIT [ARM]``: the seed mean of the asymptotic return (each run's last 5 evaluations,
   as Tables 2 and 6 take it), "%.1f";
+- ``asym-se ALGO ENV SPLIT [ARM]``: that mean ± its standard error (seed sd / sqrt n), "%.1f ± %.1f";
+- ``rank ALGO ENV SPLIT [ARM]``: its rank by seed mean in the Table 2 / Table 6 column, "r of n";
 - ``per-run ALGO ENV SPLIT [ARM]``: each run's asymptotic return, lowest first, "{:,.0f}" joined by
   ", " (so 1,234);
 - ``last ALGO ENV KEY [ARM]``: the mean over runs of metric KEY's last logged value, "%.3g";
@@ -91,6 +93,23 @@ def _asym(store, algo: str, env: str, split: str, arm: str = "") -> str:
     return f"{_scores(store, algo, env, split, arm).mean():.1f}"
 
 
+def _asym_se(store, algo: str, env: str, split: str, arm: str = "") -> str:
+    s = _scores(store, algo, env, split, arm)
+    return f"{s.mean():.1f} ± {s.std(ddof=1) / len(s) ** 0.5:.1f}"
+
+
+def _rank(store, algo: str, env: str, split: str, arm: str = "") -> str:
+    from bcpo_cli.reports.data import Selection
+    from bcpo_cli.reports.tables import results_table
+
+    _main_runs(store, algo, env, arm)  # the same refusals as every kind
+    t = results_table(store, split, Selection(arm=arm or None))
+    row = t[(t.algo == algo) & (t.env == env)]
+    if row.empty or row["rank"].isna().all():
+        raise SystemExit(f"{algo}/{env} has no rank in the {split} table (a reference row, or no runs)")
+    return f"{int(row['rank'].iloc[0])} of {int(((t.env == env) & t['rank'].notna()).sum())}"
+
+
 def _per_run(store, algo: str, env: str, split: str, arm: str = "") -> str:
     return ", ".join(f"{v:,.0f}" for v in sorted(_scores(store, algo, env, split, arm)))
 
@@ -153,8 +172,9 @@ def _verdict(store, key: str, env: str, arm: str = "") -> str:
     return str(_claim_row(store, key, env, arm).verdict)
 
 
-VALUES = {"curve": _curve, "asym": _asym, "per-run": _per_run, "last": _last, "stress-range": _stress_range,
-          "wall": _wall, "runs": _runs, "claim": _claim, "verdict": _verdict}
+VALUES = {"curve": _curve, "asym": _asym, "asym-se": _asym_se, "rank": _rank, "per-run": _per_run,
+          "last": _last,
+          "stress-range": _stress_range, "wall": _wall, "runs": _runs, "claim": _claim, "verdict": _verdict}
 
 
 def value(store, spec: str) -> str:

@@ -120,13 +120,14 @@ def _sweep_configs(name: str):
     return list(load_sweep(ROOT / "sweeps" / name).configs())
 
 
-RERUNS_PENDING: dict[str, set[str]] = {"cartpole-small.toml": {"pearl"}, "hopper-small.toml": {"pearl"}}
+RERUNS_PENDING: dict[str, set[str]] = {"cartpole-small.toml": set(), "hopper-small.toml": set()}
 """Per sweep, the algorithms whose defaults issue 21 changed (SPDRL's budget-scaled teacher, PEARL's KL
 balance; BCPO's encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000) and whose re-runs are not
 all in the example yet (studies/issue21/): their cells are checked by the strict xfail below, which
 turns red once they are in; then take the algorithm out here.  BCPO and SPDRL left when their 5 + 3
-re-runs landed (2026-12-18); SPaCE when studies/space-order returned its default to improvement, the
-ordering of the example's SPaCE runs."""
+re-runs landed (2026-12-18), PEARL when its own did (the same day); SPaCE when studies/space-order
+returned its default to improvement, the ordering of the example's SPaCE runs.  Empty: every cell of
+both sweeps is checked above."""
 
 
 def _missing(cfgs) -> list[str]:
@@ -188,7 +189,9 @@ def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
         store.finish_run(rid, "COMPLETED")
     monkeypatch.setattr(mod, "PAGE_DB", url)
     assert mod.value(store, "asym bcpo cartpole test") == "220.0"  # (40 + 400) / 2
+    assert mod.value(store, "asym-se bcpo cartpole test") == "220.0 ± 180.0"  # sd 254.6 / sqrt 2
     assert mod.value(store, "per-run bcpo cartpole test") == "40, 400"
+    assert mod.value(store, "rank bcpo cartpole test") == "1 of 1"
     assert mod.value(store, "curve bcpo cartpole test 2000") == "110"
     assert mod.value(store, "last bcpo cartpole time/encoder_share") == "0.375"  # (0.25 + 0.5) / 2
     assert mod.value(store, "asym bcpo cartpole test other") == "7.0"
