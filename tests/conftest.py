@@ -91,18 +91,21 @@ def tiny_overrides(**sac) -> dict:
 
 def interrupted_and_resumed(cfg, db_url: str, stop_at: int = 450, ref_url: str | None = None):
     """Train ``cfg`` uninterrupted into a reference DB, and into ``db_url`` with a Ctrl-C at ``stop_at``
-    followed by a re-run; returns (reference url, reference run id, resumed run id)."""
+    followed by a re-run; returns (reference url, reference run id, resumed run id).  One torch thread
+    throughout: the core budget would pick the threads by the host's load, and a small encoder's output
+    layer is not thread-invariant (test_encoders_small_output_layer_is_thread_invariant), so a loaded
+    host could make the reference and the resumed run differ for a reason that is not resuming."""
     from bcpo_cli import training
 
     ref_url = ref_url or db_url.replace("results.db", "ref.db")
-    ref = training.run(cfg, ref_url)
+    ref = training.run(cfg, ref_url, threads=1)
 
     def stop(info):
         if info["step"] >= stop_at:
             raise KeyboardInterrupt
 
-    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
-    res = training.run(cfg, db_url)
+    assert training.run(cfg, db_url, progress=stop, threads=1).status == "KILLED"
+    res = training.run(cfg, db_url, threads=1)
     assert res.status == "COMPLETED"
     return ref_url, ref.run_id, res.run_id
 

@@ -241,6 +241,31 @@ def test_fast_ib_step_is_independent_of_the_thread_count():
     assert torch.equal(out[0], out[1])
 
 
+@pytest.mark.xfail(strict=True, reason="known: the output Linear's weight gradient of a small encoder "
+                   "(a user's [sizes], e.g. [64, 64, 16] -> 4) is a GEMM with a tiny output whose BLAS "
+                   "splits the batch dimension by thread, so it changes with the thread count; Table 5's "
+                   "sizes are invariant (the test above). Pass --threads N for bitwise repeats there.")
+def test_encoders_small_output_layer_is_thread_invariant():
+    """The contract suite's file task trains BCPO with encoder_hidden [64, 64, 16], latent 2: its
+    evaluations differed at 1 and 2 threads (measured 2026-12-18); the parameter at fault is the last
+    Linear's weight."""
+    from bcpo_cli.encoders import backbone
+
+    torch.manual_seed(0)
+    net, x = backbone(15, (64, 64, 16), 4), torch.randn(1280, 15)
+    grads = []
+    for t in (1, 2):
+        old = torch.get_num_threads()
+        torch.set_num_threads(t)
+        try:
+            net.zero_grad()
+            net(x).pow(2).sum().backward()
+            grads.append(torch.cat([p.grad.reshape(-1) for p in net.parameters()]))
+        finally:
+            torch.set_num_threads(old)
+    assert torch.equal(grads[0], grads[1])
+
+
 def test_bcpo_inner_step_uses_the_fast_step(monkeypatch):
     (ag, _), buf = _bcpo_pair(torch.float32)
     calls = []

@@ -11,9 +11,12 @@ Other programs count too: from ``/proc/stat`` (Linux) the CPU time the rest of t
 last check, less this process's own, gives the cores others keep busy, and the run takes no more threads
 than the cores left (rounded down; one at least), since a thread too many costs far more than one too few.
 
-The thread count never changes results: every algorithm's updates are bitwise independent of it
-(``tests/test_contract.py``, ``tests/test_fastsac.py``; the encoders' layer norm reduces its parameter
-gradients itself for this, ``encoders.layer_norm_param_grads``).
+At the paper's network sizes the thread count never changes results: every algorithm's updates are
+bitwise independent of it (``tests/test_contract.py``, ``tests/test_fastsac.py``; the encoders' layer
+norm reduces its parameter gradients itself for this, ``encoders.layer_norm_param_grads``).  Not yet at
+every size: an encoder whose last hidden layer is small (a task file's ``[sizes]``, e.g. 16 -> 4) gets an
+output-layer weight gradient that depends on the threads (a strict xfail in ``tests/test_fastsac.py``
+says so until it is fixed); ``--threads N`` makes such runs repeat bitwise.
 """
 
 from __future__ import annotations
