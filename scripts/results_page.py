@@ -226,6 +226,21 @@ def block_body(command: str, page: Path, check: bool) -> str:
     return f"![{name}]({os.path.relpath(target, page.parent)})\n"
 
 
+def _no_line_starts_with_a_value(text: str) -> str:
+    """Join each prose line that begins with an inline value to the line before it.  In CommonMark (and
+    GitHub's renderer) a line starting with ``<!--`` opens an HTML block that breaks off the paragraph
+    or list item it continues: the rest of the line is shown raw, outside its bullet."""
+    out: list[str] = []
+    for line in text.split("\n"):
+        prev = out[-1].strip() if out else ""
+        if (line.lstrip().startswith("<!-- = ") and prev
+                and not prev.startswith(("<!--", "#", "|", "```", "![", "**"))):
+            out[-1] = out[-1].rstrip() + " " + line.lstrip()
+        else:
+            out.append(line)
+    return "\n".join(out)
+
+
 def refresh(page: Path, check: bool = False) -> list[str]:
     """Rewrite (or, with ``check``, compare) every block of ``page``; returns the commands whose table
     output differs from the page."""
@@ -239,6 +254,10 @@ def refresh(page: Path, check: bool = False) -> list[str]:
         return m.group(1) + body + m.group(4)
 
     new = BLOCK.sub(sub, text)
+    joined = _no_line_starts_with_a_value(new)
+    if check and joined != new:
+        stale.append("prose lines that begin with an inline value (they render outside their paragraph)")
+    new = joined
     if VALUE.search(new):
         from bcpo_cli.store import ResultStore
 

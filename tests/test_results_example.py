@@ -87,6 +87,24 @@ def test_results_page_flags_a_stale_inline_number(tmp_path, monkeypatch):
     assert "-->366-488<!--" in page.read_text(encoding="utf-8")
 
 
+def test_no_prose_line_of_the_page_begins_with_an_inline_value(tmp_path, monkeypatch):
+    """A line starting with ``<!--`` opens a CommonMark HTML block: the rest of it leaves its bullet and
+    renders raw (seen on the page in headless Chromium).  --check flags such a line; a refresh joins it
+    to the line before, never to a heading, table row or block marker."""
+    assert not [ln for ln in PAGE.read_text(encoding="utf-8").splitlines()
+                if ln.lstrip().startswith("<!-- = ")]
+    mod = _page_script(monkeypatch)
+    page = tmp_path / "p.md"
+    page.write_text("- DR's stress return is\n  <!-- = stress-range dr hopper -->366-488<!-- /= --> here.\n"
+                    "## Head\n<!-- = runs dr hopper -->3<!-- /= --> runs\n", encoding="utf-8")
+    stale = mod.refresh(page, check=True)
+    assert stale == ["prose lines that begin with an inline value (they render outside their paragraph)"]
+    mod.refresh(page)
+    assert page.read_text(encoding="utf-8") == (
+        "- DR's stress return is <!-- = stress-range dr hopper -->366-488<!-- /= --> here.\n"
+        "## Head\n<!-- = runs dr hopper -->3<!-- /= --> runs\n")
+
+
 def test_results_page_inline_claims_are_the_claims_tables(tmp_path, monkeypatch):
     """``claim KEY ENV`` and ``verdict KEY ENV`` regenerate a claim's value [CI] and verdict exactly as
     `bcpo report --table claims` prints them (a wrong number in prose is flagged, then replaced)."""
