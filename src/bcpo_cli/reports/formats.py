@@ -556,6 +556,13 @@ def _plain_grid(title: str, label: str, header: list[str], rows: list[tuple[str,
     return Grid(title, label, header, body, notes, ranked=False)
 
 
+def _study_notes(kind: str, decided: str | None, why: str, rule: str, legend: str) -> list[str]:
+    """A study grid's notes: its decision (``kind``: "Decision" / "Reading"; ``decided`` None while the
+    study lacks runs), the rule fixed before the runs, and the columns' legend."""
+    head = f"{kind}: {decided} ({why})." if decided is not None else f"{kind}: {why}."
+    return [head, f"Rule (fixed before the runs): {rule}", legend]
+
+
 def enc_ratio_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[float | None, str],
                     rule: str) -> list[Grid]:
     """The encoder-ratio study (``diagnostics.ratio_summary`` / ``enc_ratio_study``): per ratio, then per
@@ -565,12 +572,12 @@ def enc_ratio_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[
                               _g(r.wall_min, ".1f")])
             for r in summary.itertuples()]
     ratio, why = decision
-    notes = [f"Decision: enc_ratio = {ratio:g} ({why})." if ratio is not None else f"Decision: {why}.",
-             f"Rule (fixed before the runs): {rule}",
-             "Final test: the seed mean ± standard error (seed sd / √n) of the 50-rollout test evaluation at "
-             "the run's last step; mean test: over all of a run's test evaluations; probe, Î_NCE: the last "
-             "whole-buffer diagnostic (ib/probe_acc, ib/nce_eval); encoder share: time/encoder_share; wall: "
-             "minutes of the run's last stretch (ended − started), a share of a loaded machine."]
+    notes = _study_notes(
+        "Decision", None if ratio is None else f"enc_ratio = {ratio:g}", why, rule,
+        "Final test: the seed mean ± standard error (seed sd / √n) of the 50-rollout test evaluation at "
+        "the run's last step; mean test: over all of a run's test evaluations; probe, Î_NCE: the last "
+        "whole-buffer diagnostic (ib/probe_acc, ib/nce_eval); encoder share: time/encoder_share; wall: "
+        "minutes of the run's last stretch (ended − started), a share of a loaded machine.")
     per_ratio = _plain_grid("Encoder-ratio study: per ratio", "tab:enc-ratio",
                             ["Ratio", "Seeds", "Final test", "Mean test", "Probe", "Î_NCE (eval)",
                              "Encoder share", "Wall (min)"], rows, notes)
@@ -589,11 +596,11 @@ def order_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[str 
     rows = [(r.order, [str(int(r.seeds)), f"{_g(r.final_test, '.1f')} ± {_g(r.final_se, '.1f')}",
                        _g(r.mean_test, ".1f"), _g(r.wall_min, ".1f")]) for r in summary.itertuples()]
     order, why = decision
-    notes = [f"Decision: order = {order} ({why})." if order is not None else f"Decision: {why}.",
-             f"Rule (fixed before the runs): {rule}",
-             "Final test: the seed mean ± standard error of the 50-rollout test evaluation at the run's "
-             "last step; mean test: over all of a run's test evaluations; wall: minutes of the run's last "
-             "stretch."]
+    notes = _study_notes(
+        "Decision", None if order is None else f"order = {order}", why, rule,
+        "Final test: the seed mean ± standard error of the 50-rollout test evaluation at the run's "
+        "last step; mean test: over all of a run's test evaluations; wall: minutes of the run's last "
+        "stretch.")
     per_arm = _plain_grid("SPaCE ordering study: per arm", "tab:space-order",
                           ["Order", "Seeds", "Final test", "Mean test", "Wall (min)"], rows, notes)
     runs = [(str(r.run_id), [r.order, str(r.seed), _g(r.final_test, ".1f"), _g(r.mean_test, ".1f"),
@@ -616,13 +623,13 @@ def recency_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[st
                                 _g(r.wall_min, ".1f")])
             for r in summary.itertuples()]
     verdict, why = decision
-    notes = [f"Reading: {verdict} ({why})." if verdict is not None else f"Reading: {why}.",
-             f"Rule (fixed before the runs): {rule}",
-             "Recency: the newest share of the buffer the encoder's inner steps draw from (0.2, the "
-             "default: D_rec; 1: the whole buffer). Probe: the last whole-buffer diagnostic (ib/probe_acc), "
-             "newest and oldest fifth its split by insertion time; mean ± standard error over runs. Final "
-             "test: the test evaluation at the run's last step; mean test: over all of a run's test "
-             "evaluations; wall: minutes of the run's last stretch."]
+    notes = _study_notes(
+        "Reading", verdict, why, rule,
+        "Recency: the newest share of the buffer the encoder's inner steps draw from (0.2, the "
+        "default: D_rec; 1: the whole buffer). Probe: the last whole-buffer diagnostic (ib/probe_acc), "
+        "newest and oldest fifth its split by insertion time; mean ± standard error over runs. Final "
+        "test: the test evaluation at the run's last step; mean test: over all of a run's test "
+        "evaluations; wall: minutes of the run's last stretch.")
     per_arm = _plain_grid("Replay-gap ablation: per recency", "tab:replay-ablation",
                           ["Recency", "Task", "Runs", "Probe", "Newest fifth", "Oldest fifth", "Î_NCE (eval)",
                            "Final test", "Mean test", "Wall (min)"], rows, notes)
