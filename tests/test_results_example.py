@@ -87,6 +87,23 @@ def test_results_page_flags_a_stale_inline_number(tmp_path, monkeypatch):
     assert "-->366-488<!--" in page.read_text(encoding="utf-8")
 
 
+def test_the_readme_counts_the_example_as_it_is():
+    """The README's "every run COMPLETED (N runs, S MB)" is the example's (it said 82 runs, 2.5 MB long
+    after issue 21's re-runs made it 110 and 5.8)."""
+    import re
+    import sqlite3
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"every run COMPLETED \((\d+) runs, ([\d.]+) MB\)", readme)
+    assert m, "the README no longer states the example's size"
+    con = sqlite3.connect(f"file:{EXAMPLE}?mode=ro", uri=True)
+    n = con.execute("SELECT count(*) FROM runs WHERE status = 'COMPLETED'").fetchone()[0]
+    total = con.execute("SELECT count(*) FROM runs").fetchone()[0]
+    con.close()
+    assert int(m.group(1)) == n == total
+    assert float(m.group(2)) == round(EXAMPLE.stat().st_size / 1e6, 1)
+
+
 def test_no_prose_line_of_the_page_begins_with_an_inline_value(tmp_path, monkeypatch):
     """A line starting with ``<!--`` opens a CommonMark HTML block: the rest of it leaves its bullet and
     renders raw (seen on the page in headless Chromium).  --check flags such a line; a refresh joins it
