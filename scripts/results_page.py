@@ -40,6 +40,7 @@ runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import re
 import shlex
@@ -173,14 +174,12 @@ def _verdict(store, key: str, env: str, arm: str = "") -> str:
 
 
 VALUES = {"curve": _curve, "asym": _asym, "asym-se": _asym_se, "rank": _rank, "per-run": _per_run,
-          "last": _last,
-          "stress-range": _stress_range, "wall": _wall, "runs": _runs, "claim": _claim, "verdict": _verdict}
+          "last": _last, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "claim": _claim,
+          "verdict": _verdict}
 
 
 def value(store, spec: str) -> str:
     """The text of one inline number ``KIND ARGS``."""
-    import inspect
-
     kind, *args = shlex.split(spec)
     if kind not in VALUES:
         raise SystemExit(f"unknown inline value {kind!r}; valid: {', '.join(VALUES)}")

@@ -210,11 +210,11 @@ def choose_recency(summary: pd.DataFrame, min_seeds: int = 3) -> tuple[str | Non
     readings = [_read_recency(g, min_seeds) for _, g in summary.groupby("env", sort=False)]
     if len(readings) == 1:
         return readings[0]
-    tasks = list(summary.env.unique())
+    labels = [env_label(e) for e in summary.env.unique()]
+    whys = "; ".join(f"{t}: {w}" for t, (_, w) in zip(labels, readings, strict=True))
     if any(v is None for v, _ in readings):
-        return None, "; ".join(f"{env_label(e)}: {w}" for e, (_, w) in zip(tasks, readings, strict=True))
-    return ("; ".join(f"{env_label(e)}: {v}" for e, (v, _) in zip(tasks, readings, strict=True)),
-            "; ".join(f"{env_label(e)}: {w}" for e, (_, w) in zip(tasks, readings, strict=True)))
+        return None, whys
+    return "; ".join(f"{t}: {v}" for t, (v, _) in zip(labels, readings, strict=True)), whys
 
 
 def _read_recency(summary: pd.DataFrame, min_seeds: int) -> tuple[str | None, str]:
