@@ -17,14 +17,18 @@ CONFIG = ('[sac]\nwarmup_steps = 50\nbatch_size = 16\nhidden = [16, 16]\n'
           '[eval]\ninterval = 200\nepisodes = 1\n[env]\nmax_episode_steps = 100\n')
 
 
-def _start(tmp_path, seeds: int, workers: int) -> tuple[subprocess.Popen, str]:
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # what a script's `cmd &` does to a background job
+
+
+def _start(tmp_path, seeds: int, workers: int, background: bool = False) -> tuple[subprocess.Popen, str]:
     (tmp_path / "c.toml").write_text(CONFIG)
     url = f"sqlite:///{tmp_path / 'r.db'}"
     cmd = [sys.executable, "-m", "bcpo_cli", "train", "--algo", "dr", "--env", "cartpole",
            "--steps", "200000", "--seeds", str(seeds), "--workers", str(workers),
            "--config", str(tmp_path / "c.toml"), "--db", url]
     p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=_ignore_sigint if background else None)
     return p, url
 
 
@@ -43,13 +47,16 @@ def _wait_running(url: str, n: int, timeout: float = 600) -> None:
     raise AssertionError("runs did not start")
 
 
-@pytest.mark.parametrize("sig, seeds, workers", [(signal.SIGTERM, 1, 1), (signal.SIGTERM, 2, 2),
-                                                 (signal.SIGINT, 2, 2), (signal.SIGTERM, 4, 2),
-                                                 (signal.SIGINT, 4, 2)])
-def test_signal_marks_killed(tmp_path, sig, seeds, workers):
+@pytest.mark.parametrize("sig, seeds, workers, background", [
+    (signal.SIGTERM, 1, 1, False), (signal.SIGTERM, 2, 2, False), (signal.SIGINT, 2, 2, False),
+    (signal.SIGTERM, 4, 2, False), (signal.SIGINT, 4, 2, False), (signal.SIGINT, 4, 2, True),
+    (signal.SIGINT, 1, 1, True)])
+def test_signal_marks_killed(tmp_path, sig, seeds, workers, background):
     """With more runs than workers, the runs not yet started stay QUEUED: a worker whose run was
-    interrupted takes no further run (the pool has already queued one for it)."""
-    p, url = _start(tmp_path, seeds, workers)
+    interrupted takes no further run (the pool has already queued one for it).  ``background``: the
+    command started with SIGINT ignored, as a script's ``cmd &`` starts it; a SIGINT to its process group
+    must still stop the batch (it used to stop only the runs in flight while the next cells started)."""
+    p, url = _start(tmp_path, seeds, workers, background)
     started = min(seeds, workers)
     try:
         _wait_running(url, started)
@@ -134,7 +141,7 @@ def test_kill9_of_one_worker_marks_its_run_killed_and_the_sibling_completes(tmp_
     cmd = [sys.executable, "-m", "bcpo_cli", "train", "--algo", "dr", "--env", "cartpole", "--steps", "3000",
            "--seeds", "2", "--workers", "2", "--config", str(tmp_path / "c.toml"), "--db", url]
     p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=_ignore_sigint if background else None)
     try:
         _wait_running(url, 2)
         victim, sibling = ResultStore(url).list_runs()

@@ -10,6 +10,7 @@ torch and MuJoCo start clean.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import os
@@ -18,7 +19,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -174,6 +175,24 @@ def _mark_dead(url: str, cfg: RunConfig, pid: int, exitcode: int | None) -> RunR
     return RunResult(rid, cfg.config_hash(), cfg.algo, cfg.env, cfg.seed, "KILLED", done, reason)
 
 
+@contextlib.contextmanager
+def sigint_stops_the_batch() -> Iterator[None]:
+    """Make SIGINT raise ``KeyboardInterrupt`` in the parent even where it arrived ignored.  A command a
+    script starts in the background (``bcpo sweep run ... &``) inherits SIGINT ignored, while each run's
+    training re-arms it (``training._StopOnSignal``): a SIGINT to the process group then stopped every
+    run in flight and the parent, deaf to it, started the next cells, a trail of KILLED runs.  With this
+    the batch stops as one, in the foreground or not."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        yield
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_local(
     cfgs: Sequence[RunConfig], url: str, device: str, workers: int, progress: Progress | None,
     on_result: ResultCallback | None = None, *, artifacts: Path, threads: int | None = None,
@@ -223,46 +242,47 @@ def run_local(
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_term)
-    try:
-        while todo or running:
-            while todo and len(running) < workers and not stopping.is_set():
-                cfg = todo.pop(0)
-                proc = ctx.Process(target=_process_main, daemon=False, args=(
-                    cfg, url, device, threads, artifacts, q, os.getpid(), stopping, done_q))
-                proc.start()
-                running[cfg.config_hash()] = (proc, cfg)
-            try:
-                h, r = done_q.get(timeout=0.5)
-                take(h, r)
-            except queue.Empty:
-                pass
-            for h, (proc, cfg) in list(running.items()):
-                if not proc.is_alive():
-                    try:  # a result sent just before exiting may still be in the pipe
-                        h2, r = done_q.get(timeout=1.0)
-                        take(h2, r)
-                        continue
-                    except queue.Empty:
-                        pass
-                    if h in running:
-                        dead = _mark_dead(url, cfg, proc.pid, proc.exitcode)
-                        take(h, dead)
-    except KeyboardInterrupt:
-        stopping.set()  # first: no further run starts
-        # Workers in the foreground process group got SIGINT themselves; on SIGTERM forward it.
-        for proc, _ in running.values():
-            try:
-                os.kill(proc.pid, signal.SIGTERM)
-            except (ProcessLookupError, OSError):
-                pass
-        for proc, _ in running.values():
-            proc.join()
-        raise
-    finally:
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, old)
-        stop.set()
-        pump.join(timeout=2)
+    with sigint_stops_the_batch():
+        try:
+            while todo or running:
+                while todo and len(running) < workers and not stopping.is_set():
+                    cfg = todo.pop(0)
+                    proc = ctx.Process(target=_process_main, daemon=False, args=(
+                        cfg, url, device, threads, artifacts, q, os.getpid(), stopping, done_q))
+                    proc.start()
+                    running[cfg.config_hash()] = (proc, cfg)
+                try:
+                    h, r = done_q.get(timeout=0.5)
+                    take(h, r)
+                except queue.Empty:
+                    pass
+                for h, (proc, cfg) in list(running.items()):
+                    if not proc.is_alive():
+                        try:  # a result sent just before exiting may still be in the pipe
+                            h2, r = done_q.get(timeout=1.0)
+                            take(h2, r)
+                            continue
+                        except queue.Empty:
+                            pass
+                        if h in running:
+                            dead = _mark_dead(url, cfg, proc.pid, proc.exitcode)
+                            take(h, dead)
+        except KeyboardInterrupt:
+            stopping.set()  # first: no further run starts
+            # Workers in the foreground process group got SIGINT themselves; on SIGTERM forward it.
+            for proc, _ in running.values():
+                try:
+                    os.kill(proc.pid, signal.SIGTERM)
+                except (ProcessLookupError, OSError):
+                    pass
+            for proc, _ in running.values():
+                proc.join()
+            raise
+        finally:
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, old)
+            stop.set()
+            pump.join(timeout=2)
     return results
 
 
@@ -342,28 +362,29 @@ def run_ray(
     store = ResultStore(url)
     hashes = {c.config_hash(): c for c in cfgs}
     results: list[RunResult] = []
-    try:
-        pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, timeout=1.0, num_returns=len(pending))
-            for ref in done:
-                r = ray.get(ref)
-                results.append(r)
-                if on_result:
-                    on_result(r)
-            if progress:
-                for rec in store.list_runs():
-                    if rec.config_hash in hashes and rec.status == "RUNNING":
-                        progress({"run_id": rec.id, "step": rec.steps_done, "total": rec.steps})
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        for ref in refs:
-            ray.cancel(ref)  # Ray sends KeyboardInterrupt to the task: it marks its run KILLED
-        if writer is not None:  # let the cancelled runs' KILLED rows reach the file
-            ray.wait(list(refs), num_returns=len(refs), timeout=30)
-        raise
-    finally:
-        store.close()
+    with sigint_stops_the_batch():
+        try:
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, timeout=1.0, num_returns=len(pending))
+                for ref in done:
+                    r = ray.get(ref)
+                    results.append(r)
+                    if on_result:
+                        on_result(r)
+                if progress:
+                    for rec in store.list_runs():
+                        if rec.config_hash in hashes and rec.status == "RUNNING":
+                            progress({"run_id": rec.id, "step": rec.steps_done, "total": rec.steps})
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            for ref in refs:
+                ray.cancel(ref)  # Ray sends KeyboardInterrupt to the task: it marks its run KILLED
+            if writer is not None:  # let the cancelled runs' KILLED rows reach the file
+                ray.wait(list(refs), num_returns=len(refs), timeout=30)
+            raise
+        finally:
+            store.close()
     return results
 
 
