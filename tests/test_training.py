@@ -112,6 +112,38 @@ def test_interrupt_marks_killed_and_resume_is_exact(db_url, other_db_url, monkey
     assert _metric_rows(db_url, killed.run_id) == _metric_rows(other_db_url, ref.run_id)
 
 
+def test_a_checkpoint_by_wall_time_bounds_what_an_interrupt_costs_and_changes_nothing(db_url, other_db_url,
+                                                                                     monkeypatch):
+    """With ``CHECKPOINT_SECONDS`` = 0 a checkpoint is taken at every episode boundary, not only after an
+    evaluation: a Ctrl-C at step 400 resumes from the last episode end before it (the evaluation's
+    checkpoint is at the first boundary after 300), and the resumed run equals an uninterrupted run made
+    with the default schedule, every evaluation and metric row included, and the reason says where it
+    resumes."""
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    over = tiny_overrides() | {"env": {"max_episode_steps": 30}}  # several episode ends between evals
+    cfg = make_run_config("dr", "cartpole", 1, 600, over)
+    ref = training.run(cfg, other_db_url, threads=1)
+    ends = [s for s, _ in ResultStore(other_db_url).metric_series(ref.run_id, "train/episode_length")]
+    after_eval = min(s for s in ends if s >= 300)  # where the default schedule's checkpoint is
+    monkeypatch.setattr(training, "CHECKPOINT_SECONDS", 0.0)
+
+    def stop_at_400(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    killed = training.run(cfg, db_url, progress=stop_at_400, threads=1)
+    store = ResultStore(db_url)
+    ck = store.artifact(killed.run_id, "checkpoint")
+    last_end = max(s for s in ends if s < 400)
+    assert last_end > after_eval and ck is not None and ck[1] == last_end
+    assert f"resumes from step {last_end}" in killed.detail
+    assert f"resumes from step {last_end}" in store.get_run(str(killed.run_id)).failure_reason
+    resumed = training.run(cfg, db_url, threads=1)
+    assert resumed.status == "COMPLETED"
+    assert store.evaluations(killed.run_id) == ResultStore(other_db_url).evaluations(ref.run_id)
+    assert _metric_rows(db_url, killed.run_id) == _metric_rows(other_db_url, ref.run_id)
+
+
 def test_a_run_killed_again_right_after_resuming_still_resumes_from_its_checkpoint(db_url, other_db_url,
                                                                                    monkeypatch):
     """Resuming keeps the recorded checkpoint's files (its clean-up deletes only what that checkpoint does

@@ -6,8 +6,9 @@ Per environment step: act (uniform random during the Table 4 warm-up), step, sto
 batched evaluation on each split.  Statistics stay tensors until a log step (no host sync in the update);
 a non-finite loss then fails the run with a clear reason.
 
-Checkpoints (exact resume): at the first episode boundary after each evaluation we flush the metrics and
-save the agent, optimizers, NumPy/torch RNG states and the replay rows added since the last checkpoint.
+Checkpoints (exact resume): at the first episode boundary after each evaluation, and after every
+``CHECKPOINT_SECONDS`` of wall time, we flush the metrics and save the agent, optimizers, NumPy/torch
+RNG states and the replay rows added since the last checkpoint.
 Env resets are seeded per episode index, so a resumed run continues exactly as the uninterrupted run
 would; metrics after the checkpoint step are deleted on resume.  Ctrl-C / SIGTERM mark the run KILLED,
 an exception marks it FAILED with its reason.
@@ -58,6 +59,13 @@ LOG_INTERVAL = 1000
 """Env steps between loss/throughput log rows."""
 FLUSH_SECONDS = 5.0
 """Longest time metrics wait in memory before being written (also the heartbeat period)."""
+CHECKPOINT_SECONDS = 120.0
+"""Longest wall time between checkpoints: besides the one after each evaluation, a checkpoint is taken at
+the first episode boundary once this long has passed since the last, so a Ctrl-C, SIGTERM, crash or
+``kill -9`` costs at most this plus one episode of recomputation.  Every ``eval.interval`` (5,000 steps)
+alone would cost up to 6.5 minutes of a BCPO Walker2d run here (13 env steps/s).  Which steps
+checkpoint never changes what a run computes (resume is exact from any episode boundary); a checkpoint
+writes only the replay rows added since the last one, plus the agent's state."""
 
 Progress = Callable[[dict[str, Any]], None]
 
@@ -311,6 +319,9 @@ class Trainer:
         self.chunks: list[str] = []
         """Names of the replay chunks the last checkpoint needs (its manifest)."""
         self.state_file: Path | None = None
+        self.ckpt_step = 0
+        """The env step of the last checkpoint (0: none yet), where a re-run resumes."""
+        self._last_ckpt = time.monotonic()
         """The last checkpoint's state file (recorded in the store as artifact ``checkpoint``)."""
         self.stats_sum: dict[str, torch.Tensor] = {}
         """Sums of the update statistics since the last log step (checkpointed: exact loss means)."""
@@ -413,6 +424,7 @@ class Trainer:
         for c in obsolete:
             (self.ckpt_dir / c).unlink(missing_ok=True)
         self.saved_rows, self.chunks, self.state_file = self.buffer.t, live, state_file
+        self.ckpt_step, self._last_ckpt = self.step, time.monotonic()
 
     def _recorded_checkpoint(self) -> tuple[dict, Path] | None:
         """The state of the checkpoint the store records for this run, with its ``chunks`` manifest, and
@@ -467,6 +479,7 @@ class Trainer:
         self.stats_sum, self.n_stats = dict(state["stats_sum"]), state["n_stats"]
         self.store.rewind(self.run_id, self.step, attempt=self.attempt)
         self._delete_unneeded_files()
+        self.ckpt_step = self.step
         return True
 
     def _delete_unneeded_files(self) -> None:
@@ -531,10 +544,12 @@ class Trainer:
                 self._loop()
             except (KeyboardInterrupt, RunKilled) as e:
                 try:
-                    self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}")
+                    self._finish_safely("KILLED", f"interrupted ({type(e).__name__}) at step {self.step}; "
+                                                  f"{self._resumes_from()}")
                 except RunLost:  # still KILLED to the caller: a Ctrl-C must stop the whole batch
                     return "KILLED", f"interrupted at step {self.step}; the run had been taken over"
-                return "KILLED", f"interrupted at step {self.step}; re-run the same command to resume"
+                return "KILLED", (f"interrupted at step {self.step}; re-run the same command to resume "
+                                  f"({self._resumes_from()})")
             except RunLost:
                 raise
             except Exception as e:
@@ -550,6 +565,11 @@ class Trainer:
         except RunLost as e:  # the run is another process's now: write nothing more, not even a status
             return "SKIPPED", f"stopped at step {self.step}: {e}"
         return "COMPLETED", ""
+
+    def _resumes_from(self) -> str:
+        if self.ckpt_step:
+            return f"it resumes from step {self.ckpt_step}, its last checkpoint"
+        return "no checkpoint yet: it starts over"
 
     def _finish_completed(self) -> None:
         """Keep the final policy, mark COMPLETED, then drop the replay chunks (in that order: a crash in
@@ -603,7 +623,7 @@ class Trainer:
         first_obs, ep_start, ep_ret, ep_len = obs, buf.t, 0.0, 0
         ckpt_due = False
         t_log, s_log = time.perf_counter(), self.step
-        self._last_flush = time.monotonic()
+        self._last_flush = self._last_ckpt = time.monotonic()
         sps = 0.0
         while self.step < cfg.steps:
             self._raise_if_stopped()
@@ -672,7 +692,8 @@ class Trainer:
                 ckpt_due = self.step < cfg.steps
 
             if episode_over:
-                if ckpt_due:
+                if ckpt_due or (self.step < cfg.steps
+                                and time.monotonic() - self._last_ckpt >= CHECKPOINT_SECONDS):
                     self._save_checkpoint()
                     ckpt_due = False
                 obs, kappa = self._begin_episode()
