@@ -27,6 +27,26 @@ def test_every_command_has_help(cmd):
     assert r.exit_code == 0 and "Usage" in r.output and len(r.output) > 100
 
 
+@pytest.mark.parametrize("group", [[], ["runs"], ["sweep"]])
+def test_the_commands_panel_gives_each_summary_unbroken(group, monkeypatch):
+    """Each command's row in ``--help`` holds its docstring's first paragraph as one run of text (Typer
+    kept the docstring's line breaks: 'on a kappa grid far' / 'beyond training' on two rows)."""
+    import inspect
+    import re
+
+    import typer.main
+
+    monkeypatch.setenv("COLUMNS", "400")  # wide enough that no summary wraps
+    out = runner.invoke(app, [*group, "--help"], catch_exceptions=False).output
+    rows = [re.sub(r"^[│ ]+|[│ ]+$", "", line) for line in out.splitlines()]
+    cmd = typer.main.get_command(app)
+    for name in group:
+        cmd = cmd.commands[name]
+    for name, sub in cmd.commands.items():
+        first = " ".join(inspect.cleandoc(sub.callback.__doc__ or sub.help or "").split("\n\n")[0].split())
+        assert any(r.startswith(name) and r[len(name):].strip() == first for r in rows), (name, first, out)
+
+
 def _tiny_config(tmp_path: Path) -> Path:
     p = tmp_path / "tiny.toml"
     p.write_text('[sac]\nwarmup_steps = 100\nbatch_size = 32\nhidden = [32, 32]\n'

@@ -141,7 +141,7 @@ def test_kill9_of_one_worker_marks_its_run_killed_and_the_sibling_completes(tmp_
     cmd = [sys.executable, "-m", "bcpo_cli", "train", "--algo", "dr", "--env", "cartpole", "--steps", "3000",
            "--seeds", "2", "--workers", "2", "--config", str(tmp_path / "c.toml"), "--db", url]
     p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         start_new_session=True, preexec_fn=_ignore_sigint if background else None)
+                         start_new_session=True)
     try:
         _wait_running(url, 2)
         victim, sibling = ResultStore(url).list_runs()

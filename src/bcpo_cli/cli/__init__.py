@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import typer
 
 from . import ablate, bench, evaluate, report, runs, sweep, train, window
@@ -22,6 +24,21 @@ app.command("window")(window.window)
 app.command("bench")(bench.bench_cmd)
 app.add_typer(runs.app, name="runs")
 app.add_typer(sweep.app, name="sweep")
+
+
+def _one_line_summaries(t: typer.Typer) -> None:
+    """Give each command its docstring's first paragraph as one line for the commands panel of
+    ``--help``: Typer's rich mode keeps a paragraph's single line breaks there, which split a summary
+    mid-sentence ("on a kappa grid far" / "beyond training")."""
+    for info in t.registered_commands:
+        if info.short_help is None and info.callback is not None and info.callback.__doc__:
+            info.short_help = " ".join(inspect.cleandoc(info.callback.__doc__).split("\n\n")[0].split())
+    for group in t.registered_groups:
+        if group.typer_instance is not None:
+            _one_line_summaries(group.typer_instance)
+
+
+_one_line_summaries(app)
 
 
 def main() -> None:
