@@ -248,3 +248,26 @@ def test_window_command_grows_k_and_prints_the_fano_bounds():
     assert [int(row[0]) for row in rows] == [1, 2]
     err = float(rows[0][1])
     assert float(rows[0][2]) == pytest.approx((1 - err) * math.log(8) - math.log(2), abs=2e-3)
+
+
+def test_runs_tag_sets_replaces_and_removes_labels_that_filters_then_select(tmp_path):
+    """`bcpo runs tag` after the fact: --set attaches (a key present takes the new value), --remove takes
+    off, and `runs list --tag` / the store see exactly that; other runs and other tags are untouched."""
+    from bcpo_cli.store import ResultStore
+
+    url = f"sqlite:///{tmp_path / 'r.db'}"
+    store = ResultStore(url)
+    ids = [store.create_run(config_hash=str(i) * 16, algo="dr", env="cartpole", seed=i, steps=100,
+                            config={"algo": "dr"}, params={}, provenance={}) for i in range(3)]
+    store.set_tags(ids[0], {"keep": "me", "arm": "first"})
+    r = _invoke("runs", "tag", str(ids[0]), "1111", "--set", "arm=old", "--set", "note=x",
+                "--db", url)
+    assert r.exit_code == 0, r.output
+    assert "arm=old (was first)" in r.output and "seed 1" in r.output
+    assert store.tags(ids[0]) == {"arm": "old", "keep": "me", "note": "x"}
+    assert store.tags(ids[1]) == {"arm": "old", "note": "x"} and store.tags(ids[2]) == {}
+    listed = json.loads(_invoke("runs", "list", "--tag", "arm=old", "--json", "--db", url).output)
+    assert [row["id"] for row in listed] == ids[:2]
+    r = _invoke("runs", "tag", str(ids[0]), str(ids[1]), "--remove", "note", "--remove", "keep", "--db", url)
+    assert r.exit_code == 0 and "had no keep" in r.output, r.output
+    assert store.tags(ids[0]) == {"arm": "old"} and store.tags(ids[1]) == {"arm": "old"}

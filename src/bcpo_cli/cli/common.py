@@ -73,6 +73,36 @@ def task_filter(env: str | None, store: ResultStore) -> str | None:
     bad_input(f"invalid --env {env!r}; valid: {', '.join([*TASKS, *stored])}, or a task file (.toml)")
 
 
+def parse_tags(items: list[str], option: str = "--tag") -> dict[str, str]:
+    """``KEY=VALUE`` items of ``option`` as a mapping; a malformed item or a repeated key is bad input."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            bad_input(f"{option} must be KEY=VALUE with both parts non-empty, got {item!r}")
+        if key.strip() in out:
+            bad_input(f"{option} {key.strip()!r} is given twice")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def tag_filter(tag: str | None) -> str | None:
+    """A ``--tag`` filter of stored runs (``key``, ``key=value`` or ``key=prefix*``); one without a key
+    matches nothing, so it exits 2 rather than list or evaluate no runs."""
+    if tag is not None and not tag.partition("=")[0].strip():
+        bad_input(f"invalid --tag {tag!r}; valid: key, key=value or key=prefix*")
+    return tag
+
+
+def algo_filter(algo: str | None) -> str | None:
+    """An ``--algo`` filter of stored runs: a registered algorithm, else exit 2 naming them."""
+    from ..algos import ALGOS
+
+    if algo is not None and algo not in ALGOS:
+        bad_input(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
+    return algo
+
+
 def require_extra(module: str, extra: str, what: str) -> None:
     """Exit 2 naming the extra to install if the optional dependency ``module`` is missing: called before
     anything is written (a missing Ray must not leave QUEUED runs behind)."""

@@ -28,12 +28,14 @@ from ..store import ResultStore, RunRecord
 from .common import (
     ArtifactsOption,
     DBOption,
+    algo_filter,
     bad_input,
     console,
     open_existing_store,
     out,
     resolve_artifacts_dir,
     resolve_db,
+    tag_filter,
     task_filter,
 )
 from .launch import check_device
@@ -120,9 +122,7 @@ def select_runs(
     store: ResultStore, refs: list[str] | None, algo: str | None, env: str | None, tag: str | None,
 ) -> list[RunRecord]:
     """COMPLETED runs matching the filters; a named run that is missing or unfinished is an input error."""
-    if algo is not None and algo not in ALGOS:
-        bad_input(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
-    env = task_filter(env, store)
+    algo, env, tag = algo_filter(algo), task_filter(env, store), tag_filter(tag)
     if refs:
         recs = []
         for ref in refs:

@@ -13,7 +13,20 @@ from rich.table import Table
 
 from ..eta import StoredProgress, format_eta, stored_progress, training_start
 from ..store import ResultStore, RunRecord
-from .common import DBOption, bad_input, console, open_for_reading, open_store, out
+from ..training import CODE_TAG
+from .common import (
+    DBOption,
+    algo_filter,
+    bad_input,
+    console,
+    open_existing_store,
+    open_for_reading,
+    open_store,
+    out,
+    parse_tags,
+    tag_filter,
+    task_filter,
+)
 
 app = typer.Typer(help="List and inspect stored runs; write a pruned copy.", no_args_is_help=True)
 
@@ -34,7 +47,8 @@ def list_runs(
     if status and status.upper() not in STATUSES:
         bad_input(f"invalid --status {status!r}; valid: {', '.join(STATUSES)}")
     store = open_store(db)
-    recs = store.list_runs(algo=algo, env=env, status=status, tag=tag)
+    recs = store.list_runs(algo=algo_filter(algo), env=task_filter(env, store),
+                           status=status.upper() if status else None, tag=tag_filter(tag))
     rows = []
     now = time.time()
     for r in recs:
@@ -150,6 +164,51 @@ def show_run(
         e.add_row(str(r["step"]), r["split"], _fmt(r["mean_return"]), _fmt(r["min_return"]),
                   _fmt(r["max_return"]), str(r["episodes"]))
     out.print(e)
+
+
+RESERVED_TAGS = {CODE_TAG: "training writes it (the code that made the run's rows, its provenance)"}
+
+
+@app.command("tag")
+def tag_runs(
+    runs: list[str] = typer.Argument(..., help="Run ids or unique prefixes of config hashes."),
+    set_: list[str] | None = typer.Option(
+        None, "--set", help="KEY=VALUE to attach (repeatable); a key the run has takes the new value."),
+    remove: list[str] | None = typer.Option(None, "--remove", help="KEY to take off (repeatable)."),
+    db: str | None = DBOption,
+) -> None:
+    """Label runs after they ran (a superseded comparison arm: --set arm=old), or take labels off;
+    select them with --tag in runs list, report, stress and eval."""
+    sets = parse_tags(set_ or [], "--set")
+    keys: list[str] = []
+    for key in remove or []:
+        if not key.strip() or "=" in key:
+            bad_input(f"--remove takes a KEY (no '='), got {key!r}")
+        keys.append(key.strip())
+    if not sets and not keys:
+        bad_input("nothing to do: give --set KEY=VALUE and/or --remove KEY")
+    for key in [*sets, *keys]:
+        if key in RESERVED_TAGS:
+            bad_input(f"tag {key!r} cannot be set or removed here: {RESERVED_TAGS[key]}")
+    if both := sorted(set(sets) & set(keys)):
+        bad_input(f"--set and --remove both name {', '.join(both)}; valid: each key once")
+    if starred := [f"{k}={v}" for k, v in sets.items() if "*" in v]:
+        bad_input(f"--set {starred[0]!r}: a value cannot hold '*' (--tag key=prefix* reads it as a pattern)")
+    store = open_existing_store(db)
+    recs: dict[int, RunRecord] = {}
+    for ref in runs:  # every run is found before any is written
+        rec = store.get_run(ref)
+        if rec is None:
+            bad_input(f"no run {ref!r}; see `bcpo runs list` for ids and hashes")
+        recs[rec.id] = rec
+    for rec in recs.values():
+        before = store.tags(rec.id)
+        store.set_tags(rec.id, sets)
+        gone = store.remove_tags(rec.id, keys) if keys else []
+        said = [f"{k}={v}" + (f" (was {before[k]})" if k in before and before[k] != v else "")
+                for k, v in sets.items()]
+        said += [f"removed {k}" for k in gone] + [f"had no {k}" for k in keys if k not in gone]
+        out.print(f"run {rec.id} ({rec.algo}/{rec.env}/seed {rec.seed}): {'; '.join(said)}", highlight=False)
 
 
 @app.command("prune")

@@ -10,7 +10,7 @@ from ..algos import ALGOS
 from ..config import ConfigError
 from ..envs import TASKS
 from ..experiment import check_env, load_config_file, make_run_config
-from .common import ArtifactsOption, DBOption, bad_input, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, parse_tags, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -66,16 +66,3 @@ def train(
     opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads,
                                        artifacts))
     launch(cfgs, resolve_db(db), opts, {c.config_hash(): labels for c in cfgs} if labels else None)
-
-
-def parse_tags(items: list[str]) -> dict[str, str]:
-    """``--tag KEY=VALUE`` items as a mapping; a malformed item or a repeated key is bad input."""
-    out: dict[str, str] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip() or not value.strip():
-            bad_input(f"--tag must be KEY=VALUE with both parts non-empty, got {item!r}")
-        if key.strip() in out:
-            bad_input(f"--tag {key.strip()!r} is given twice")
-        out[key.strip()] = value.strip()
-    return out

@@ -514,6 +514,14 @@ class ResultStore:
             c.execute(insert(Tag), [{"run_id": run_id, "key": k, "value": str(v)}
                                     for k, v in tags.items()])
 
+    def remove_tags(self, run_id: int, keys: Sequence[str]) -> list[str]:
+        """Delete the run's tags with these keys; returns the keys it had (the rest were absent)."""
+        with self._write() as c:
+            had = [k for (k,) in c.execute(select(Tag.key).where(Tag.run_id == run_id,
+                                                                  Tag.key.in_(list(keys))))]
+            c.execute(delete(Tag).where(Tag.run_id == run_id, Tag.key.in_(list(keys))))
+        return sorted(had)
+
     def tags(self, run_id: int) -> dict[str, str]:
         with self._read() as c:
             rows = c.execute(select(Tag.key, Tag.value).where(Tag.run_id == run_id).order_by(Tag.key))
