@@ -1,0 +1,86 @@
+"""Carry issue 24's working database and its unfinished runs from one session's machine to the next.
+
+A session lasts at most three hours and its machine is not kept: only what is committed survives. A BCPO
+Walker2d run at 60k steps takes longer than a session here (5-7 env steps/s on the 2026-12-23 box), so
+its checkpoint has to travel too, or every session would start it over.
+
+    python studies/issue24/carry.py save      # at a session's end, after stopping the runs (SIGTERM)
+    python studies/issue24/carry.py restore   # at the next session's start, before re-running the sweeps
+
+``save`` writes a compact copy of the working database (``VACUUM INTO``: every run and row, KILLED runs
+and ``time/*`` metrics included, which ``bcpo runs prune`` leaves out) to ``working.db`` here, and
+copies into ``inflight/<config hash>/`` the checkpoint directory of every KILLED run that records a
+checkpoint (its state file and the replay chunks it names; nothing else is kept in that directory after
+a checkpoint commits) and the final policy of every COMPLETED issue-24 run not yet stress-tested.
+``restore`` puts both back where the runs expect them (the artifacts root beside the database; the store
+records absolute paths, so the root must be the same). Re-running the sweeps then resumes every KILLED
+run from its checkpoint, exactly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sqlite3
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ENVS = ("walker2d", "halfcheetah", "ant", "humanoid")
+
+
+def _runs(con: sqlite3.Connection) -> tuple[list[str], list[str]]:
+    """(hashes of KILLED runs with a recorded checkpoint, hashes of unstressed COMPLETED issue-24 runs)."""
+    killed = [h for (h,) in con.execute(
+        "SELECT r.config_hash FROM runs r JOIN artifacts a ON a.run_id = r.id "
+        "WHERE r.status = 'KILLED' AND a.kind = 'checkpoint'")]
+    marks = ",".join("?" * len(ENVS))
+    unstressed = [h for (h,) in con.execute(
+        f"SELECT r.config_hash FROM runs r WHERE r.status = 'COMPLETED' AND r.env IN ({marks}) AND NOT "
+        "EXISTS (SELECT 1 FROM evaluations e WHERE e.run_id = r.id AND e.split = 'stress')", ENVS)]
+    return killed, unstressed
+
+
+def save(db: Path, here: Path) -> None:
+    artifacts = db.with_suffix(".artifacts")
+    running = sqlite3.connect(db).execute("SELECT count(*) FROM runs WHERE status = 'RUNNING'").fetchone()
+    if running[0]:
+        sys.exit(f"{running[0]} runs are RUNNING: stop them first (SIGTERM to each sweep's process group)")
+    out = here / "working.db"
+    out.unlink(missing_ok=True)
+    con = sqlite3.connect(db)
+    con.execute("VACUUM INTO ?", (str(out),))
+    killed, unstressed = _runs(con)
+    inflight = here / "inflight"
+    shutil.rmtree(inflight, ignore_errors=True)
+    for h in killed:
+        shutil.copytree(artifacts / h, inflight / h, ignore=shutil.ignore_patterns("*.tmp", ".write-test"))
+    for h in unstressed:
+        (inflight / h).mkdir(parents=True, exist_ok=True)
+        shutil.copy2(artifacts / h / "policy.pt", inflight / h / "policy.pt")
+    size = sum(f.stat().st_size for f in inflight.rglob("*") if f.is_file()) if inflight.exists() else 0
+    print(f"working.db {out.stat().st_size / 1e6:.1f} MB; {len(killed)} KILLED runs' checkpoints and "
+          f"{len(unstressed)} unstressed policies in inflight/ ({size / 1e6:.1f} MB)")
+
+
+def restore(db: Path, here: Path) -> None:
+    artifacts = db.with_suffix(".artifacts")
+    if db.exists():
+        sys.exit(f"{db} exists: move it away first (restore never overwrites a working database)")
+    shutil.copy2(here / "working.db", db)
+    inflight = here / "inflight"
+    n = 0
+    for d in sorted(inflight.iterdir()) if inflight.exists() else []:
+        shutil.copytree(d, artifacts / d.name, dirs_exist_ok=True)
+        n += 1
+    print(f"restored {db} and {n} run directories under {artifacts}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=["save", "restore"])
+    ap.add_argument("--db", type=Path, default=Path("/work/results-small.db"),
+                    help="the working SQLite file; its artifacts root is <db>.artifacts beside it")
+    ap.add_argument("--dir", type=Path, default=HERE, help="where working.db and inflight/ live")
+    a = ap.parse_args()
+    {"save": save, "restore": restore}[a.what](a.db, a.dir)
