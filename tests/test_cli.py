@@ -271,3 +271,31 @@ def test_runs_tag_sets_replaces_and_removes_labels_that_filters_then_select(tmp_
     r = _invoke("runs", "tag", str(ids[0]), str(ids[1]), "--remove", "note", "--remove", "keep", "--db", url)
     assert r.exit_code == 0 and "had no keep" in r.output, r.output
     assert store.tags(ids[0]) == {"arm": "old"} and store.tags(ids[1]) == {"arm": "old"}
+
+
+def test_commands_that_only_read_leave_a_committed_database_byte_identical(tmp_path):
+    """`runs list`, `runs show`, `sweep show` and `report` on a SQLite file in rollback-journal mode (as
+    `runs prune` writes results.db.example) change no byte of it and leave no -wal/-shm beside it: they
+    used to switch it to WAL, which rewrites the header, so the committed example showed as modified."""
+    import hashlib
+
+    from bcpo_cli.store import ResultStore
+
+    db = tmp_path / "example.db"
+    store = ResultStore(f"sqlite:///{db}")
+    store.create_run(config_hash="ab" * 8, algo="dr", env="cartpole", seed=0, steps=100,
+                     config={"algo": "dr"}, params={}, provenance={})
+    store.close()
+    con = sqlite3.connect(db)
+    con.execute("PRAGMA journal_mode=DELETE")
+    con.close()
+    before = hashlib.sha256(db.read_bytes()).hexdigest()
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('algos = ["dr"]\nenvs = ["cartpole"]\nseeds = 1\nsteps = 100\n')
+    url = f"sqlite:///{db}"
+    for args in (["runs", "list"], ["runs", "show", "1"], ["sweep", "show", str(sweep)],
+                 ["report", "--table", "testing"]):
+        r = _invoke(*args, "--db", url)
+        assert r.exit_code in (0, 1), (args, r.output)  # report: no COMPLETED run yet, said plainly
+        assert hashlib.sha256(db.read_bytes()).hexdigest() == before, args
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["example.db", "s.toml"]

@@ -146,9 +146,18 @@ def open_store(db: str | None, *, write: bool = False) -> ResultStore:
                   "(only commands that write create one)")
     try:
         heartbeat_limit()  # a malformed $BCPO_STALE_AFTER is bad input too
-        store = ResultStore(url)
-        if write:
-            store.require_writable()
+        if write or path is None:
+            store = ResultStore(url)
+            if write:
+                store.require_writable()
+            return store
+        # A command that only reads leaves a SQLite file's journal mode alone: switching it to WAL
+        # rewrites the header, so `bcpo runs list --db results.db.example` showed the committed example
+        # as modified.  A file whose schema is behind is still upgraded on open, as before.
+        store = ResultStore(url, migrate=False)
+        if store.pending_migrations():
+            store.close()
+            store = ResultStore(url)
         return store
     except (StoreURLError, StoreOpenError) as e:
         bad_input(str(e))

@@ -86,7 +86,7 @@ def results_table(store: ResultStore, split: str, sel: Selection = Selection(),
     grid = pd.MultiIndex.from_product([order_algos(runs.algo), order_envs(runs.env)],
                                       names=["algo", "env"]).to_frame(index=False)
     t = grid.merge(s, on=["algo", "env"], how="left")
-    t["n"] = t["n"].fillna(0).astype(int)
+    t["n"] = pd.to_numeric(t["n"]).fillna(0).astype(int)  # object dtype when no run has evaluations
     t["near_zero"] = t["near_zero"].astype("boolean").fillna(False).astype(bool)
     kinds = {a: ",".join(sorted({training_context(a, p) for p in grp.params}))
              for a, grp in runs.groupby("algo")}

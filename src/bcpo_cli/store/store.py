@@ -30,6 +30,7 @@ from sqlalchemy import (
     event,
     func,
     insert,
+    inspect,
     select,
     true,
     update,
@@ -292,6 +293,19 @@ class ResultStore:
         if verdict != "ok":
             raise StoreOpenError(f"{self._name()} is not a bcpo database or is corrupt ({verdict}); "
                                  "pass another --db")
+
+    def pending_migrations(self) -> list[str]:
+        """The schema migrations this database still needs (all of them for a new or empty file); raises
+        ``StoreOpenError`` if a newer bcpo-cli wrote it, or it cannot be read."""
+        try:
+            with self._read() as c:
+                if not inspect(c).has_table("schema_migrations"):
+                    return [name for name, _ in migrations.MIGRATIONS]
+                return migrations.pending(c)
+        except SchemaTooNew as e:
+            raise StoreOpenError(f"{self._name()}: {e}") from None
+        except DatabaseError as e:
+            raise StoreOpenError(_open_error(self._name(), e)) from None
 
     def require_writable(self) -> None:
         """Raise ``StoreOpenError`` (before anything is written) if this store cannot be written."""
