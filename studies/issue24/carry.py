@@ -29,10 +29,11 @@ HERE = Path(__file__).resolve().parent
 ENVS = ("walker2d", "halfcheetah", "ant", "humanoid")
 
 
-def _runs(con: sqlite3.Connection) -> tuple[list[str], list[str]]:
-    """(hashes of KILLED runs with a recorded checkpoint, hashes of unstressed COMPLETED issue-24 runs)."""
-    killed = [h for (h,) in con.execute(
-        "SELECT r.config_hash FROM runs r JOIN artifacts a ON a.run_id = r.id "
+def _runs(con: sqlite3.Connection) -> tuple[list[tuple[str, str]], list[str]]:
+    """((hash, state file name) of each KILLED run with a recorded checkpoint, hashes of the unstressed
+    COMPLETED issue-24 runs)."""
+    killed = [(h, Path(path).name) for h, path in con.execute(
+        "SELECT r.config_hash, a.path FROM runs r JOIN artifacts a ON a.run_id = r.id "
         "WHERE r.status = 'KILLED' AND a.kind = 'checkpoint'")]
     marks = ",".join("?" * len(ENVS))
     unstressed = [h for (h,) in con.execute(
@@ -53,13 +54,20 @@ def save(db: Path, here: Path) -> None:
     killed, unstressed = _runs(con)
     inflight = here / "inflight"
     shutil.rmtree(inflight, ignore_errors=True)
-    for h in killed:
+    dropped = []
+    for h, state in killed:
+        if not (artifacts / h / state).is_file():  # left out on purpose (or lost): the run starts over
+            dropped.append(h)
+            continue
         shutil.copytree(artifacts / h, inflight / h, ignore=shutil.ignore_patterns("*.tmp", ".write-test"))
     for h in unstressed:
         (inflight / h).mkdir(parents=True, exist_ok=True)
         shutil.copy2(artifacts / h / "policy.pt", inflight / h / "policy.pt")
     size = sum(f.stat().st_size for f in inflight.rglob("*") if f.is_file()) if inflight.exists() else 0
-    print(f"working.db {out.stat().st_size / 1e6:.1f} MB; {len(killed)} KILLED runs' checkpoints and "
+    if dropped:
+        print(f"not carried (no checkpoint file; they start over): {', '.join(dropped)}")
+    print(f"working.db {out.stat().st_size / 1e6:.1f} MB; {len(killed) - len(dropped)} KILLED runs' "
+          "checkpoints and "
           f"{len(unstressed)} unstressed policies in inflight/ ({size / 1e6:.1f} MB)")
 
 
