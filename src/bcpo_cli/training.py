@@ -63,7 +63,7 @@ CHECKPOINT_SECONDS = 120.0
 """Longest wall time between checkpoints: besides the one after each evaluation, a checkpoint is taken at
 the first episode boundary once this long has passed since the last, so a Ctrl-C, SIGTERM, crash or
 ``kill -9`` costs at most this plus one episode of recomputation.  Every ``eval.interval`` (5,000 steps)
-alone would cost up to 6.5 minutes of a BCPO Walker2d run here (13 env steps/s).  Which steps
+alone would cost up to 6.5 minutes of a BCPO Walker2d run at 13 env steps/s (20 at 4).  Which steps
 checkpoint never changes what a run computes (resume is exact from any episode boundary); a checkpoint
 writes only the replay rows added since the last one, plus the agent's state."""
 
@@ -319,10 +319,10 @@ class Trainer:
         self.chunks: list[str] = []
         """Names of the replay chunks the last checkpoint needs (its manifest)."""
         self.state_file: Path | None = None
+        """The last checkpoint's state file (recorded in the store as artifact ``checkpoint``)."""
         self.ckpt_step = 0
         """The env step of the last checkpoint (0: none yet), where a re-run resumes."""
         self._last_ckpt = time.monotonic()
-        """The last checkpoint's state file (recorded in the store as artifact ``checkpoint``)."""
         self.stats_sum: dict[str, torch.Tensor] = {}
         """Sums of the update statistics since the last log step (checkpointed: exact loss means)."""
         self.n_stats = 0
