@@ -9,7 +9,7 @@ import typer
 from .. import outputs
 from ..reports.tables import LAST_K
 from ..store import ResultStore
-from .common import DBOption, bad_input, console, open_for_reading, out, task_filter
+from .common import DBOption, bad_input, console, open_for_reading, out, tag_filter, task_filter
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
 """Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
@@ -84,8 +84,7 @@ def report(
         bad_input("--warmup-snapshots goes with --figure embedding or --all")
     if last_k < 1:
         bad_input(f"--last-k must be at least 1, got {last_k}")
-    if tag is not None and not tag.partition("=")[0]:
-        bad_input(f"invalid --tag {tag!r}; expected key, key=value or key=prefix*")
+    tag_filter(tag)
     if figure is not None:
         if out_path is None or out_path.suffix.lower() not in P.SUFFIXES:
             bad_input(f"--figure needs --out FILE ending in {' or '.join(P.SUFFIXES)}")
