@@ -19,8 +19,10 @@ wall-clock time), then one full evaluation (50 rollouts on each of the train and
   early, so ``cpu_s_per_evaluation_untrained`` is a lower bound).
 
 It is an extrapolation: the replay buffer is nearly empty (sampling cost grows little with its size).  Each
-entry records the date, the CPU model (``lscpu``), the torch threads and the load average before and after
-its measurement; a new measurement of the same (algorithm, task) replaces the old entry.
+entry records the date, the CPU model (``lscpu``), the torch threads, the load average before and after
+its measurement, and the machine's one-thread matrix-product speed (``cost.gemm_gflops`` in CPU time,
+before and after, averaged), by which ``bcpo_cli.cost`` scales the rates to another machine.  A new
+measurement of the same (algorithm, task) replaces the old entry.
 
     python benchmarks/core_hours.py --algos dr bcpo --envs cartpole hopper walker2d halfcheetah ant humanoid
 """
@@ -40,7 +42,7 @@ from typing import Any
 
 import torch
 
-from bcpo_cli.cost import RATES_FILE, cpu_model
+from bcpo_cli.cost import RATES_FILE, cpu_model, gemm_gflops
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.store import ResultStore
 from bcpo_cli.training import Trainer, register
@@ -59,6 +61,7 @@ def git_commit() -> str | None:
 
 def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tmp: Path) -> dict[str, Any]:
     load_before = [round(x, 2) for x in os.getloadavg()]
+    gemm_before = gemm_gflops(cpu_time=True)
     over: dict[str, dict[str, Any]] = {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**9}}
     if algo == "bcpo":
         over["algo"] = {"enc_ratio": enc_ratio, "n_pretrain": 200}
@@ -119,6 +122,8 @@ def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tm
         "warmup_steps": warmup, "update_steps": updates, "encoder_steps": enc_steps,
         "enc_ratio": enc_ratio if algo == "bcpo" else None,
         "loadavg_before": load_before, "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+        # the machine's speed beside its rates, so that bcpo_cli.cost can scale them to another machine
+        "gemm_gflops": round((gemm_before + gemm_gflops(cpu_time=True)) / 2, 1),
     }
     return row
 
@@ -129,7 +134,9 @@ def merge(path: Path, rows: list[dict[str, Any]]) -> None:
     new = {(r["algo"], r["env"]): r for r in rows}
     kept = [r for r in data.get("rates", []) if (r["algo"], r["env"]) not in new]
     data["about"] = ("Per-step CPU seconds (one torch thread, process CPU time) measured by "
-                     "benchmarks/core_hours.py; read by bcpo_cli.cost.")
+                     "benchmarks/core_hours.py, each with the machine's one-thread matrix-product speed "
+                     "(gemm_gflops, cost.gemm_gflops in CPU time) by which bcpo_cli.cost scales them to the "
+                     "machine that estimates; read by bcpo_cli.cost.")
     data["rates"] = sorted(kept + list(new.values()), key=lambda r: (r["env"], r["algo"]))
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(data, indent=1) + "\n")

@@ -131,23 +131,84 @@ def test_train_estimates_from_the_recorded_checkpoint(tmp_path, monkeypatch):
     store.finish_run(rid, "KILLED")
     store.close()
 
+    # a machine at half the measuring one's speed (pinned): the CLI's estimate is twice the shipped rates'
+    rate = cost.load_rates()["bcpo", "walker2d"]
+    half = rate.measured["gemm_gflops"] / 2
+
     def dry():
         return CliRunner().invoke(app, ["train", "--algo", "bcpo", "--env", "walker2d", "--seeds", "2",
-                                        "--dry-run", "--db", url], env={"COLUMNS": "200"})
+                                        "--dry-run", "--db", url],
+                                  env={"COLUMNS": "200", cost.GFLOPS_ENV: str(half)})
 
     r = dry()
     assert r.exit_code == 0, r.output
     assert "resume from step 250,000" in r.stdout, r.stdout
     assert "estimate: 2 runs × 500k steps (1 resuming, 750k steps left) ≈ " in r.stderr, r.stderr
-    rates = cost.load_rates()
-    rate = rates["bcpo", "walker2d"]
-    want = (run_cpu_seconds(cfgs[0], rate, 250_000) + run_cpu_seconds(cfgs[1], rate)) / 3600
+    assert "scaled x2 to this machine" in r.stderr, r.stderr
+    want = 2 * (run_cpu_seconds(cfgs[0], rate, 250_000) + run_cpu_seconds(cfgs[1], rate)) / 3600
     assert f"≈ {cost._hours(want)} core-hours" in r.stderr, (want, r.stderr)
     # its file gone, the trainer starts over (training.recorded_checkpoint), and so does the estimate
     ckpt.unlink()
     r = dry()
     assert r.exit_code == 0 and "resume from" not in r.stdout, r.stdout
     assert "estimate: 2 runs × 500k steps ≈ " in r.stderr, r.stderr
+
+
+def test_rates_scale_to_this_machine_by_its_matrix_product_speed():
+    """Measured at 80 GFLOP/s, estimated on a 40 GFLOP/s machine: every per-step cost doubles, so the run of
+    test_a_bcpo_run_costs_its_parts costs 2 x 25,407 s; an entry that recorded no speed is left as it is and
+    the note says how many were scaled."""
+    cfg = make_run_config("bcpo", "hopper", 0, 500_000, {"algo": {"enc_ratio": 20.0}})
+    measured = Rate("bcpo", "hopper", 0.001, 0.01, 1e-4, 0.002, 0.5, {"machine": "X", "gemm_gflops": 80.0})
+    bare = Rate("dr", "hopper", 0.001, 0.01, 1e-4)
+    out = cost.scale_to_machine({("bcpo", "hopper"): measured, ("dr", "hopper"): bare}, 40.0)
+    assert run_cpu_seconds(cfg, out["bcpo", "hopper"]) == pytest.approx(2 * 25_407)
+    assert out["dr", "hopper"] == bare and "scaled" not in out["dr", "hopper"].measured
+    assert out["bcpo", "hopper"].measured["scaled"] == 2.0
+    note = cost.measured_note(out)
+    assert "scaled x2 to this machine (1 of 2 entries): one-thread GEMM 40 GFLOP/s here, 80 there" in note
+    faster = cost.scale_to_machine({("bcpo", "hopper"): measured}, 160.0)
+    assert run_cpu_seconds(cfg, faster["bcpo", "hopper"]) == pytest.approx(25_407 / 2)
+    line = estimate_line([cfg], 2, rates=faster)
+    assert line is not None and " core-hours here, " in line and "scaled x0.5 to this machine:" in line
+
+
+def test_the_machine_speed_is_measured_or_pinned(monkeypatch):
+    """gemm_gflops times real products (and leaves torch's thread count as it found it); a pinned
+    $BCPO_MACHINE_GFLOPS replaces the measurement, and one that is no positive number is refused."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        for cpu_time in (False, True):
+            g = cost.gemm_gflops(reps=3, products=5, cpu_time=cpu_time)
+            assert 0.1 < g < 1e5, g
+            assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    monkeypatch.setenv(cost.GFLOPS_ENV, "40")
+    assert cost.machine_gflops() == 40.0
+    r = cost.machine_rates()["bcpo", "walker2d"]
+    assert r.measured["scaled"] == pytest.approx(r.measured["gemm_gflops"] / 40)
+    assert r.update_step == pytest.approx(cost.load_rates()["bcpo", "walker2d"].update_step
+                                          * r.measured["gemm_gflops"] / 40)
+    for bad in ("fast", "0", "-3", "nan", "inf"):
+        monkeypatch.setenv(cost.GFLOPS_ENV, bad)
+        with pytest.raises(ValueError, match="BCPO_MACHINE_GFLOPS must be a positive number"):
+            cost.machine_gflops()
+    monkeypatch.setenv(cost.GFLOPS_ENV, "")
+    assert cost.pinned_gflops() is None
+
+
+@pytest.mark.parametrize("argv", [["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate"],
+                                  ["train", "--algo", "dr", "--env", "cartpole", "--steps", "500"]])
+def test_a_bad_machine_speed_is_bad_input_and_writes_nothing(tmp_path, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, argv, env={cost.GFLOPS_ENV: "fast"})
+    assert r.exit_code == 2, r.output
+    assert "BCPO_MACHINE_GFLOPS must be a positive number" in r.output
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_the_shipped_rates_cover_the_paper_grid():
@@ -158,6 +219,7 @@ def test_the_shipped_rates_cover_the_paper_grid():
             assert 0 < r.warmup_step < r.update_step and r.eval_env_step > 0, r
             m = r.measured
             assert m["torch_threads"] == 1 and m["date"] and m["machine"] and len(m["loadavg_before"]) == 3
+            assert m["gemm_gflops"] > 0  # the speed cost.scale_to_machine scales from
         assert rates["bcpo", env].encoder_step > 0 and rates["bcpo", env].diagnostic > 0
     paper = [make_run_config(a, e, 0, 500_000) for a in ("bcpo", "dr") for e in PAPER_TASKS]
     assert estimate(paper, 2).missing == ()
@@ -192,6 +254,20 @@ def test_sweep_show_estimate_per_task_and_algorithm():
     table = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate"],
                                env={"COLUMNS": "200"})
     assert table.exit_code == 0 and "humanoid" in table.stdout and "rates measured on" in table.stdout
+    # on a machine at half the measuring one's speed every group costs twice as much
+    half = d["groups"][0]
+    ref = cost.load_rates()[half["algo"], half["env"]].measured["gemm_gflops"]
+    slow = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
+                                    "--cores", "64", "--executor", "ray", "--json"],
+                              env={cost.GFLOPS_ENV: str(ref / 2), "COLUMNS": "200"})
+    s = json.loads(slow.stdout)
+    assert s["machine_gflops"] == ref / 2 and "scaled x2 to this machine" in s["rates"]
+    pinned = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
+                                      "--cores", "64", "--executor", "ray", "--json"],
+                                env={cost.GFLOPS_ENV: str(ref)})
+    at_ref = {(x["env"], x["algo"]): x["core_hours"] for x in json.loads(pinned.stdout)["groups"]}
+    for x in s["groups"]:
+        assert x["core_hours"] == pytest.approx(2 * at_ref[x["env"], x["algo"]])
     bad = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
                                    "--cores", "0"])
     assert bad.exit_code == 2 and "--cores must be >= 1" in bad.output
@@ -208,8 +284,16 @@ def test_the_readmes_cost_numbers_come_from_the_rates_file():
            "(3 workers)" in readme
     one = estimate(cfgs[:1], 1)
     assert f"about {one.core_hours:.0f} hours, for the same {e.core_hours:.0f} core-hours" in readme
+    # the README quotes the measuring machine's numbers: its speed pinned, the CLI scales by 1
+    ref = {r.measured["gemm_gflops"] for r in cost.load_rates().values()}
+    assert len(ref) == 1, ref
+    g = ref.copy().pop()
+    slow = cost.measured_note(cost.scale_to_machine(cost.load_rates(), 16.0))
+    assert f"measuring machine's speed ({g:.0f} GFLOP/s)" in " ".join(readme.split())
+    assert f"reads it {g / 16:.2g} times as long (`{slow.split('; ')[-1]}`)" in " ".join(readme.split())
     paper = CliRunner().invoke(app, ["sweep", "show", str(ROOT / "sweeps" / "paper.toml"), "--estimate",
-                                     "--cores", "64", "--executor", "ray", "--json"])
+                                     "--cores", "64", "--executor", "ray", "--json"],
+                               env={cost.GFLOPS_ENV: str(ref.pop())})
     total = json.loads(paper.stdout)["total"]
     assert f"is {total['core_hours']:,.0f} core-hours" in readme
     assert f"on 64 CPUs at least {total['wall_hours']:.0f} hours" in readme

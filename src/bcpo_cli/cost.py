@@ -19,6 +19,13 @@ so the estimate follows a config's ``enc_ratio`` (BCPO's encoder is over half it
 A run resumed from step ``start`` costs only what is left: the terms above over (start, steps], the
 pre-training and the first diagnostic only if ``start`` is within the warm-up, and no evaluation at all
 once ``start`` reaches ``steps``.
+The rates are scaled to the machine that runs the estimate (``scale_to_machine``): each entry records the
+one-thread float32 matrix-product speed of the machine that measured it (``gemm_gflops`` in CPU time, as
+its rates), and the estimate times the same product here in wall time (``machine_gflops``: the speed a run
+started now gets) and multiplies every per-step cost by reference / here.
+Training is GEMM-bound (py-spy, issue 24: 70 % of a BCPO Walker2d run in the encoder's inner steps, 93 % of
+DR's in the SAC update), and the same "AMD EPYC" ran both 3-4x apart in two sessions; a busy machine reads
+slower, as a run started now would be.
 Wall time: ``wall_hours`` plays the runs through the local executor's model (``executor.makespan``: k
 processes share the cores, a lone run gets the spare threads at ``TWO_THREAD_SPEEDUP``), or one run per CPU
 and no spare threads for a Ray cluster (``--cpus-per-run 1``).  Both ignore a busy machine: the rates are CPU
@@ -29,8 +36,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import statistics
+import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 from pathlib import Path
 from typing import Any, TextIO
@@ -58,6 +68,92 @@ class Rate:
     encoder_step: float = 0.0
     diagnostic: float = 0.0
     measured: dict[str, Any] = field(default_factory=dict, compare=False)
+
+
+GEMM_SIZE = 256
+"""``machine_gflops`` times (GEMM_SIZE x GEMM_SIZE) @ (GEMM_SIZE x GEMM_SIZE) float32 products, the shape of
+the SAC networks' hidden layers (Table 4: 256 units) at a 256-transition batch."""
+GFLOPS_ENV = "BCPO_MACHINE_GFLOPS"
+"""Set to a number to skip the measurement and use that speed (a cluster's nodes, or the reference machine's
+own value to print estimates unscaled)."""
+
+
+def gemm_gflops(reps: int = 11, products: int = 20, *, cpu_time: bool = False) -> float:
+    """This machine's one-thread float32 matrix-product speed now, in GFLOP/s: the median over ``reps`` of
+    the time of ``products`` GEMM_SIZE-cubed products (about 0.1 s in all at 80 GFLOP/s).  Wall time by
+    default: the speed a run started now would get, so other programs on the cores, or a hypervisor taking
+    them, read as a slower machine.  ``cpu_time``: process CPU time, the speed of a whole core however busy
+    the machine is (as ``benchmarks/core_hours.py`` times its rates: 78-82 GFLOP/s here with two trainings
+    on both cores, 82 with none, while wall time read 40)."""
+    clock = time.process_time if cpu_time else time.perf_counter
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        g = torch.Generator().manual_seed(0)
+        a, b = (torch.randn(GEMM_SIZE, GEMM_SIZE, generator=g) for _ in range(2))
+        out = torch.empty(GEMM_SIZE, GEMM_SIZE)
+        for _ in range(products):  # warm-up: first-call dispatch and page faults
+            torch.mm(a, b, out=out)
+        times = []
+        for _ in range(reps):
+            t = clock()
+            for _ in range(products):
+                torch.mm(a, b, out=out)
+            times.append(clock() - t)
+    finally:
+        torch.set_num_threads(threads)
+    return 2 * GEMM_SIZE**3 * products / statistics.median(times) / 1e9
+
+
+def pinned_gflops() -> float | None:
+    """The speed ``$BCPO_MACHINE_GFLOPS`` pins, None if unset; ValueError unless a finite number > 0."""
+    pinned = os.environ.get(GFLOPS_ENV, "").strip()
+    if not pinned:
+        return None
+    try:
+        v = float(pinned)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"${GFLOPS_ENV} must be a positive number of GFLOP/s (or unset, to measure "
+                         f"this machine), got {pinned!r}")
+    return v
+
+
+@cache
+def _measured_gflops() -> float:
+    return gemm_gflops()
+
+
+def machine_gflops() -> float:
+    """``$BCPO_MACHINE_GFLOPS`` if set, else ``gemm_gflops`` (measured once per process)."""
+    return pinned_gflops() or _measured_gflops()
+
+
+def scale_to_machine(rates: dict[tuple[str, str], Rate], gflops: float) -> dict[tuple[str, str], Rate]:
+    """``rates`` as they would be measured on a machine whose ``gemm_gflops`` is ``gflops``: each entry's
+    per-step costs times its ``measured["gemm_gflops"]`` / ``gflops``, with the factor recorded in its
+    ``measured["scaled"]``; an entry that recorded no speed is kept as it is."""
+    out = {}
+    for k, r in rates.items():
+        ref = r.measured.get("gemm_gflops")
+        if not ref:
+            out[k] = r
+            continue
+        f = ref / gflops
+        out[k] = replace(r, warmup_step=r.warmup_step * f, update_step=r.update_step * f,
+                         eval_env_step=r.eval_env_step * f, encoder_step=r.encoder_step * f,
+                         diagnostic=r.diagnostic * f,
+                         measured={**r.measured, "scaled": f, "machine_gflops": gflops})
+    return out
+
+
+def machine_rates() -> dict[tuple[str, str], Rate]:
+    """The shipped rates scaled to this machine (``scale_to_machine`` at ``machine_gflops``): what the CLI's
+    estimates use."""
+    return scale_to_machine(load_rates(), machine_gflops())
 
 
 @cache
@@ -213,7 +309,17 @@ def measured_note(rates: dict[tuple[str, str], Rate] | None = None) -> str:
     loads = [m["loadavg_before"][0] for m in ms if m.get("loadavg_before")]
     load = f", 1-min load {min(loads):.1f}-{max(loads):.1f}" if loads else ""
     span = dates[0] + (f"..{dates[-1]}" if len(dates) > 1 else "")
-    return f"rates measured on {'/'.join(machines)} {span} by benchmarks/core_hours.py, 1 thread{load}"
+    note = f"rates measured on {'/'.join(machines)} {span} by benchmarks/core_hours.py, 1 thread{load}"
+    scaled = [m for m in ms if "scaled" in m]
+    if scaled:
+        refs = sorted({m["gemm_gflops"] for m in scaled})
+        ref = f"{refs[0]:.0f}" + (f"-{refs[-1]:.0f}" if len(refs) > 1 else "")
+        factors = sorted({m["scaled"] for m in scaled})
+        f = f"x{factors[0]:.2g}" + (f"-{factors[-1]:.2g}" if len(factors) > 1 else "")
+        some = "" if len(scaled) == len(ms) else f" ({len(scaled)} of {len(ms)} entries)"
+        note += (f"; scaled {f} to this machine{some}: one-thread GEMM {scaled[0]['machine_gflops']:.0f} "
+                 f"GFLOP/s here, {ref} there")
+    return note
 
 
 def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
@@ -240,7 +346,9 @@ def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = N
              if ray else f"{_hours(e.wall_hours)} hours on {cores} cores ({e.workers} "
                          f"worker{'s' * (e.workers != 1)})")
     machines = {r.measured.get("machine") for r in rates.values()}
-    here = "here" if machines == {cpu_model()} else f"on the measured {'/'.join(sorted(map(str, machines)))}"
+    scaled = all("scaled" in r.measured for r in rates.values())
+    here = ("here" if scaled or machines == {cpu_model()}
+            else f"on the measured {'/'.join(sorted(map(str, machines)))}")
     gap = f"; no measured rate for {', '.join('/'.join(m) for m in e.missing)}" if e.missing else ""
     cost = f"{_hours(e.core_hours)} core-hours {here}"
     return f"estimate: {size} ≈ {cost}, {where} ({measured_note(rates)}){gap}"
@@ -252,7 +360,8 @@ def announce(cfgs: Sequence[RunConfig], workers: int | None, executor: str,
     """Print ``estimate_line`` to stderr before a batch expected to run longer than ``LONG_WALL_HOURS``:
     ``cfgs`` are the runs that will train (``launch`` leaves the COMPLETED ones out), ``start`` the step
     each resumes from (its recorded checkpoint's), ``threads`` the ``--threads`` given (1: no spare
-    threads for a lone run)."""
+    threads for a lone run); ``rates`` default to the shipped ones scaled to this machine
+    (``machine_rates``)."""
     import sys
 
     from .cores import host_cores
@@ -261,7 +370,7 @@ def announce(cfgs: Sequence[RunConfig], workers: int | None, executor: str,
         return
     cores = host_cores()
     ray = executor == "ray"
-    rates = load_rates() if rates is None else rates
+    rates = machine_rates() if rates is None else rates
     spare = threads is None or threads > 1
     e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates, start=start,
                  spare_threads=spare)

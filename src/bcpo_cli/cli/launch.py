@@ -13,7 +13,7 @@ from sqlalchemy.engine import make_url
 
 from .. import executor
 from ..config import RunConfig
-from ..cost import announce
+from ..cost import announce, pinned_gflops
 from ..limits import MAX_SEED, MAX_SEEDS, MAX_THREADS, MAX_WORKERS
 from ..store import ResultStore
 from ..training import RunResult, recorded_checkpoint, register
@@ -134,6 +134,10 @@ def launch(
     ``tags`` maps a config hash to the labels its run gets (skipped runs too)."""
     device, workers, executor_name = opts.device, opts.workers, opts.executor
     artifacts = resolve_artifacts_dir(opts.artifacts, url)
+    try:  # the estimate line's speed (cost.machine_gflops): a bad pin is bad input, before any write
+        pinned_gflops()
+    except ValueError as e:
+        bad_input(str(e))
     if opts.dry_run:
         dry_run(cfgs, url, artifacts, opts)
         return

@@ -103,17 +103,23 @@ MAX_CORES = 1_000_000
 def _show_estimate(path: Path, cfgs: Sequence[RunConfig], cores: int | None, executor: str,
                    as_json: bool) -> None:
     from ..cores import host_cores
-    from ..cost import measured_note, sweep_estimate
+    from ..cost import machine_gflops, machine_rates, measured_note, pinned_gflops, sweep_estimate
 
     if executor not in ("local", "ray"):
         bad_input(f"invalid --executor {executor!r}; valid: local, ray")
     if cores is not None and not 1 <= cores <= MAX_CORES:
         bad_input(f"--cores must be >= 1 and <= {MAX_CORES:,}, got {cores}")
     n = cores or host_cores()
-    groups, total = sweep_estimate(cfgs, n, ray=executor == "ray")
+    try:
+        pinned_gflops()
+    except ValueError as e:
+        bad_input(str(e))
+    rates = machine_rates()  # the shipped rates at this machine's speed (cost.scale_to_machine)
+    groups, total = sweep_estimate(cfgs, n, ray=executor == "ray", rates=rates)
     where = f"{n} CPUs of a Ray cluster (one run per CPU)" if executor == "ray" else f"{n} cores here"
     if as_json:
-        out.print_json(json.dumps({"cores": n, "executor": executor, "rates": measured_note(),
+        out.print_json(json.dumps({"cores": n, "executor": executor, "rates": measured_note(rates),
+                                   "machine_gflops": machine_gflops(),
                                    "groups": [g.__dict__ for g in groups],
                                    "total": {"runs": total.runs, "core_hours": total.core_hours,
                                              "wall_hours": total.wall_hours,
@@ -131,5 +137,5 @@ def _show_estimate(path: Path, cfgs: Sequence[RunConfig], cores: int | None, exe
     missing = f"; no measured rate for {', '.join('/'.join(m) for m in total.missing)} (left out)" \
         if total.missing else ""
     t.caption = (f"hours on {n}: each task/algorithm alone, and the whole sweep in its order; "
-                 f"{measured_note()}{missing}")
+                 f"{measured_note(rates)}{missing}")
     out.print(t)
