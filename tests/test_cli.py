@@ -273,6 +273,29 @@ def test_runs_tag_sets_replaces_and_removes_labels_that_filters_then_select(tmp_
     assert store.tags(ids[0]) == {"arm": "old"} and store.tags(ids[1]) == {"arm": "old"}
 
 
+def test_runs_tag_writes_all_runs_or_none(tmp_path):
+    """A database that refuses the second run's tag (a trigger standing in for a failure midway) leaves the
+    first run untagged too: the runs are tagged in one transaction."""
+    from bcpo_cli.store import ResultStore
+
+    db = tmp_path / "r.db"
+    url = f"sqlite:///{db}"
+    store = ResultStore(url)
+    ids = [store.create_run(config_hash=str(i) * 16, algo="dr", env="cartpole", seed=i, steps=100,
+                            config={"algo": "dr"}, params={}, provenance={}) for i in range(2)]
+    store.set_tags(ids[0], {"arm": "first"})
+    store.close()
+    con = sqlite3.connect(db)
+    con.execute(f"CREATE TRIGGER refuse BEFORE INSERT ON tags WHEN NEW.run_id = {ids[1]} "
+                "BEGIN SELECT RAISE(ABORT, 'disk says no'); END")
+    con.commit()
+    con.close()
+    r = _invoke("runs", "tag", str(ids[0]), str(ids[1]), "--set", "arm=old", "--db", url)
+    assert r.exit_code == 1 and "disk says no" in r.output and "no run was changed" in r.output, r.output
+    store = ResultStore(url)
+    assert store.tags(ids[0]) == {"arm": "first"} and store.tags(ids[1]) == {}
+
+
 def test_commands_that_only_read_leave_a_committed_database_byte_identical(tmp_path):
     """`runs list`, `runs show`, `sweep show` and `report` on a SQLite file in rollback-journal mode (as
     `runs prune` writes results.db.example) change no byte of it and leave no -wal/-shm beside it: they

@@ -10,6 +10,7 @@ from typing import Any
 
 import typer
 from rich.table import Table
+from sqlalchemy.exc import SQLAlchemyError
 
 from ..eta import StoredProgress, format_eta, stored_progress, training_start
 from ..store import ResultStore, RunRecord
@@ -201,10 +202,14 @@ def tag_runs(
         if rec is None:
             bad_input(f"no run {ref!r}; see `bcpo runs list` for ids and hashes")
         recs[rec.id] = rec
+    try:
+        done = store.retag(list(recs), sets, keys)  # one transaction: all runs or none
+    except SQLAlchemyError as e:
+        console.print(f"[red]error:[/red] the database refused the write, so no run was changed: "
+                      f"{getattr(e, 'orig', None) or e}", highlight=False)
+        raise typer.Exit(1) from None
     for rec in recs.values():
-        before = store.tags(rec.id)
-        store.set_tags(rec.id, sets)
-        gone = store.remove_tags(rec.id, keys) if keys else []
+        before, gone = done[rec.id]
         said = [f"{k}={v}" + (f" (was {before[k]})" if k in before and before[k] != v else "")
                 for k, v in sets.items()]
         said += [f"removed {k}" for k in gone] + [f"had no {k}" for k in keys if k not in gone]

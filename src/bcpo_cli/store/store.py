@@ -528,13 +528,23 @@ class ResultStore:
             c.execute(insert(Tag), [{"run_id": run_id, "key": k, "value": str(v)}
                                     for k, v in tags.items()])
 
-    def remove_tags(self, run_id: int, keys: Sequence[str]) -> list[str]:
-        """Delete the run's tags with these keys; returns the keys it had (the rest were absent)."""
+    def retag(self, run_ids: Sequence[int], sets: dict[str, str], keys: Sequence[str],
+              ) -> dict[int, tuple[dict[str, str], list[str]]]:
+        """Set ``sets`` and delete ``keys`` on every run of ``run_ids`` in one transaction, so a failure
+        midway leaves every run as it was (``bcpo runs tag``); returns per run its tags before and the
+        ``keys`` it had."""
+        out: dict[int, tuple[dict[str, str], list[str]]] = {}
         with self._write() as c:
-            had = [k for (k,) in c.execute(select(Tag.key).where(Tag.run_id == run_id,
-                                                                  Tag.key.in_(list(keys))))]
-            c.execute(delete(Tag).where(Tag.run_id == run_id, Tag.key.in_(list(keys))))
-        return sorted(had)
+            for rid in dict.fromkeys(run_ids):
+                before = {k: v for k, v in c.execute(select(Tag.key, Tag.value).where(Tag.run_id == rid))}
+                drop = [*sets, *keys]
+                if drop:
+                    c.execute(delete(Tag).where(Tag.run_id == rid, Tag.key.in_(drop)))
+                if sets:
+                    c.execute(insert(Tag), [{"run_id": rid, "key": k, "value": str(v)}
+                                            for k, v in sets.items()])
+                out[rid] = (before, sorted(k for k in keys if k in before))
+        return out
 
     def tags(self, run_id: int) -> dict[str, str]:
         with self._read() as c:
