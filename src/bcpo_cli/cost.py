@@ -21,11 +21,12 @@ pre-training and the first diagnostic only if ``start`` is within the warm-up, a
 once ``start`` reaches ``steps``.
 The rates are scaled to the machine that runs the estimate (``scale_to_machine``): each entry records the
 one-thread float32 matrix-product speed of the machine that measured it (``gemm_gflops`` in CPU time, as
-its rates), and the estimate times the same product here in wall time (``machine_gflops``: the speed a run
-started now gets) and multiplies every per-step cost by reference / here.
+its rates), and the estimate times the same product here (``machine_gflops``, CPU time too, so programs
+already on the cores do not read as a slower machine) and multiplies every per-step cost by reference /
+here.
 Training is GEMM-bound (py-spy, issue 24: 70 % of a BCPO Walker2d run in the encoder's inner steps, 93 % of
-DR's in the SAC update), and the same "AMD EPYC" ran both 3-4x apart in two sessions; a busy machine reads
-slower, as a run started now would be.
+DR's in the SAC update), and the same "AMD EPYC" ran both 3-4x apart in two sessions.  What CPU time cannot
+see is a hypervisor taking the cores or a CPU quota: there wall time stretches beyond the estimate.
 Wall time: ``wall_hours`` plays the runs through the local executor's model (``executor.makespan``: k
 processes share the cores, a lone run gets the spare threads at ``TWO_THREAD_SPEEDUP``), or one run per CPU
 and no spare threads for a Ray cluster (``--cpus-per-run 1``).  Both ignore a busy machine: the rates are CPU
@@ -81,10 +82,10 @@ own value to print estimates unscaled)."""
 def gemm_gflops(reps: int = 11, products: int = 20, *, cpu_time: bool = False) -> float:
     """This machine's one-thread float32 matrix-product speed now, in GFLOP/s: the median over ``reps`` of
     the time of ``products`` GEMM_SIZE-cubed products (about 0.1 s in all at 80 GFLOP/s).  Wall time by
-    default: the speed a run started now would get, so other programs on the cores, or a hypervisor taking
-    them, read as a slower machine.  ``cpu_time``: process CPU time, the speed of a whole core however busy
-    the machine is (as ``benchmarks/core_hours.py`` times its rates: 78-82 GFLOP/s here with two trainings
-    on both cores, 82 with none, while wall time read 40)."""
+    default: the speed a program started now gets, which other programs on the cores halve.
+    ``cpu_time``: process CPU time, the speed of a core however busy the machine is, the clock
+    ``benchmarks/core_hours.py`` times its rates by (2026-12-23: 78-82 GFLOP/s with two trainings on both
+    cores, 82 with none, while wall time read 40 and 82)."""
     clock = time.process_time if cpu_time else time.perf_counter
     import torch
 
@@ -124,11 +125,11 @@ def pinned_gflops() -> float | None:
 
 @cache
 def _measured_gflops() -> float:
-    return gemm_gflops()
+    return gemm_gflops(cpu_time=True)
 
 
 def machine_gflops() -> float:
-    """``$BCPO_MACHINE_GFLOPS`` if set, else ``gemm_gflops`` (measured once per process)."""
+    """``$BCPO_MACHINE_GFLOPS`` if set, else ``gemm_gflops`` in CPU time (measured once per process)."""
     return pinned_gflops() or _measured_gflops()
 
 
