@@ -59,6 +59,16 @@ def test_rliable_stats(db):
     assert p.value == 1.0
 
 
+@pytest.mark.filterwarnings("error::FutureWarning")
+def test_rliable_stats_of_one_algorithm_have_no_pairs(db):
+    """One algorithm: its IQM and no P(X > Y) row (no pair), without pandas' deprecated concat of an empty
+    frame (a FutureWarning, an error here)."""
+    r = invoke("--table", "testing", "--stats", "rliable", "--format", "csv", "--algo", "dr", "--db", db)
+    assert r.exit_code == 0, r.output
+    t = pd.read_csv(io.StringIO(r.stdout))
+    assert list(t.stat) == ["iqm"] and list(t.x) == ["dr"]
+
+
 def test_figure_png_and_pdf(db, tmp_path):
     for suffix in (".png", ".pdf"):
         out = tmp_path / f"stress{suffix}"

@@ -140,9 +140,12 @@ def stats_grids(store: ResultStore, name: str, sel: Selection, k: int,
                 ) -> tuple[list[fm.Grid], pd.DataFrame]:
     split = SPLITS[name]
     iqm, poi, tasks = S.rliable_stats(store, split, sel, k, iqm_reps, poi_reps)
-    tidy = pd.concat([iqm.assign(stat="iqm", x=iqm.algo, y="").rename(columns={"iqm": "value"}),
-                      poi.assign(stat="poi").rename(columns={"poi": "value"})], ignore_index=True)
-    return fm.rliable_grids(iqm, poi, tasks, split), tidy[["stat", "x", "y", "value", "lo", "hi"]]
+    cols = ["stat", "x", "y", "value", "lo", "hi"]
+    parts = [f for f in (iqm.assign(stat="iqm", x=iqm.algo, y="").rename(columns={"iqm": "value"}),
+                         poi.assign(stat="poi").rename(columns={"poi": "value"})) if not f.empty]
+    # an empty part (one algorithm: no pair for P(X > Y)) is left out: pandas' concat of it is deprecated
+    tidy = pd.concat([f[cols] for f in parts], ignore_index=True) if parts else pd.DataFrame(columns=cols)
+    return fm.rliable_grids(iqm, poi, tasks, split), tidy
 
 
 def rich_text(grids: list[fm.Grid], width: int = 160) -> str:
