@@ -85,6 +85,8 @@ def test_completed_run_keeps_only_its_policy(db_url, trained):
     assert sorted(p.name for p in directory.iterdir()) == ["policy.pt"]
 
 
+# the evil file is a plain pickle, whose protocol torch's weights-only loader remarks on before refusing it
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol:UserWarning")
 def test_policy_refuses_pickled_code_and_wrong_shapes(tmp_path):
     cfg = make_run_config("bcpo", "cartpole", 0, 300, tiny_overrides())
     dev = torch.device("cpu")
