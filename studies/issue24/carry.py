@@ -8,7 +8,8 @@ its checkpoint has to travel too, or every session would start it over.
     python studies/issue24/carry.py restore   # at the next session's start, before re-running the sweeps
 
 ``save`` writes a compact copy of the working database (``VACUUM INTO``: every run and row, KILLED runs
-and ``time/*`` metrics included, which ``bcpo runs prune`` leaves out) to ``working.db`` here, and
+and ``time/*`` metrics included, which ``bcpo runs prune`` leaves out) to ``working.db.gz`` here (gzip:
+a quarter of the size, and every session commits a new copy), and
 copies into ``inflight/<config hash>/`` the checkpoint directory of every KILLED run that records a
 checkpoint (its state file and the replay chunks it names; nothing else is kept in that directory after
 a checkpoint commits) and the final policy of every COMPLETED issue-24 run not yet stress-tested.
@@ -20,6 +21,7 @@ run from its checkpoint, exactly.
 from __future__ import annotations
 
 import argparse
+import gzip
 import shutil
 import sqlite3
 import sys
@@ -47,10 +49,14 @@ def save(db: Path, here: Path) -> None:
     running = sqlite3.connect(db).execute("SELECT count(*) FROM runs WHERE status = 'RUNNING'").fetchone()
     if running[0]:
         sys.exit(f"{running[0]} runs are RUNNING: stop them first (SIGTERM to each sweep's process group)")
-    out = here / "working.db"
-    out.unlink(missing_ok=True)
+    plain = here / "working.db"
+    plain.unlink(missing_ok=True)
     con = sqlite3.connect(db)
-    con.execute("VACUUM INTO ?", (str(out),))
+    con.execute("VACUUM INTO ?", (str(plain),))
+    out = here / "working.db.gz"
+    with plain.open("rb") as src, gzip.GzipFile(out, "wb", compresslevel=9, mtime=0) as dst:
+        shutil.copyfileobj(src, dst)  # mtime 0: the same database gives the same bytes
+    plain.unlink()
     killed, unstressed = _runs(con)
     inflight = here / "inflight"
     shutil.rmtree(inflight, ignore_errors=True)
@@ -66,7 +72,7 @@ def save(db: Path, here: Path) -> None:
     size = sum(f.stat().st_size for f in inflight.rglob("*") if f.is_file()) if inflight.exists() else 0
     if dropped:
         print(f"not carried (no checkpoint file; they start over): {', '.join(dropped)}")
-    print(f"working.db {out.stat().st_size / 1e6:.1f} MB; {len(killed) - len(dropped)} KILLED runs' "
+    print(f"{out.name} {out.stat().st_size / 1e6:.1f} MB; {len(killed) - len(dropped)} KILLED runs' "
           "checkpoints and "
           f"{len(unstressed)} unstressed policies in inflight/ ({size / 1e6:.1f} MB)")
 
@@ -75,7 +81,12 @@ def restore(db: Path, here: Path) -> None:
     artifacts = db.with_suffix(".artifacts")
     if db.exists():
         sys.exit(f"{db} exists: move it away first (restore never overwrites a working database)")
-    shutil.copy2(here / "working.db", db)
+    packed = here / "working.db.gz"
+    if packed.exists():
+        with gzip.open(packed, "rb") as src, db.open("xb") as dst:
+            shutil.copyfileobj(src, dst)
+    else:  # carried before the copy was compressed
+        shutil.copy2(here / "working.db", db)
     inflight = here / "inflight"
     n = 0
     for d in sorted(inflight.iterdir()) if inflight.exists() else []:
@@ -89,6 +100,6 @@ if __name__ == "__main__":
     ap.add_argument("what", choices=["save", "restore"])
     ap.add_argument("--db", type=Path, default=Path("/work/results-small.db"),
                     help="the working SQLite file; its artifacts root is <db>.artifacts beside it")
-    ap.add_argument("--dir", type=Path, default=HERE, help="where working.db and inflight/ live")
+    ap.add_argument("--dir", type=Path, default=HERE, help="where working.db.gz and inflight/ live")
     a = ap.parse_args()
     {"save": save, "restore": restore}[a.what](a.db, a.dir)

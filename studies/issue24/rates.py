@@ -1,6 +1,8 @@
 """Measured env-steps/s and wall time per task and algorithm, from a working database's ``time/sps`` rows.
 
-    python studies/issue24/rates.py [--db studies/issue24/working.db] [--envs walker2d ...]
+    python studies/issue24/rates.py [--db /work/results-small.db] [--envs walker2d ...]
+
+(the working database, put back by ``carry.py restore``).
 
 Each ``time/sps`` row is the rate over the ``LOG_INTERVAL`` (1,000) env steps before its step, wall clock
 between two log points, so evaluations, diagnostics and BCPO's inner phases are inside it.  A run's
@@ -19,7 +21,6 @@ import sqlite3
 from collections import defaultdict
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
 LOG_INTERVAL = 1000
 
 
@@ -43,7 +44,7 @@ def rows(db: Path, envs: list[str]) -> list[dict]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--db", type=Path, default=HERE / "working.db")
+    ap.add_argument("--db", type=Path, default=Path("/work/results-small.db"))
     ap.add_argument("--envs", nargs="+", default=["walker2d", "halfcheetah", "ant", "humanoid"])
     a = ap.parse_args()
     by: dict[tuple[str, str], list[dict]] = defaultdict(list)
