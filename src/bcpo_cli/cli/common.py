@@ -254,3 +254,13 @@ def open_for_reading(db: str | None) -> ResultStore:
         store.close()
         bad_input(f"{redact(url)} is not a bcpo result database (no runs table)")
     return store
+
+
+def check_machine_speed() -> None:
+    """A ``$BCPO_MACHINE_GFLOPS`` that is no speed (``cost.pinned_gflops``) is bad input, before any write."""
+    from ..cost import pinned_gflops
+
+    try:
+        pinned_gflops()
+    except ValueError as e:
+        bad_input(str(e))

@@ -13,11 +13,20 @@ from sqlalchemy.engine import make_url
 
 from .. import executor
 from ..config import RunConfig
-from ..cost import announce, pinned_gflops
+from ..cost import announce
 from ..limits import MAX_SEED, MAX_SEEDS, MAX_THREADS, MAX_WORKERS
 from ..store import ResultStore
 from ..training import RunResult, recorded_checkpoint, register
-from .common import RunProgress, bad_input, console, open_store, out, require_extra, resolve_artifacts_dir
+from .common import (
+    RunProgress,
+    bad_input,
+    check_machine_speed,
+    console,
+    open_store,
+    out,
+    require_extra,
+    resolve_artifacts_dir,
+)
 
 EXECUTORS = ("local", "ray")
 
@@ -134,10 +143,7 @@ def launch(
     ``tags`` maps a config hash to the labels its run gets (skipped runs too)."""
     device, workers, executor_name = opts.device, opts.workers, opts.executor
     artifacts = resolve_artifacts_dir(opts.artifacts, url)
-    try:  # the estimate line's speed (cost.machine_gflops): a bad pin is bad input, before any write
-        pinned_gflops()
-    except ValueError as e:
-        bad_input(str(e))
+    check_machine_speed()  # the estimate line's speed (cost.machine_gflops)
     if opts.dry_run:
         dry_run(cfgs, url, artifacts, opts)
         return

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from ..config import ConfigError, RunConfig
 from ..experiment import load_sweep
-from .common import ArtifactsOption, DBOption, bad_input, open_store, out, resolve_db
+from .common import ArtifactsOption, DBOption, bad_input, check_machine_speed, open_store, out, resolve_db
 from .launch import (
     AddressOption,
     CpusOption,
@@ -103,17 +103,14 @@ MAX_CORES = 1_000_000
 def _show_estimate(path: Path, cfgs: Sequence[RunConfig], cores: int | None, executor: str,
                    as_json: bool) -> None:
     from ..cores import host_cores
-    from ..cost import machine_gflops, machine_rates, measured_note, pinned_gflops, sweep_estimate
+    from ..cost import machine_gflops, machine_rates, measured_note, sweep_estimate
 
     if executor not in ("local", "ray"):
         bad_input(f"invalid --executor {executor!r}; valid: local, ray")
     if cores is not None and not 1 <= cores <= MAX_CORES:
         bad_input(f"--cores must be >= 1 and <= {MAX_CORES:,}, got {cores}")
     n = cores or host_cores()
-    try:
-        pinned_gflops()
-    except ValueError as e:
-        bad_input(str(e))
+    check_machine_speed()
     rates = machine_rates()  # the shipped rates at this machine's speed (cost.scale_to_machine)
     groups, total = sweep_estimate(cfgs, n, ray=executor == "ray", rates=rates)
     where = f"{n} CPUs of a Ray cluster (one run per CPU)" if executor == "ray" else f"{n} cores here"
