@@ -63,6 +63,36 @@ def test_observation_and_action_sizes_match_table3(task):
     assert env.context.shape == (spec.context_dim,)
 
 
+def test_halfcheetah_leaves_no_mujoco_log_and_keeps_its_total_mass(tmp_path, monkeypatch, capfd):
+    """gymnasium's half_cheetah.xml uses <compiler settotalmass="14">, deprecated in MuJoCo 4: its default
+    handler printed that on stdout and wrote MUJOCO_LOG.TXT into the user's working directory."""
+    monkeypatch.chdir(tmp_path)
+    env = make_env("halfcheetah")
+    out, err = capfd.readouterr()
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert "settotalmass" not in out + err
+    # the deprecated attribute still applies: the nominal cheetah weighs 14 (if MuJoCo ever drops it,
+    # the task changes, and this says so)
+    assert np.isclose(env.unwrapped.model.body_mass.sum(), 14.0)
+
+
+def test_other_mujoco_model_warnings_become_python_warnings():
+    import warnings
+
+    import mujoco
+
+    from bcpo_cli.envs.mujoco_mass import MujocoWarning, model_warnings
+
+    with pytest.warns(MujocoWarning, match="MuJoCo: something else"):
+        with model_warnings():
+            mujoco.get_mju_user_warning()("something else")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with model_warnings():
+            mujoco.get_mju_user_warning()("compiler attribute 'settotalmass' is deprecated and will go")
+    assert mujoco.get_mju_user_warning() is None  # the handler before it is back
+
+
 def test_unknown_body_is_an_error():
     with pytest.raises(ValueError, match="unknown bodies"):
         make_env("hopper", bodies=("wing",))

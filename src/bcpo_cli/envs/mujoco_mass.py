@@ -11,7 +11,9 @@ solver's regularisation disagrees with the new masses.  ``mj_setConst`` works at
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -26,6 +28,32 @@ _KINDS: dict[str, tuple[str, Any, str]] = {
     "joint_damping": ("dof_damping", mujoco.mjtObj.mjOBJ_JOINT, "joints"),
     "actuator_gear": ("actuator_gear", mujoco.mjtObj.mjOBJ_ACTUATOR, "actuators"),
 }
+
+
+class MujocoWarning(UserWarning):
+    """A warning MuJoCo raised while compiling a task's model (see ``model_warnings``)."""
+
+
+# gymnasium's own half_cheetah.xml sets <compiler settotalmass="14">, which MuJoCo 4 deprecates.  MuJoCo's
+# default handler prints that on stdout and appends it to MUJOCO_LOG.TXT in the working directory, so
+# every HalfCheetah run left a log file in the user's directory, for an asset the user did not write.
+_DROPPED = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+@contextmanager
+def model_warnings() -> Iterator[None]:
+    """While a model compiles: MuJoCo's warnings become Python ``MujocoWarning``s (shown, filterable,
+    and no MUJOCO_LOG.TXT), except gymnasium's own settotalmass deprecation, which is dropped."""
+    got: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(got.append)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+        for message in got:
+            if not message.startswith(_DROPPED):
+                warnings.warn(f"MuJoCo: {message}", MujocoWarning, stacklevel=3)
 
 
 def _names(model: Any, obj: Any, n: int) -> list[str]:

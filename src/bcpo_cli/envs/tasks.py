@@ -332,7 +332,7 @@ def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | Non
     import gymnasium as gym
 
     from .cartpole import ContextualCartPole
-    from .mujoco_mass import ScaledMujocoEnv, ScaledPendulum
+    from .mujoco_mass import ScaledMujocoEnv, ScaledPendulum, model_warnings
 
     horizon = max_episode_steps or spec.max_episode_steps
     if spec.builtin == "cartpole":
@@ -349,7 +349,8 @@ def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | Non
                                        disable_env_checker=True), kappa)
     assert spec.gym_id is not None
     try:
-        base = gym.make(spec.gym_id, max_episode_steps=horizon, disable_env_checker=True)
+        with model_warnings():
+            base = gym.make(spec.gym_id, max_episode_steps=horizon, disable_env_checker=True)
     except gym.error.Error as e:
         mujoco_ids = sorted(k for k, v in gym.registry.items()
                             if k.endswith("-v5") and "mujoco" in str(v.entry_point))
