@@ -458,3 +458,18 @@ def test_single_seed_has_no_cov_and_no_band(db_url):
     assert figures.curve_bands(s, "test").lo.isna().all()
 
 
+
+
+def test_seeds_note_is_one_number_when_every_cell_agrees_else_per_column():
+    """A table's note says how many seeds its cells rest on; with tasks at different counts (5 on CartPole,
+    3 on Hopper, 2-3 on Walker2d while a sweep runs) one pooled list could not say which column has
+    fewer, so the note goes per column, in the table's column order."""
+    def table(ns: dict[str, list[int]]) -> pd.DataFrame:
+        return pd.DataFrame([{"env": e, "algo": f"a{i}", "n": n} for e, col in ns.items()
+                             for i, n in enumerate(col)])
+
+    assert fm.seeds_note(table({"cartpole": [3, 3], "hopper": [3, 0]}), ["cartpole", "hopper"]) == "3"
+    assert fm.seeds_note(table({"cartpole": [0]}), ["cartpole"]) == "none"
+    t = table({"cartpole": [5, 5, 0], "hopper": [3, 3, 3], "walker2d": [2, 3, 0]})
+    assert fm.seeds_note(t, ["cartpole", "hopper", "walker2d"]) == "CartPole 5, Hopper 3, Walker 2–3"
+    assert fm.seeds_note(t, ["walker2d", "cartpole"]) == "Walker 2–3, CartPole 5"

@@ -72,6 +72,18 @@ def _value_cell(r: pd.Series) -> Cell:
                 f"${_num(r['mean'])}\\!\\pm\\!{_num(r['cov'])}{tflag}$", rank)
 
 
+def seeds_note(t: pd.DataFrame, envs: list[str]) -> str:
+    """How many seeds the cells rest on: one number when all columns agree, else per column, so a
+    reader can tell which task has fewer ("CartPole 5, Hopper 3, Walker 2–3")."""
+    per = {e: sorted({int(n) for n in t.n[t.env == e] if n > 0}) for e in envs}
+    per = {e: ns for e, ns in per.items() if ns}
+    counts = sorted({n for ns in per.values() for n in ns})
+    if len(counts) <= 1:
+        return str(counts[0]) if counts else "none"
+    return ", ".join(f"{env_label(e)} {ns[0]}" + (f"–{ns[-1]}" if len(ns) > 1 else "")
+                     for e, ns in per.items())
+
+
 def results_grid(t: pd.DataFrame, split: str, k: int = LAST_K) -> Grid:
     """Table 2 (``split='test'``) or Table 6 (``'train'``, with Cont./Disc.) from results_table."""
     envs, algos = order_envs(t.env), order_algos(t.algo)
@@ -86,11 +98,10 @@ def results_grid(t: pd.DataFrame, split: str, k: int = LAST_K) -> Grid:
             cells += [Cell("✓", "$\\checkmark$") if kind in kinds else Cell("", "")
                       for kind in ("continuous", "discrete")]
         rows.append((algo_label(a), cells))
-    seeds = sorted({int(n) for n in t.n if n > 0})
     notes = [
         f"Asymptotic return (mean of each run's last {k} evaluations on the {split} contexts), "
         "mean ± coefficient of variation (sample std / |mean|) over seeds; "
-        f"seeds per cell: {', '.join(map(str, seeds)) or 'none'}.",
+        f"seeds per cell: {seeds_note(t, envs)}.",
         f"{FLAG}: |mean| < {NEAR_ZERO * 100:.0f} % of the "
         "column's largest |mean|, so its CoV is unreliable. "
         "N/A: no COMPLETED run with evaluations of this split.",
@@ -200,12 +211,11 @@ def vs_paper_grid(t: pd.DataFrame, split: str, k: int = LAST_K) -> Grid:
                    f"rank {int(r['rank'])} / {int(r.paper_rank)}")
             cells.append(Cell(txt, _latex_escape(txt)))
         rows.append((algo_label(a), cells))
-    seeds = sorted({int(n) for n in t.n})
     table = "Table 6" if split == "train" else "Table 2"
     notes = [f"Ours (seed mean of the asymptotic {split} return, last {k} evaluations, at our budget) / "
              f"the paper's {table} (5 seeds, ~5e5 steps), the ratio, and the rank in the column among the "
              "paper's algorithms present here / in the paper's table. "
-             f"Seeds per cell here: {', '.join(map(str, seeds))}."]
+             f"Seeds per cell here: {seeds_note(t, envs)}."]
     return Grid(f"Ours beside the paper: {split} return ({table})", f"tab:vs-paper-{split}",
                 ["Method", *[env_label(e) for e in envs]], rows, notes, ranked=False)
 
