@@ -13,9 +13,11 @@ from bcpo_cli.reports.diagnostics import (
     choose_order,
     choose_ratio,
     choose_recency,
+    cost_summary,
     enc_ratio_study,
     ratio_summary,
     replay_gap,
+    run_costs,
     spdrl_alpha,
 )
 from bcpo_cli.store import MetricRow, ResultStore
@@ -269,9 +271,60 @@ def test_diagnostic_tables_in_latex_are_plain_ascii(db_url):
           MetricRow("ib/recent_share_c0", 1000, 0.5, 0.0)])
     _run(store, "bcpo", 10, {"algo_params.recency": 1.0}, {"study": "replay-gap"},
          [*ages, MetricRow("ib/probe_acc", 1000, 0.7, 0.0), MetricRow("eval/test_return", 1000, 1.0, 0.0)])
+    _run(store, "dr", 0, {"sac.warmup_steps": 1000}, None, _sps([(1000, 900.0), (2000, 50.0), (2500, 40.0)]))
+    _run(store, "dr", 1, {"sac.warmup_steps": 1000}, None, _sps([(1000, 900.0), (2000, 50.0), (3000, 60.0)]))
     store.close()
-    for table in ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation"):
+    for table in ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost"):
         r = _report(db_url, table, "--format", "latex")
         assert r.exit_code == 0, r.output
         bad = sorted({ch for ch in r.stdout if not ch.isascii()})
         assert not bad, (table, bad)
+
+
+def _sps(pairs) -> list[MetricRow]:
+    return [MetricRow("time/sps", s, v, 0.0) for s, v in pairs]
+
+
+def test_run_costs_sum_each_rows_seconds_and_rate_the_training_phase_alone(db_url):
+    """Each time/sps row covers the steps since the row before: hours add (s - s_prev) / sps; the rate
+    counts only rows that start after the warm-up (2,000 here, not the default), so the first update's
+    row (BCPO's pre-training) and the random steps stay out of it; the last row may be short."""
+    store = ResultStore(db_url)
+    warm = {"sac.warmup_steps": 2000}
+    a = _run(store, "dr", 0, warm, env="walker2d",
+             rows=_sps([(1000, 1000.0), (2000, 1000.0), (3000, 10.0), (4000, 20.0), (5000, 20.0),
+                        (5500, 5.0)]))
+    b = _run(store, "dr", 1, warm, env="walker2d", rows=_sps([(s, 50.0) for s in range(1000, 5001, 1000)]))
+    _run(store, "dr", 2, warm, env="walker2d")  # no time/sps rows (pruned before they were kept): left out
+    rid = store.create_run(config_hash="f" * 64, algo="dr", env="walker2d", seed=3, steps=1000,
+                           config={}, params={}, provenance={})
+    store.record(rid, _sps([(1000, 1.0)]), steps_done=1000)  # not COMPLETED: left out
+    c = run_costs(store).set_index("run_id")
+    assert list(c.index) == [a, b]
+    # a: 1 + 1 + 100 + 50 + 50 + 100 s; training rows 4000, 5000, 5500: 2,500 steps in 200 s
+    assert c.loc[a, "hours"] == pytest.approx(302 / 3600) and c.loc[a, "train_sps"] == pytest.approx(12.5)
+    assert c.loc[a, "steps"] == 5500
+    assert c.loc[b, "hours"] == pytest.approx(100 / 3600) and c.loc[b, "train_sps"] == pytest.approx(50.0)
+    s = cost_summary(run_costs(store)).iloc[0]
+    assert (s.env, s.algo, s.runs, s.steps) == ("walker2d", "dr", 2, "5,000–5,500")
+    assert (s.sps_lo, s.sps_hi) == pytest.approx((12.5, 50.0))
+    assert s.total_hours == pytest.approx(402 / 3600)
+
+
+def test_report_table_cost_renders_per_cell_and_per_run(db_url):
+    from typer.testing import CliRunner
+
+    from bcpo_cli.cli import app
+
+    store = ResultStore(db_url)
+    _run(store, "bcpo", 0, {"sac.warmup_steps": 1000}, env="walker2d",
+         rows=_sps([(1000, 500.0), (2000, 4.0), (3000, 10.0), (4000, 5.0)]))
+    _run(store, "dr", 0, {"sac.warmup_steps": 1000}, env="walker2d", rows=_sps([(1000, 500.0), (2000, 50.0)]))
+    store.close()
+    r = CliRunner().invoke(app, ["report", "--table", "cost", "--format", "markdown", "--db", db_url])
+    assert r.exit_code == 0, r.output
+    # BCPO: training rows 3000, 4000: 2,000 steps in 300 s = 6.7/s; 2 + 250 + 100 + 200 s = 0.153 h
+    assert "| Walker, BCPO (ours) | 1 | 4,000 | 6.7 | 0.15 | 0.15 |" in r.stdout
+    assert "| Walker, DR | 1 | 2,000 | — | 0.01 | 0.01 |" in r.stdout  # no training row after the warm-up
+    empty = CliRunner().invoke(app, ["report", "--table", "cost", "--algo", "sac", "--db", db_url])
+    assert empty.exit_code == 1 and "no COMPLETED run with time/sps rows" in empty.output

@@ -25,7 +25,8 @@ def _full(url: str) -> ResultStore:
     """The synthetic report store plus what a real run also writes and the reports never read."""
     s = build(url)
     for r in s.list_runs(status="COMPLETED"):
-        s.record(r.id, [MetricRow("loss/critic", 500, 1.0, 0.0), MetricRow("time/sps", 500, 99.0, 0.0)],
+        s.record(r.id, [MetricRow("loss/critic", 500, 1.0, 0.0), MetricRow("time/update_s", 500, 0.1, 0.0),
+                         MetricRow("time/sps", 500, 99.0, 0.0)],
                  [EvalRow(1000, "test", i, 1.0, [1.0], 5.0, 10) for i in range(4)], steps_done=r.steps)
         s.set_artifact(r.id, "policy", f"/somewhere/{r.id}/policy.pt", r.steps)
     return s
@@ -51,7 +52,8 @@ def test_pruned_copy_keeps_exactly_what_reports_read_and_renders_the_same(tmp_pa
     assert con.execute("SELECT count(*) FROM artifacts").fetchone() == (0,)
     applied = {v for (v,) in con.execute("SELECT name FROM schema_migrations")}
     con.close()
-    assert "loss/critic" not in keys and "time/sps" not in keys and "eval/test_return" in keys
+    assert "loss/critic" not in keys and "time/update_s" not in keys and "eval/test_return" in keys
+    assert "time/sps" in keys  # the cost table's
     assert any(k.startswith("latent/") for k in keys) and "ib/beta" in keys
     assert splits == set(REPORT_SPLITS) and statuses == {"COMPLETED"}
     assert ids == [r.id for r in full.list_runs(status="COMPLETED")]  # ids kept

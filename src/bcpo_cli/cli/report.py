@@ -13,7 +13,7 @@ from .common import DBOption, bad_input, console, open_for_reading, out, tag_fil
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
 """Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
-DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation")
+DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost")
 """= reports.bundle.DIAGNOSTIC_TABLES: issue 21's studies and diagnostics, --table only."""
 STATS = ("rliable",)
 BANDS = ("se", "range", "seeds", "ci")

@@ -31,9 +31,9 @@ from . import tables as T
 from .data import NoData, Selection
 
 TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
-DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation")
-"""Issue 21's diagnostics (``reports.diagnostics``): ``--table`` only, not in ``--all`` (most databases
-hold no study)."""
+DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost")
+"""Issue 21's diagnostics and the runs' measured cost (``reports.diagnostics``): ``--table`` only, not in
+``--all`` (most databases hold no study)."""
 SPLITS = {"testing": "test", "training": "train"}
 TABLE_FORMATS = ("md", "tex", "csv", "txt")
 FIGURE_FORMATS = ("png", "pdf")
@@ -124,6 +124,11 @@ def diagnostic_grids(store: ResultStore, name: str, sel: Selection) -> tuple[lis
             raise NoData(f"no COMPLETED run tagged {tag}")
         summary = summarise(study)
         return grids(summary, study, decide(summary), rule), study
+    if name == "cost":
+        costs = D.run_costs(store, sel)
+        if costs.empty:
+            raise NoData("no COMPLETED run with time/sps rows")
+        return fm.cost_grids(D.cost_summary(costs), costs), costs
     if name == "spdrl-alpha":
         t = D.spdrl_alpha(store, sel)
         if t.empty:

@@ -37,6 +37,7 @@ REPORT_METRICS: tuple[str, ...] = (
     "ib/nce_running", "ib/nce_eval", "ib/log_n",  # the Î_NCE / probe claim
     "ib/probe_acc%",  # the probe claim; diagnostics.replay_gap (by age fifth and by context)
     "ib/recent_share_%", "time/encoder_share",  # diagnostics: replay gap, encoder-ratio study
+    "time/sps",  # diagnostics.run_costs: measured training rate and hours
     "curriculum/%",  # diagnostics.spdrl_alpha, and every curriculum trace for readers to check
     "latent/%",  # Fig. 7, the cluster claim
 )

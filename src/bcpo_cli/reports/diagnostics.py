@@ -1,4 +1,5 @@
-"""Issue 21's diagnostics as DataFrames: the encoder-ratio study, SPDRL's target term, the replay gap.
+"""Diagnostics as DataFrames: issue 21's encoder-ratio study, SPDRL's target term and the replay gap, and
+what the runs cost (issue 24).
 
 Pure functions of the store (``data``): they read only keys listed in ``data.REPORT_METRICS``, so
 ``bcpo runs prune`` keeps what they need.  ``scripts/results_page.py`` and ``studies/enc-ratio/readout.py``
@@ -13,7 +14,8 @@ import numpy as np
 import pandas as pd
 
 from ..store import ResultStore
-from .data import Selection, completed, curves, env_label, load_runs, metric_frame
+from .data import (Selection, completed, curves, env_label, load_runs, metric_frame, order_algos,
+                   order_envs)
 
 STUDY_TAG = "study=enc-ratio"
 """Tag of the encoder-ratio study's runs (studies/enc-ratio/README.md)."""
@@ -278,3 +280,49 @@ def replay_gap(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame
                  .replace("ib/recent_share_c", "share").replace("ib/probe_acc", "probe_acc")
                  for c in w.columns]
     return w[w.age0.notna()].reset_index(drop=True)
+
+
+COST_COLUMNS = ["run_id", "algo", "env", "seed", "steps", "train_sps", "hours"]
+
+
+def run_costs(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:
+    """What each COMPLETED run cost, from its ``time/sps`` rows: ``run_id, algo, env, seed, steps,
+    train_sps, hours``.
+
+    The row at step s is the env steps since the previous log point over the wall seconds between them
+    (training.py logs every ``LOG_INTERVAL`` steps and at the last), so evaluations and BCPO's encoder
+    phases are inside it.  ``hours``: the sum over the rows of (s - s_prev) / sps.  A resume deletes the
+    rows after its checkpoint and starts its clock anew, so a run trained in several stretches counts
+    each step once and not the time it lay dead (``ended_at - started_at`` holds only the last stretch).
+    ``train_sps``: the training phase's steps over its seconds, the rows that start after the warm-up
+    (the warm-up's random steps are ~100x faster; the first update's row, with BCPO's pre-training, is in
+    ``hours`` only).  Runs without ``time/sps`` rows (pruned before the key was kept) are left out.
+    Every number is a share of whatever else ran on that machine."""
+    runs = completed(load_runs(store, sel))
+    m = metric_frame(store, runs, "time/sps")
+    rows = []
+    for r in runs.itertuples():
+        x = m[(m.run_id == r.run_id) & (m.value > 0)].sort_values("step")
+        if x.empty:
+            continue
+        prev = np.concatenate([[0], x.step.to_numpy()[:-1]])
+        seconds = (x.step.to_numpy() - prev) / x.value.to_numpy()
+        train = prev >= int(r.params.get("sac.warmup_steps", 0)) + 1
+        sps = (x.step.to_numpy() - prev)[train].sum() / seconds[train].sum() if train.any() else math.nan
+        rows.append((r.run_id, r.algo, r.env, r.seed, int(x.step.max()), sps, seconds.sum() / 3600))
+    return pd.DataFrame(rows, columns=COST_COLUMNS)
+
+
+def cost_summary(costs: pd.DataFrame) -> pd.DataFrame:
+    """Per task and algorithm (the reports' order): ``env, algo, runs, steps`` (the runs' lengths, one
+    number when they agree, else "lo–hi"), the lowest and highest ``train_sps`` and per-run ``hours``,
+    and ``total_hours``."""
+    cols = ["env", "algo", "runs", "steps", "sps_lo", "sps_hi", "hours_lo", "hours_hi", "total_hours"]
+    rows = []
+    for env in order_envs(costs.env):
+        for algo in order_algos(costs.algo[costs.env == env]):
+            g = costs[(costs.env == env) & (costs.algo == algo)]
+            lo, hi = int(g.steps.min()), int(g.steps.max())
+            rows.append((env, algo, len(g), f"{lo:,}" if lo == hi else f"{lo:,}–{hi:,}", g.train_sps.min(),
+                         g.train_sps.max(), g.hours.min(), g.hours.max(), g.hours.sum()))
+    return pd.DataFrame(rows, columns=cols)

@@ -653,6 +653,35 @@ def recency_grids(summary: pd.DataFrame, study: pd.DataFrame, decision: tuple[st
     return [per_arm, per_run]
 
 
+def _span(lo: float, hi: float, f: str) -> str:
+    """``lo–hi``, or one number when they agree at the shown precision."""
+    a, b = _g(lo, f), _g(hi, f)
+    return a if a == b else f"{a}–{b}"
+
+
+def cost_grids(summary: pd.DataFrame, costs: pd.DataFrame) -> list[Grid]:
+    """What the runs cost (``diagnostics.cost_summary`` / ``run_costs``): per task and algorithm, then per
+    run."""
+    rows = [(f"{env_label(r.env)}, {algo_label(r.algo)}",
+             [str(r.runs), r.steps, _span(r.sps_lo, r.sps_hi, ".1f"), _span(r.hours_lo, r.hours_hi, ".2f"),
+              _g(r.total_hours, ".2f")]) for r in summary.itertuples()]
+    notes = ["From each run's time/sps rows: the env steps between two log points (every 1,000) over the "
+             "wall seconds between them, evaluations and BCPO's encoder phases included. Env-steps/s: the "
+             "training phase (after the warm-up's random steps), lowest–highest run. Hours: the run's "
+             "rows summed, each step counted once over a resumed run's stretches. Each is a share of "
+             "whatever else ran on that machine at the time, not a cost of the algorithm alone; runs "
+             "without time/sps rows are not listed."]
+    per_cell = _plain_grid("Measured cost: per task and algorithm", "tab:cost",
+                           ["Task, method", "Runs", "Steps", "Env-steps/s", "Hours per run", "Hours, all"],
+                           rows, notes)
+    runs = [(f"{env_label(r.env)}, {algo_label(r.algo)}", [str(r.run_id), str(r.seed), f"{r.steps:,}",
+                                                             _g(r.train_sps, ".1f"), _g(r.hours, ".2f")])
+            for r in costs.itertuples()]
+    per_run = _plain_grid("Measured cost: per run", "tab:cost-runs",
+                          ["Task, method", "Run", "Seed", "Steps", "Env-steps/s", "Hours"], runs, [])
+    return [per_cell, per_run]
+
+
 def spdrl_alpha_grid(t: pd.DataFrame, need: float) -> Grid:
     """SPDRL's target term per run (``diagnostics.spdrl_alpha``) and how many runs pass issue 21's check."""
     rows = [(str(r.run_id), [env_label(r.env), str(r.seed), str(r.updates), str(r.alpha_on),
