@@ -14,8 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ..store import ResultStore
-from .data import (Selection, completed, curves, env_label, load_runs, metric_frame, order_algos,
-                   order_envs)
+from .data import Selection, completed, curves, env_label, load_runs, metric_frame, order_algos, order_envs
 
 STUDY_TAG = "study=enc-ratio"
 """Tag of the encoder-ratio study's runs (studies/enc-ratio/README.md)."""
