@@ -32,6 +32,7 @@ from .algos.base import EpisodeInfo
 from .buffer import ReplayBuffer
 from .config import RunConfig
 from .envs import TASKS
+from .envs.mujoco_mass import model_warnings
 from .evaluation import EvalEnvs, evaluate
 from .experiment import make_run_config
 
@@ -89,7 +90,8 @@ def sb3_throughput(env: str, timed_steps: int, seed: int, device: str,
             return True
 
     torch.set_num_threads(threads)
-    e = gym.make(GYM_IDS[env], max_episode_steps=500)
+    with model_warnings():  # no MUJOCO_LOG.TXT for gymnasium's HalfCheetah (envs.mujoco_mass)
+        e = gym.make(GYM_IDS[env], max_episode_steps=500)
     model = SAC("MlpPolicy", e, learning_rate=3e-4, buffer_size=500_000, learning_starts=WARMUP,
                 batch_size=256, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, ent_coef=0.1,
                 target_update_interval=1, policy_kwargs={"net_arch": list(TASKS[env].hidden)},
