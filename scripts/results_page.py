@@ -32,6 +32,9 @@ runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm
 - ``wall ALGO ENV [ARM]``: the mean over the runs of the recorded wall minutes (ended - started),
   "%.1f";
 - ``runs ALGO ENV [ARM]``: the number of runs;
+- ``warmup ENV``: the mean return of the warm-up's training episodes (Table 4: uniform-random actions,
+  no updates, so a random policy's return on each run's training contexts), per run and then the mean
+  over every main COMPLETED run on ENV, "%.0f": the floor a return is read against for "learned";
 - ``claim KEY ENV [ARM]``: the claims table's value and 95 % CI of claim KEY (``claims.CLAIMS``) on ENV,
   "v [lo, hi]" as the table prints it (with ARM, ``--arm ARM``'s runs in place of the main ones);
 - ``verdict KEY ENV [ARM]``: that row's verdict.
@@ -143,6 +146,18 @@ def _runs(store, algo: str, env: str, arm: str = "") -> str:
     return str(len(_main_runs(store, algo, env, arm)))
 
 
+def _warmup(store, env: str) -> str:
+    from bcpo_cli.reports.data import Selection, completed, load_runs, metric_frame
+
+    runs = completed(load_runs(store, Selection(env=env)))
+    m = metric_frame(store, runs, "train/episode_return")
+    warm = dict(zip(runs.run_id, (int(p.get("sac.warmup_steps", 0)) for p in runs.params), strict=True))
+    m = m[m.step <= m.run_id.map(warm)]  # episodes that ended within their run's warm-up
+    if m.empty:
+        raise SystemExit(f"no warm-up episode of a COMPLETED {env} run in the page's database")
+    return f"{m.groupby('run_id').value.mean().mean():.0f}"
+
+
 _CLAIMS: dict[str, object] = {}
 
 
@@ -174,8 +189,8 @@ def _verdict(store, key: str, env: str, arm: str = "") -> str:
 
 
 VALUES = {"curve": _curve, "asym": _asym, "asym-se": _asym_se, "rank": _rank, "per-run": _per_run,
-          "last": _last, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "claim": _claim,
-          "verdict": _verdict}
+          "last": _last, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "warmup": _warmup,
+          "claim": _claim, "verdict": _verdict}
 
 
 def value(store, spec: str) -> str:

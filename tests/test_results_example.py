@@ -279,3 +279,28 @@ def test_an_arms_claims_read_its_own_latent_snapshots():
     store.close()
     row = t[(t.claim == "latent-clusters") & (t.env == "cartpole")].iloc[0]
     assert row.verdict != "no data" and str(row.n) == "5", row.to_dict()
+
+
+def test_results_page_warmup_is_the_mean_of_each_runs_random_episodes(tmp_path, monkeypatch):
+    """``warmup ENV``: each COMPLETED run's mean return over the episodes that ended within its own
+    warm-up (100 and 200 steps here, not the default), then the mean over runs."""
+    from bcpo_cli.store import MetricRow
+
+    mod = _page_script(monkeypatch)
+    store = ResultStore(f"sqlite:///{tmp_path}/w.db")
+
+    def run(seed: int, warmup: int, episodes: list[tuple[int, float]], status: str = "COMPLETED") -> None:
+        p = {"algo": "dr", "env": "walker2d", "seed": seed, "steps": 1000, "sac.warmup_steps": warmup}
+        rid = store.create_run(config_hash=f"{seed:064d}", algo="dr", env="walker2d", seed=seed, steps=1000,
+                               config=p, params=p, provenance={})
+        store.record(rid, [MetricRow("train/episode_return", s, v, 0.0) for s, v in episodes],
+                     steps_done=1000)
+        store.finish_run(rid, status)
+
+    run(0, 100, [(50, 10.0), (100, 20.0), (150, 1000.0)])  # 15 (the episode ending at 150 learned)
+    run(1, 200, [(120, 30.0), (160, 60.0), (200, 90.0), (260, 999.0)])  # 60
+    run(2, 100, [(50, -500.0)], status="FAILED")  # not COMPLETED: left out
+    assert mod.value(store, "warmup walker2d") == "38"  # (15 + 60) / 2 = 37.5, rounded
+    with pytest.raises(SystemExit, match="no warm-up episode"):
+        mod.value(store, "warmup hopper")
+    store.close()

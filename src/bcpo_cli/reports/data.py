@@ -38,6 +38,7 @@ REPORT_METRICS: tuple[str, ...] = (
     "ib/probe_acc%",  # the probe claim; diagnostics.replay_gap (by age fifth and by context)
     "ib/recent_share_%", "time/encoder_share",  # diagnostics: replay gap, encoder-ratio study
     "time/sps",  # diagnostics.run_costs: measured training rate and hours
+    "train/episode_return",  # the warm-up's uniform-random episodes: docs/results.md's "no learning" floor
     "curriculum/%",  # diagnostics.spdrl_alpha, and every curriculum trace for readers to check
     "latent/%",  # Fig. 7, the cluster claim
 )
