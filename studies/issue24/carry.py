@@ -5,6 +5,7 @@ Walker2d run at 60k steps takes longer than a session here (5-7 env steps/s on t
 its checkpoint has to travel too, or every session would start it over.
 
     python studies/issue24/carry.py save      # at a session's end, after stopping the runs (SIGTERM)
+    python studies/issue24/carry.py save --live   # mid-session, runs still going: insurance
     python studies/issue24/carry.py restore   # at the next session's start, before re-running the sweeps
 
 ``save`` writes a compact copy of the working database (``VACUUM INTO``: every run and row, KILLED runs
@@ -32,11 +33,11 @@ ENVS = ("walker2d", "halfcheetah", "ant", "humanoid")
 
 
 def _runs(con: sqlite3.Connection) -> tuple[list[tuple[str, str]], list[str]]:
-    """((hash, state file name) of each KILLED run with a recorded checkpoint, hashes of the unstressed
-    COMPLETED issue-24 runs)."""
+    """((hash, state file name) of each KILLED or RUNNING run with a recorded checkpoint, hashes of the
+    unstressed COMPLETED issue-24 runs)."""
     killed = [(h, Path(path).name) for h, path in con.execute(
         "SELECT r.config_hash, a.path FROM runs r JOIN artifacts a ON a.run_id = r.id "
-        "WHERE r.status = 'KILLED' AND a.kind = 'checkpoint'")]
+        "WHERE r.status IN ('KILLED', 'RUNNING') AND a.kind = 'checkpoint'")]
     marks = ",".join("?" * len(ENVS))
     unstressed = [h for (h,) in con.execute(
         f"SELECT r.config_hash FROM runs r WHERE r.status = 'COMPLETED' AND r.env IN ({marks}) AND NOT "
@@ -44,20 +45,28 @@ def _runs(con: sqlite3.Connection) -> tuple[list[tuple[str, str]], list[str]]:
     return killed, unstressed
 
 
-def save(db: Path, here: Path) -> None:
+def save(db: Path, here: Path, live: bool = False) -> None:
+    """``live``: save while runs are RUNNING (insurance against a session cut off before its end).  The
+    snapshot is read first and the checkpoints it records are copied after, so a RUNNING run's copied
+    directory holds at least the files its recorded checkpoint names (each checkpoint writes new names and
+    only deletes an older state file after the store records the newer), unless a newer checkpoint
+    committed in between and removed them: then that run starts over, as one with no checkpoint does.
+    On restore a RUNNING row's heartbeat is old, so the next sweep takes it as stale and resumes it."""
     artifacts = db.with_suffix(".artifacts")
     running = sqlite3.connect(db).execute("SELECT count(*) FROM runs WHERE status = 'RUNNING'").fetchone()
-    if running[0]:
-        sys.exit(f"{running[0]} runs are RUNNING: stop them first (SIGTERM to each sweep's process group)")
+    if running[0] and not live:
+        sys.exit(f"{running[0]} runs are RUNNING: stop them first (SIGTERM to each sweep's process group), "
+                 "or save --live")
     plain = here / "working.db"
     plain.unlink(missing_ok=True)
-    con = sqlite3.connect(db)
-    con.execute("VACUUM INTO ?", (str(plain),))
+    sqlite3.connect(db).execute("VACUUM INTO ?", (str(plain),))
+    con = sqlite3.connect(plain)
+    killed, unstressed = _runs(con)  # from the snapshot: the checkpoint names it records
+    con.close()
     out = here / "working.db.gz"
     with plain.open("rb") as src, gzip.GzipFile(out, "wb", compresslevel=9, mtime=0) as dst:
         shutil.copyfileobj(src, dst)  # mtime 0: the same database gives the same bytes
     plain.unlink()
-    killed, unstressed = _runs(con)
     inflight = here / "inflight"
     shutil.rmtree(inflight, ignore_errors=True)
     dropped = []
@@ -101,5 +110,9 @@ if __name__ == "__main__":
     ap.add_argument("--db", type=Path, default=Path("/work/results-small.db"),
                     help="the working SQLite file; its artifacts root is <db>.artifacts beside it")
     ap.add_argument("--dir", type=Path, default=HERE, help="where working.db.gz and inflight/ live")
+    ap.add_argument("--live", action="store_true", help="save while runs are RUNNING (see save())")
     a = ap.parse_args()
-    {"save": save, "restore": restore}[a.what](a.db, a.dir)
+    if a.what == "save":
+        save(a.db, a.dir, a.live)
+    else:
+        restore(a.db, a.dir)
