@@ -66,6 +66,36 @@ def test_two_runs_beating_three_are_not_a_verdict(db_url):
     s.close()
 
 
+def test_an_arms_claims_leave_out_the_tasks_it_has_no_run_on(db_url):
+    """``--arm``: the arm's BCPO replaces the main BCPO where it has runs (CartPole: all three above DR's,
+    P = 1, where the main runs give 0); on Hopper, which it does not cover, the rows would be the main
+    runs' shown as the arm's, so Hopper is left out and the table's note names it."""
+    from bcpo_cli.reports import formats
+    from bcpo_cli.reports.data import Selection
+
+    s = ResultStore(db_url)
+    i = 0
+    for env in ("cartpole", "hopper"):
+        for seed in range(3):
+            for algo, ret, tags in [("dr", 300.0 + seed, {}), ("bcpo", 200.0 + seed, {}),
+                                    ("bcpo", 400.0 + seed, {"arm": "fast"})]:
+                if tags and env == "hopper":
+                    continue
+                _completed_run(s, f"h{i}", algo, env, seed, ret)
+                s.set_tags(s.find_run(f"h{i}").id, tags)
+                i += 1
+    main = C.claims(s)
+    assert main.set_index(["claim", "env"]).loc[("bcpo-ahead-of-dr", "cartpole"), "value"] == 0.0
+    assert set(main.env) == {"cartpole", "hopper"} and main.attrs["arm_left_out"] == []
+    armed = C.claims(s, Selection(arm="fast"))
+    assert set(armed.env) == {"cartpole"} and armed.attrs["arm_left_out"] == ["hopper"]
+    assert armed.set_index(["claim", "env"]).loc[("bcpo-ahead-of-dr", "cartpole"), "value"] == 1.0
+    assert formats.claims_grid(armed).notes[-1].endswith("left out (their rows would be the main runs'): "
+                                                          "Hopper.")
+    assert not any("left out" in n for n in formats.claims_grid(main).notes)
+    s.close()
+
+
 def _completed_run(s: ResultStore, h: str, algo: str, env: str, seed: int, ret: float) -> None:
     rid = s.create_run(config_hash=h, algo=algo, env=env, seed=seed, steps=100, config={},
                        params={"algo": algo, "env": env, "seed": seed}, provenance={})

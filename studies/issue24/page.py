@@ -53,8 +53,8 @@ bcpo sweep run sweeps/walker2d-small.toml --db $DB      # issue 24: 9 algorithms
   - Issue 24's runs kept their `time/sps` rows, so their cost is a table (`bcpo report --table cost`):
     the training rate and the hours of each run, each step counted once over the sessions a run was
     resumed in. Two trainings shared the box throughout, on session machines of different speed
-    (README, "What it costs"), so a rate here belongs to its run's machine: the same Walker2d BCPO
-    config trained 3-4× slower on the first machine than on the later ones.
+    (README, "What it costs"), so a rate belongs to its run's machine: the three BCPO Walker2d runs,
+    one config on three machines, are the per-run table's first rows.
 
 <!-- bcpo report --table cost --format markdown --db results.db.example -->
 <!-- end -->

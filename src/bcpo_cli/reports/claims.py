@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..ablation import ARM_KEY
 from ..envs import TRAIN_RANGE
 from ..store import ResultStore
 from . import paper
@@ -392,11 +393,22 @@ def nce_approaches_log_n(store: ResultStore, runs: pd.DataFrame, envs: list[str]
 
 def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
     """Every claim of CLAIMS on every task with runs: one row per (claim, task), ``CLAIM_COLUMNS`` and
-    ``env_label``, ``paper`` (``paper_says``) (bootstrap repetitions: stats.IQM_REPS / POI_REPS)."""
+    ``env_label``, ``paper`` (``paper_says``) (bootstrap repetitions: stats.IQM_REPS / POI_REPS).
+
+    With ``sel.arm``, only the tasks that arm has runs on: elsewhere every row would be the main runs'
+    own, shown as if they were the arm's.  ``attrs["arm_left_out"]`` lists the tasks left out."""
     runs = completed(load_runs(store, sel))
     if runs.empty:
         raise NoData("no COMPLETED runs to test the paper's claims on")
     envs = order_envs(runs.env)
+    left_out: list[str] = []
+    if sel.arm is not None:
+        armed = {e for e, tags in zip(runs.env, runs.tags, strict=True) if tags.get(ARM_KEY) == sel.arm}
+        left_out = [e for e in envs if e not in armed]
+        envs = [e for e in envs if e in armed]
+        if not envs:
+            raise NoData(f"arm {sel.arm!r} has no COMPLETED run to test the paper's claims on")
+        runs = runs[runs.env.isin(envs)].reset_index(drop=True)
     test = asymptotic_returns(curves(store, runs, "test"), k)
     train = asymptotic_returns(curves(store, runs, "train"), k)
     stress = evaluation_rows(store, runs, "stress")
@@ -407,4 +419,5 @@ def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) ->
     t = pd.DataFrame(rows, columns=CLAIM_COLUMNS)
     t["env_label"] = t.env.map(env_label)
     t["paper"] = [paper_says(c, e) for c, e in zip(t.claim, t.env, strict=True)]
+    t.attrs["arm"], t.attrs["arm_left_out"] = sel.arm, left_out
     return t

@@ -263,6 +263,9 @@ def claims_grid(t: pd.DataFrame) -> Grid:
              "per-run score, or the probability of improvement P(X > Y)). n: runs (X/Y for a comparison). "
              "Verdict: holds / does not hold when the CI lies wholly above / below the threshold, "
              "not resolved when it straddles it or a side has fewer than 3 runs (docs/reports.md)."]
+    if t.attrs.get("arm_left_out"):
+        notes.append(f"Arm {t.attrs['arm']}: tasks it has no run on are left out (their rows would be the "
+                     f"main runs'): {', '.join(env_label(e) for e in t.attrs['arm_left_out'])}.")
     return Grid("The paper's claims, measured", "tab:claims",
                 ["Claim", "Task", "The paper, this task", "Statistic (ours)", "n", "Value [95 % CI]",
                  "Threshold", "Verdict", "Detail"],
