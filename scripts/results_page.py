@@ -37,7 +37,10 @@ runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm
   over every main COMPLETED run on ENV, "%.0f": the floor a return is read against for "learned";
 - ``claim KEY ENV [ARM]``: the claims table's value and 95 % CI of claim KEY (``claims.CLAIMS``) on ENV,
   "v [lo, hi]" as the table prints it (with ARM, ``--arm ARM``'s runs in place of the main ones);
-- ``verdict KEY ENV [ARM]``: that row's verdict.
+- ``verdict KEY ENV [ARM]``: that row's verdict;
+- ``paper-ratio ENV SPLIT``: lowest and highest over the methods with runs on ENV of our seed-mean
+  asymptotic return over the paper's (Table 2 / Table 6), "%.2f-%.2f", leaving out a paper cell under 5 %
+  of its column's largest |mean| (the tables' † rule).
 """
 
 from __future__ import annotations
@@ -158,6 +161,27 @@ def _warmup(store, env: str) -> str:
     return f"{m.groupby('run_id').value.mean().mean():.0f}"
 
 
+def _paper_ratio(store, env: str, split: str) -> str:
+    """"lo-hi" of our seed-mean asymptotic return over the paper's (Table 2 for test, Table 6 for train)
+    across the methods with main runs on ``env``, leaving out a paper cell under ``NEAR_ZERO`` of its
+    column's largest |mean| (the tables' † rule: a ratio to a number near zero says nothing)."""
+    from bcpo_cli.reports import paper
+    from bcpo_cli.reports.data import Selection, completed, load_runs
+    from bcpo_cli.reports.tables import NEAR_ZERO
+
+    ref = {a: v[0] for (a, e), v in paper.table(split).items() if e == env}
+    if not ref:
+        raise SystemExit(f"the paper has no {env!r} column")
+    top = max(abs(v) for v in ref.values())
+    have = set(completed(load_runs(store, Selection(env=env))).algo)
+    ratios = [float(_scores(store, a, env, split).mean()) / v for a, v in ref.items()
+              if a in have and abs(v) >= NEAR_ZERO * top]
+    if not ratios:
+        raise SystemExit(f"no method with runs on {env!r} has a paper value to compare")
+    lo, hi = f"{min(ratios):.2f}", f"{max(ratios):.2f}"
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
 _CLAIMS: dict[str, object] = {}
 
 
@@ -190,7 +214,7 @@ def _verdict(store, key: str, env: str, arm: str = "") -> str:
 
 VALUES = {"curve": _curve, "asym": _asym, "asym-se": _asym_se, "rank": _rank, "per-run": _per_run,
           "last": _last, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "warmup": _warmup,
-          "claim": _claim, "verdict": _verdict}
+          "claim": _claim, "verdict": _verdict, "paper-ratio": _paper_ratio}
 
 
 def value(store, spec: str) -> str:

@@ -241,6 +241,28 @@ def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
     store.close()
 
 
+def test_results_page_paper_ratio_known_answer(tmp_path, monkeypatch):
+    """``paper-ratio ENV SPLIT``: BCPO's CartPole runs score half of Table 2's 365.18, DR's a quarter of
+    its 383.56; MSE's ten times its 9.62, a paper cell under 5 % of the column's top (ObsAug's 418.77),
+    so it is left out: "0.25-0.50".  Keeping MSE (10.00), inverting the ratio (2.00-4.00) or reading
+    Table 6 turns this red."""
+    from bcpo_cli.store import MetricRow
+
+    mod = _page_script(monkeypatch)
+    store = ResultStore(f"sqlite:///{tmp_path / 'r.db'}")
+    for algo, score in (("bcpo", 365.18 / 2), ("dr", 383.56 / 4), ("mse", 96.2)):
+        p = {"algo": algo, "env": "cartpole", "seed": 0, "steps": 5000}
+        rid = store.create_run(config_hash=algo, algo=algo, env="cartpole", seed=0, steps=5000, config=p,
+                               params=p, provenance={})
+        store.record(rid, [MetricRow("eval/test_return", 1000 * i, score, 0.0) for i in range(1, 6)],
+                     steps_done=5000)
+        store.finish_run(rid, "COMPLETED")
+    assert mod.value(store, "paper-ratio cartpole test") == "0.25-0.50"
+    with pytest.raises(SystemExit, match="no method with runs on 'hopper'"):
+        mod.value(store, "paper-ratio hopper test")
+    store.close()
+
+
 def test_every_spdrl_run_in_the_example_has_its_target_term_on():
     """Issue 21's done-when: every SPDRL run in the example stores curriculum/alpha, > 0 over at least
     half of its teacher updates (the earlier runs, alpha = 0 throughout, are left out of the example)."""

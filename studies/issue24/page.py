@@ -95,7 +95,7 @@ two principal axes):
     ('| Î_NCE → log N, probe high | Hopper | in words (Sec. 6) | <!-- = verdict nce-approaches-log-n hopper -->does not hold<!-- /= -->: <!-- = claim nce-approaches-log-n hopper -->0.987 [0.986, 0.989]<!-- /= --> | <!-- = verdict nce-approaches-log-n hopper beta-over-run -->does not hold<!-- /= -->: <!-- = claim nce-approaches-log-n hopper beta-over-run -->0.975 [0.974, 0.975]<!-- /= --> |\n',
      '| Î_NCE → log N, probe high | Hopper | in words (Sec. 6) | <!-- = verdict nce-approaches-log-n hopper -->does not hold<!-- /= -->: <!-- = claim nce-approaches-log-n hopper -->0.987 [0.986, 0.989]<!-- /= --> | <!-- = verdict nce-approaches-log-n hopper beta-over-run -->does not hold<!-- /= -->: <!-- = claim nce-approaches-log-n hopper beta-over-run -->0.975 [0.974, 0.975]<!-- /= --> |\n| Î_NCE → log N, probe high | Walker2d | in words (Sec. 6) | <!-- = verdict nce-approaches-log-n walker2d -->0<!-- /= -->: <!-- = claim nce-approaches-log-n walker2d -->0<!-- /= --> | no `beta-over-run` run on Walker2d |\n'),
     ('- **Sample efficiency** is measured against 80 % of *our own* BCPO final score,',
-     "- **Walker2d** (60k steps, 3 runs each): every method is at a quarter to a third of Table 2's value,\n  and the seed means lie close together, BCPO <!-- = asym-se bcpo walker2d test -->0<!-- /= -->, DR <!-- = asym-se dr walker2d test -->0<!-- /= -->, SPaCE\n  <!-- = asym-se space walker2d test -->0<!-- /= -->, SPDRL <!-- = asym-se spdrl walker2d test -->0<!-- /= --> (seed mean ± SE), far above the warm-up's random\n  policy (<!-- = warmup walker2d -->0<!-- /= --> per episode): every method learns, and the order among them is inside seed noise.\n  The paper's Walker2d column is close together too (1389.9-1762.9 but for MSE's 31.8), with SPaCE\n  first.\n- **Sample efficiency** is measured against 80 % of *our own* BCPO final score,"),
+     "- **Walker2d** (60k steps, 3 runs each): every method but MSE is at <!-- = paper-ratio walker2d test -->0<!-- /= --> of Table 2's\n  value (ours over the paper's; MSE's 31.8 there is near zero, and ours did not collapse), and the seed means lie close together, BCPO <!-- = asym-se bcpo walker2d test -->0<!-- /= -->, DR <!-- = asym-se dr walker2d test -->0<!-- /= -->, SPaCE\n  <!-- = asym-se space walker2d test -->0<!-- /= -->, SPDRL <!-- = asym-se spdrl walker2d test -->0<!-- /= --> (seed mean ± SE), far above the warm-up's random\n  policy (<!-- = warmup walker2d -->0<!-- /= --> per episode): every method learns, and the order among them is inside seed noise.\n  The paper's Walker2d column is close together too (1389.9-1762.9 but for MSE's 31.8), with SPaCE\n  first.\n- **Sample efficiency** is measured against 80 % of *our own* BCPO final score,"),
     ('**Each claim, as measured** (CartPole, 5 runs a side; Hopper, 3):',
      '**Each claim, as measured** (CartPole, 5 runs a side; Hopper and Walker2d, 3):'),
     ('     the change.\n2. **MSE degrades out of distribution.**',
@@ -108,8 +108,10 @@ two principal axes):
      'Hopper: <!-- = claim latent-clusters hopper -->0 [0, 0]<!-- /= -->, <!-- = verdict latent-clusters hopper -->does not hold<!-- /= -->; Walker2d: <!-- = claim latent-clusters walker2d -->0<!-- /= -->, <!-- = verdict latent-clusters walker2d -->0<!-- /= -->.'),
     ('Hopper: <!-- = claim nce-approaches-log-n hopper -->0.987 [0.986, 0.989]<!-- /= -->, <!-- = verdict nce-approaches-log-n hopper -->does not hold<!-- /= -->.',
      'Hopper: <!-- = claim nce-approaches-log-n hopper -->0.987 [0.986, 0.989]<!-- /= -->, <!-- = verdict nce-approaches-log-n hopper -->does not hold<!-- /= -->;\n   Walker2d: <!-- = claim nce-approaches-log-n walker2d -->0<!-- /= -->, <!-- = verdict nce-approaches-log-n walker2d -->0<!-- /= -->.'),
+    ("- MSE does not collapse out of distribution, on CartPole or on Hopper.",
+     "- MSE does not collapse out of distribution, on CartPole, Hopper or Walker2d (Table 2's Walker2d MSE\n  is 31.8; ours <!-- = asym mse walker2d test -->0<!-- /= -->)."),
     ("- Hopper's returns are a quarter to a half of Table 2's for most methods at 1/8 of its budget.",
-     "- Hopper's returns are a quarter to a half of Table 2's for most methods at 1/8 of its budget, and\n  Walker2d's a quarter to a third."),
+     "- Hopper's returns are a quarter to a half of Table 2's for most methods at 1/8 of its budget, and\n  Walker2d's <!-- = paper-ratio walker2d test -->0<!-- /= --> of it for all but MSE."),
     ('  buffer the CartPole claim <!-- = verdict latent-clusters cartpole replay-gap-recency-1 -->holds<!-- /= --> (3 runs).',
      '  buffer the CartPole claim <!-- = verdict latent-clusters cartpole replay-gap-recency-1 -->holds<!-- /= --> (3 runs). On Walker2d, as on Hopper, no pair is disjoint at any\n  snapshot.'),
     ('ahead on both tasks; ours is in the claims table, per task and per β horizon.',
@@ -166,6 +168,21 @@ BCPO's latent embedding on Walker2d's first BCPO run"""),
      """ahead on CartPole, Hopper and Walker2d and BCPO ahead on HalfCheetah, Ant and Humanoid; ours is in
 the claims table"""),
 ]
+
+TASKS.append(("""**Reading it.**
+- The aggregate needs the same number of runs on each task, so CartPole contributes its seeds 0-2 of 5
+  (the claims below use all five).
+- The probability of improvement averages the two tasks. ObsAug's row reads 0.50 against nearly
+  everyone because it is last on CartPole (P = 0) and first on Hopper (P = 1): its place depends on the
+  task, it is not level with the others.""", """**Reading it.**
+- The aggregate keeps the tasks every method has runs on: CartPole, Hopper and Walker2d. HalfCheetah,
+  Ant and Humanoid, with BCPO and DR only, are left out (their numbers are in Table 2 and in the
+  Walker2d-and-three-tasks section).
+- It needs the same number of runs on each task, so CartPole contributes its seeds 0-2 of 5 (the claims
+  below use all five).
+- The probability of improvement averages the three tasks. ObsAug's row reads about 0.50 against
+  everyone because it is last on CartPole (P = 0), first on Hopper (P = 1) and in the middle on
+  Walker2d: its place depends on the task, it is not level with the others."""))
 
 STAGES = {"walker": WALKER, "tasks": TASKS}
 
