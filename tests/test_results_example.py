@@ -155,14 +155,15 @@ def _sweep_configs(name: str):
     return list(load_sweep(ROOT / "sweeps" / name).configs())
 
 
-RERUNS_PENDING: dict[str, set[str]] = {"cartpole-small.toml": set(), "hopper-small.toml": set()}
+RERUNS_PENDING: dict[str, set[str]] = {"cartpole-small.toml": set(), "hopper-small.toml": set(),
+                                       "walker2d-small.toml": set(), "tasks-small.toml": set()}
 """Per sweep, the algorithms whose defaults issue 21 changed (SPDRL's budget-scaled teacher, PEARL's KL
 balance; BCPO's encoder ratio 20 -> 5 and the sweeps' beta_horizon = 500000) and whose re-runs are not
 all in the example yet (studies/issue21/): their cells are checked by the strict xfail below, which
 turns red once they are in; then take the algorithm out here.  BCPO and SPDRL left when their 5 + 3
 re-runs landed (2026-12-18), PEARL when its own did (the same day); SPaCE when studies/space-order
 returned its default to improvement, the ordering of the example's SPaCE runs.  Empty: every cell of
-both sweeps is checked above."""
+every sweep is checked above."""
 
 
 def _missing(cfgs) -> list[str]:
@@ -181,11 +182,13 @@ def _missing(cfgs) -> list[str]:
 @pytest.mark.parametrize("part", [
     "cartpole-small.toml",
     "hopper-small.toml",
+    "walker2d-small.toml",
+    "tasks-small.toml",
     "beta-ablation",
 ])
 def test_every_cell_of_the_reproduction_is_completed_and_stressed(part):
-    """Issue 12's done-when: every cell of both sweeps (and of the beta ablation) COMPLETED in the
-    example, each with its stress test; the sweeps' cells of RERUNS_PENDING's algorithms are checked
+    """Issues 12 and 24's done-when: every cell of the four sweeps (and of the beta ablation) COMPLETED in
+    the example, each with its stress test; the sweeps' cells of RERUNS_PENDING's algorithms are checked
     below, the beta ablation's (all BCPO) here in full."""
     if part == "beta-ablation":  # pinned to the settings it ran under: no re-run replaces it
         cfgs = _ablation_configs()
@@ -326,3 +329,30 @@ def test_results_page_warmup_is_the_mean_of_each_runs_random_episodes(tmp_path, 
     with pytest.raises(SystemExit, match="no warm-up episode"):
         mod.value(store, "warmup hopper")
     store.close()
+
+
+def test_the_readmes_measured_walker2d_cost_is_the_examples():
+    """README "What it costs" quotes the BCPO and DR Walker2d runs' measured rates and hours (issue 24),
+    and what 5 × 500k steps two at a time would take at them; each number is recomputed here from the
+    example's ``time/sps`` rows (diagnostics.run_costs), so a re-run or a re-prune cannot leave them stale."""
+    from bcpo_cli import cost
+    from bcpo_cli.experiment import make_run_config
+    from bcpo_cli.reports.diagnostics import run_costs
+
+    readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())
+    store = ResultStore(f"sqlite:///{EXAMPLE}", migrate=False)
+    costs = run_costs(store)
+    store.close()
+    w = costs[costs.env == "walker2d"]
+    bcpo, dr = w[w.algo == "bcpo"], w[w.algo == "dr"]
+    assert len(bcpo) == len(dr) == 3 and set(bcpo.steps) == {60_000}
+    assert (f"trained at {bcpo.train_sps.min():.1f}-{bcpo.train_sps.max():.1f} env-steps/s and took "
+            f"{bcpo.hours.min():.2f}-{bcpo.hours.max():.2f} h each") in readme
+    assert (f"(DR: {dr.train_sps.min():.1f}-{dr.train_sps.max():.1f} env-steps/s, "
+            f"{dr.hours.min():.2f}-{dr.hours.max():.2f} h)") in readme
+    # 5 runs of 500k steps, each at its measured hours per step, two at a time on the 2 cores
+    lo, hi = (5 * h * 500_000 / 60_000 / 2 for h in (bcpo.hours.min(), bcpo.hours.max()))
+    assert f"that is {lo:.0f}-{hi:.0f} hours on 2 cores" in readme
+    # the estimate as the README quotes it: the measuring machine's rates, unscaled
+    est = cost.estimate([make_run_config("bcpo", "walker2d", s, 500_000) for s in range(5)], 2)
+    assert f"the estimate's {est.wall_hours:.0f} lies inside" in readme and lo <= est.wall_hours <= hi
