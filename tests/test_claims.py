@@ -225,3 +225,38 @@ def test_paper_says_reads_the_papers_own_cells():
     assert paper_says("obsaug-strong", "cartpole") == "Table 2: ObsAug 418.8, rank 1 of 8"
     assert paper_says("latent-clusters", "hopper").startswith("— (Fig. 7 shows CartPole only)")
     assert paper_says("bcpo-ahead-of-dr", "pendulum") == "—"
+
+
+def _coded_runs(db_url, own, shuffled, prior=None):
+    """BCPO runs on Hopper with final test return ``own[i]`` and a latent-use evaluation ``shuffled[i]``
+    at the final step (and an earlier step's row, which must be ignored)."""
+    s = ResultStore(db_url)
+    for seed, (o, sh) in enumerate(zip(own, shuffled, strict=True)):
+        rid = s.create_run(config_hash=f"l{seed}", algo="bcpo", env="hopper", seed=seed, steps=100,
+                           config={}, params={"algo": "bcpo"}, provenance={})
+        rows = [MetricRow("eval/test_return", 50, 1.0, 0.0), MetricRow("eval/test_return", 100, o, 0.0),
+                MetricRow("eval/test@shuffle_return", 50, 0.0, 0.0),
+                MetricRow("eval/test@shuffle_return", 100, sh, 0.0)]
+        if prior is not None:
+            rows.append(MetricRow("eval/test@prior_return", 100, prior[seed], 0.0))
+        s.record(rid, rows, [], steps_done=100)
+        s.finish_run(rid, "COMPLETED")
+    return s
+
+
+@pytest.mark.parametrize("own, shuffled, value, verdict", [
+    ((100, 200, 400), (50, 100, 200), 0.5, "holds"),            # every run loses half its return
+    ((100, 200, 400), (101, 198, 402), None, "does not hold"),  # within ±5 % of its own return
+    ((100, 200, 400), (60, 230, 380), None, "not resolved"),    # a drop, a gain: the CI spans 0 widely
+    ((100, 200), (50, 100), 0.5, "not resolved"),               # 2 runs: no verdict (MIN_RUNS)
+])
+def test_latent_use_claim_known_answers(db_url, own, shuffled, value, verdict):
+    s = _coded_runs(db_url, own, shuffled, prior=(0.0, 0.0, 0.0))
+    r = C.claims(s).set_index(["claim", "env"]).loc[("latent-use", "hopper")]
+    assert r.verdict == verdict and r.n == str(len(own))
+    if value is not None:
+        assert r.value == pytest.approx(value) and r.lo == pytest.approx(value)
+    assert "prior 1 [1, 1]" in r.detail  # a zero return under z ~ N(0, I): all of it lost
+    d = C.latent_drops(s, C.completed(C.load_runs(s)))
+    assert set(d["mode"]) == {"shuffle", "prior"} and (d.step == 100).all()
+    s.close()

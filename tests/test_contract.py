@@ -123,3 +123,29 @@ def test_batched_evaluation_equals_one_rollout_at_a_time(algo, env):
 
     torch.manual_seed(0)
     assert eval_speed(algo, env, "cpu", episodes=12, horizon=60).identical
+
+
+@pytest.mark.parametrize("algo", ALGO_NAMES)
+def test_a_coded_agent_acts_on_its_code_and_only_those_listed_have_one(algo):
+    """``bcpo eval --latent`` replaces the code between ``code`` and ``act_on_code``: for every agent with
+    a code, acting on its own code is acting (so a replaced code is the only change), and the CLI's list
+    of coded algorithms is exactly the registry's agents with a code."""
+    from bcpo_cli.algos.base import has_code
+    from bcpo_cli.cli.evaluate import CODED
+
+    cfg = _cfg(algo)
+    task = cfg.taskspec
+    torch.manual_seed(0)
+    agent = ALGOS[algo].build(cfg, task, torch.device("cpu"))
+    assert has_code(agent) == (algo in CODED)
+    if not has_code(agent):
+        return
+    obs = torch.randn(5, task.obs_dim)
+    k = max(agent.window, 1)
+    mask = torch.ones(5, k, dtype=torch.bool)
+    mask[0] = False  # an episode's first step: an empty window
+    w = Window(torch.randn(5, k, task.obs_dim + task.act_dim + 1), mask)
+    z = agent.code(obs, w)
+    assert z.shape == (5, agent.code_dim)
+    assert torch.equal(agent.act_on_code(obs, z, True), agent.act(obs, w, True))
+    assert not torch.equal(agent.act_on_code(obs, z + 1.0, True), agent.act(obs, w, True))

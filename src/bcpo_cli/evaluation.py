@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -18,12 +18,16 @@ import torch
 import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
-from .algos.base import Agent
+from .algos.base import Agent, has_code
 from .buffer import WindowTracker
 from .envs import TaskSpec, make_env
 from .seeding import derive_seed
 
 SPLIT_CODES = {"train": 1, "test": 2, "stress": 3}
+LATENT_MODES = ("shuffle", "prior", "zero")
+"""How ``bcpo eval --latent`` replaces a coded agent's code (``LatentSwap``)."""
+PRIOR_STREAM = 77
+"""Seed stream of the ``prior`` mode's draws (beside the rollouts' own env seeds)."""
 
 
 def split_code(split: str) -> int:
@@ -37,6 +41,51 @@ class Rollout(NamedTuple):
     context: np.ndarray
     episode_return: float
     length: int
+
+
+def half_shift_donors(kappas: np.ndarray) -> np.ndarray:
+    """For each rollout, the rollout whose code it acts on under ``--latent shuffle``: in κ order, the
+    one half the list away (cyclically), so every donor's context is as far from the rollout's own as the
+    split allows (about half its range: on the test range κ ± 1.0).  A stable sort keeps equal κ in
+    rollout order; the donor's κ differs from the rollout's whenever no κ holds more than half the
+    rollouts (always on the test range and the stress grid)."""
+    n = len(kappas)
+    order = np.argsort(np.asarray(kappas, dtype=float), kind="stable")
+    donors = np.empty(n, dtype=np.int64)
+    donors[order] = order[(np.arange(n) + n // 2) % n]
+    return donors
+
+
+class LatentSwap:
+    """What a coded agent (``algos.base.CodedAgent``) acts on instead of its own code, for the latent-use
+    test (``bcpo eval --latent``): does the policy use its code at all?
+
+    * ``shuffle``: rollout i acts on the code of rollout ``half_shift_donors(kappas)[i]``, computed from
+      that rollout's own window and observation as it goes (a finished donor's last window stays);
+    * ``prior``: one z ~ N(0, I) per episode, drawn from (run seed, split, ``PRIOR_STREAM``);
+    * ``zero``: z = 0 (BCPO's and PEARL's prior mean; MSE's mid-range context estimate).
+
+    The rollouts' env seeds and contexts stay those of the plain evaluation, so each rollout is paired
+    with the one that acted on its own code."""
+
+    def __init__(self, mode: str, kappas: np.ndarray, code_dim: int, seed: int, split: str,
+                 device: torch.device) -> None:
+        if mode not in LATENT_MODES:
+            raise ValueError(f"latent mode {mode!r}; valid: {', '.join(LATENT_MODES)}")
+        self.mode = mode
+        self.donors = torch.as_tensor(half_shift_donors(kappas), device=device)
+        g = torch.Generator().manual_seed(derive_seed(seed, split_code(split), PRIOR_STREAM))
+        self.prior = torch.randn(len(kappas), code_dim, generator=g).to(device)
+
+    def code(self, agent: Any, obs: torch.Tensor, tracker: WindowTracker, rows: torch.Tensor) -> torch.Tensor:
+        """[len(rows), code_dim] codes for the live ``rows``; ``obs`` holds every rollout's newest
+        observation [n, obs_dim] (finished ones' last)."""
+        if self.mode == "zero":
+            return torch.zeros(len(rows), self.prior.shape[1], device=obs.device)
+        if self.mode == "prior":
+            return self.prior[rows]
+        d = self.donors[rows]
+        return agent.code(obs[d], tracker.get(d))
 
 
 class ActionScaler:
@@ -91,10 +140,13 @@ class RowInvariant(TorchFunctionMode):
 def evaluate(
     agent: Agent, pool: EvalEnvs, kappas: np.ndarray, seed: int, split: str,
     device: torch.device, on_done: Callable[[int], None] | None = None, first_index: int = 0,
+    latent: str | None = None,
 ) -> list[Rollout]:
     """Roll out ``len(kappas)`` deterministic episodes together; ``on_done(n)`` hears of episodes as
     they finish (progress bars).  Rollout ``i`` is the split's rollout ``first_index + i`` (its env
-    seed), so rollouts done one at a time reproduce a batched evaluation exactly."""
+    seed), so rollouts done one at a time reproduce a batched evaluation exactly.  ``latent`` (a
+    ``LATENT_MODES`` name, coded agents only) replaces the agent's code (``LatentSwap``); a shuffle's
+    donors are within this batch."""
     envs = pool.take(len(kappas))
     scale = ActionScaler(envs[0].action_space)
     n = len(kappas)
@@ -109,13 +161,23 @@ def evaluate(
     live = np.ones(n, dtype=bool)
     act_dim = envs[0].action_space.shape[0]
     tracker = WindowTracker(n, agent.window, obs_np.shape[1] + act_dim + 1, device)
+    swap = None
+    if latent is not None:
+        if not has_code(agent):
+            raise ValueError(f"{type(agent).__name__} has no code to replace (--latent)")
+        swap = LatentSwap(latent, kappas, agent.code_dim, seed, split, device)  # type: ignore[attr-defined]
     while live.any():
         idx = np.flatnonzero(live)
         rows = torch.as_tensor(idx, device=device)
         o = torch.as_tensor(obs_np[idx], device=device)
         window = tracker.get(rows) if agent.window else None
         with RowInvariant():
-            a = agent.act(o, window, True).cpu().numpy().astype(np.float64)
+            if swap is None:
+                a = agent.act(o, window, True)
+            else:
+                z = swap.code(agent, torch.as_tensor(obs_np, device=device), tracker, rows)
+                a = agent.act_on_code(o, z, True)  # type: ignore[attr-defined]
+            a = a.cpu().numpy().astype(np.float64)
         rew = np.zeros(len(idx), dtype=np.float32)
         finished = 0
         for j, i in enumerate(idx):

@@ -29,7 +29,7 @@ import torch
 from .algos.base import Agent, ContextSet
 from .config import ConfigError, RunConfig
 from .envs import TaskSpec
-from .evaluation import EvalEnvs, Rollout, evaluate
+from .evaluation import LATENT_MODES, EvalEnvs, Rollout, evaluate
 from .limits import MAX_EPISODES, MAX_KAPPA_POINTS, MAX_ROLLOUTS
 from .policy import POLICY_FILE, PolicyError, load_policy, run_config
 from .store import EvalRow, MetricRow, ResultStore, RunRecord
@@ -43,6 +43,8 @@ CONTEXTS = ("train", "test", "stress")
 POSTHOC = "@posthoc"
 """Suffix of a post-hoc evaluation's split when its label is one the run's training evaluated."""
 LABEL_RE = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,15}$")
+SPLIT_MAX = 16
+"""Characters of a stored split (``evaluations.split`` is VARCHAR(16) on every backend)."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,9 @@ class EvalPlan:
     grid: KappaGrid | None = None
     """Or an evenly spaced kappa grid with ``episodes`` rollouts per kappa."""
     episodes: int = 50
+    latent: str | None = None
+    """A ``LATENT_MODES`` name: roll a coded agent out with its code replaced (``evaluation.LatentSwap``),
+    stored as ``<label>@<mode>``; its rollouts are the plain evaluation's (same contexts, same seeds)."""
 
     def __post_init__(self) -> None:
         if (self.contexts is None) == (self.grid is None):
@@ -102,6 +107,15 @@ class EvalPlan:
         if not LABEL_RE.match(self.label):
             raise ConfigError(f"invalid --label {self.label!r}; valid: 1-16 characters of a-z 0-9 _ . - "
                               "starting with a letter or digit")
+        if self.latent is not None:
+            if self.latent not in LATENT_MODES:
+                raise ConfigError(f"invalid --latent {self.latent!r}; valid: {', '.join(LATENT_MODES)}")
+            if len(self.label) + 1 + len(self.latent) > SPLIT_MAX:
+                raise ConfigError(f"--label {self.label!r} with --latent {self.latent} makes split "
+                                  f"{self.label}@{self.latent}, over {SPLIT_MAX} characters; valid: a "
+                                  f"label of at most {SPLIT_MAX - 1 - len(self.latent)} characters")
+            if self.n_rollouts() < 2 and self.latent == "shuffle":
+                raise ConfigError("--latent shuffle needs at least 2 rollouts (each acts on another's code)")
 
     def kappas(self, train_set: ContextSet, task: TaskSpec) -> np.ndarray:
         """The contexts to roll out in: the grid's, or a stratified sample of a split of ``task``."""
@@ -121,10 +135,13 @@ class EvalPlan:
         return self.episodes * (self.grid.n if self.grid is not None else 1)
 
 
-def stored_split(label: str, cfg: RunConfig) -> str:
+def stored_split(label: str, cfg: RunConfig, latent: str | None = None) -> str:
     """The split a post-hoc evaluation labelled ``label`` is stored under for a run trained with ``cfg``:
-    ``label@posthoc`` if training evaluated ``label`` (those rows are the training run's own), else
+    ``label@<latent>`` for a latent-use evaluation (never a training split: training stores no ``@``),
+    else ``label@posthoc`` if training evaluated ``label`` (those rows are the training run's own), else
     ``label``."""
+    if latent is not None:
+        return f"{label}@{latent}"
     return label + POSTHOC if label in cfg.eval.splits else label
 
 
@@ -189,8 +206,9 @@ def evaluate_run(
     cfg, agent = load_run_policy(store, rec, artifacts_root, device)
     pool = EvalEnvs(cfg.taskspec, cfg.task.scaled_bodies or None, cfg.task.max_episode_steps)
     kappas = plan.kappas(agent.train_set, cfg.taskspec)
-    rolls: list[Rollout] = evaluate(agent, pool, kappas, cfg.seed, plan.label, device, on_done)
-    step, split = rec.steps, stored_split(plan.label, cfg)
+    rolls: list[Rollout] = evaluate(agent, pool, kappas, cfg.seed, plan.label, device, on_done,
+                                    latent=plan.latent)
+    step, split = rec.steps, stored_split(plan.label, cfg, plan.latent)
     rets = np.array([r.episode_return for r in rolls])
     now = time.time()
     store.replace_evaluation(

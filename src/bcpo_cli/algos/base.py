@@ -93,6 +93,25 @@ class Agent(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
+class CodedAgent(Agent, Protocol):
+    """An agent whose policy acts on a learned code of its window (BCPO's z, PEARL's posterior, MSE's
+    regressed context), split in two so that evaluation can replace the code (``bcpo eval --latent``,
+    ``evaluation.LatentSwap``): ``act(obs, w, True)`` is ``act_on_code(obs, code(obs, w), True)``."""
+
+    code_dim: int
+
+    def code(self, obs: torch.Tensor, window: Window) -> torch.Tensor:
+        """[B, code_dim] deterministic code of each row's window (what acting at evaluation uses)."""
+        ...
+
+    def act_on_code(self, obs: torch.Tensor, code: torch.Tensor, deterministic: bool) -> torch.Tensor: ...
+
+
+def has_code(agent: object) -> bool:
+    """Whether ``agent`` is a ``CodedAgent`` (its code can be replaced at evaluation)."""
+    return callable(getattr(agent, "code", None)) and callable(getattr(agent, "act_on_code", None))
+
+
 class SACAgent:
     """SAC on the observation alone; subclasses change only how contexts are chosen (``next_context``).
 

@@ -400,6 +400,19 @@ class BCPOAgent:
         q = self.posterior(w)
         return q.mean if how == "mean" else q.rsample()
 
+    @property
+    def code_dim(self) -> int:
+        return self.latent
+
+    @torch.no_grad()
+    def code(self, obs: torch.Tensor, window: Window) -> torch.Tensor:
+        """The evaluation code: the posterior mean (the prior's, 0, for an empty window)."""
+        return self.posterior(window).mean
+
+    @torch.no_grad()
+    def act_on_code(self, obs: torch.Tensor, code: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        return self.sac.act(torch.cat([obs, code], 1), deterministic)
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
         assert window is not None

@@ -77,6 +77,19 @@ class MSEAgent(WindowedSACAgent):
     def features(self, w: Window) -> torch.Tensor:
         return self.regressor(flatten_window(w))
 
+    @property
+    def code_dim(self) -> int:
+        return self.feature_dim
+
+    @torch.no_grad()
+    def code(self, obs: torch.Tensor, window: Window) -> torch.Tensor:
+        """The evaluation code: the regressed context, normalised to [-1, 1] over the training range."""
+        return self.features(window)
+
+    @torch.no_grad()
+    def act_on_code(self, obs: torch.Tensor, code: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        return self.sac.act(torch.cat([obs, code], -1), deterministic)
+
     def extra_update(self, b: Batch) -> Mapping[str, torch.Tensor]:
         assert b.window is not None
         pred = self.regressor(flatten_window(b.window))

@@ -274,6 +274,19 @@ class PEARLAgent(SACAgent):
         return Gaussian(mean, log_std), kl
 
     # -- acting and learning -----------------------------------------------------------------------------
+    @property
+    def code_dim(self) -> int:
+        return self.latent
+
+    @torch.no_grad()
+    def code(self, obs: torch.Tensor, window: Window) -> torch.Tensor:
+        """The evaluation code: the posterior mean of the window (its newest step followed by obs)."""
+        return self.encoder(self.factors(window, obs)).mean
+
+    @torch.no_grad()
+    def act_on_code(self, obs: torch.Tensor, code: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        return self.sac.act(torch.cat([obs, code], -1), deterministic)
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
         assert window is not None, "PEARL needs its window to act"

@@ -8,6 +8,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ..algos import ALGOS
+from ..algos.base import has_code
 from ..config import ConfigError
 from ..envs import TASKS
 from ..policy import PolicyError
@@ -40,12 +41,18 @@ from .common import (
 )
 from .launch import check_device
 
+CODED = ("bcpo", "mse", "pearl")
+"""The algorithms whose policy acts on a learned code (``algos.base.CodedAgent``)."""
 RunOption = typer.Option(None, "--run", help="Run id or config-hash prefix (repeatable).")
 AlgoOption = typer.Option(None, "--algo", help=f"Only this algorithm: {', '.join(ALGOS)}.")
 EnvOption = typer.Option(None, "--env", help=f"Only this task: {', '.join(TASKS)}, a stored task's name "
                          "or a task file.")
 TagOption = typer.Option(None, "--tag", help="Only runs tagged key, key=value or key=prefix*.")
 DeviceOption = typer.Option("cpu", "--device", help="Torch device: cpu or cuda.")
+LatentOption = typer.Option(
+    None, "--latent", help=f"Latent-use test (coded agents: {', '.join(sorted(CODED))}): roll out with the "
+    "code replaced: shuffle (another context's window's code), prior (z ~ N(0, I) per episode) or zero; "
+    "stored as <label>@<mode>, the same rollouts as the plain evaluation otherwise.")
 ForceOption = typer.Option(
     False, "--force", help="Evaluate again runs that already hold this evaluation, replacing its post-hoc "
     "rows (default: skip them; rollouts are deterministic, so the rows would be the same).")
@@ -69,6 +76,7 @@ def eval_cmd(
     label: str | None = typer.Option(
         None, "--label", help="Split label to store under (default: the --contexts name, or 'grid')."
     ),
+    latent: str | None = LatentOption,
     db: str | None = DBOption,
     device: str = DeviceOption,
     artifacts: str | None = ArtifactsOption,
@@ -84,10 +92,11 @@ def eval_cmd(
             if contexts is not None:
                 raise ConfigError("give either --contexts or --kappa, not both")
             plan = EvalPlan(label or "grid", grid=KappaGrid.parse(kappa),
-                            episodes=STRESS_PER_KAPPA if episodes is None else episodes)
+                            episodes=STRESS_PER_KAPPA if episodes is None else episodes, latent=latent)
         else:
             ctx = contexts or "test"
-            plan = EvalPlan(label or ctx, contexts=ctx, episodes=50 if episodes is None else episodes)
+            plan = EvalPlan(label or ctx, contexts=ctx, episodes=50 if episodes is None else episodes,
+                            latent=latent)
     except ConfigError as e:
         bad_input(str(e))
     _run_plan(plan, run, algo, env, tag, db, device, artifacts, force)
@@ -104,15 +113,17 @@ def stress_cmd(
     algo: str | None = AlgoOption,
     env: str | None = EnvOption,
     tag: str | None = TagOption,
+    latent: str | None = LatentOption,
     db: str | None = DBOption,
     device: str = DeviceOption,
     artifacts: str | None = ArtifactsOption,
     force: bool = ForceOption,
 ) -> None:
     """The stress test of Fig. 5: every finished run (or those matching the filters) on a kappa grid far
-    beyond training, stored as split 'stress'; runs that already hold it are skipped (--force: again)."""
+    beyond training, stored as split 'stress' ('stress@<mode>' with --latent); runs that already hold it
+    are skipped (--force: again)."""
     try:
-        plan = EvalPlan("stress", grid=KappaGrid.parse(kappa), episodes=episodes)
+        plan = EvalPlan("stress", grid=KappaGrid.parse(kappa), episodes=episodes, latent=latent)
     except ConfigError as e:
         bad_input(str(e))
     _run_plan(plan, run, algo, env, tag, db, device, artifacts, force)
@@ -157,11 +168,15 @@ def _run_plan(
                 # a run that already holds this grid needs no policy (an old run kept none): skip it
                 if not force and plan.grid is not None and any(
                         already_evaluated(store, rec, s, plan.grid_kappas())
-                        for s in (plan.label, plan.label + POSTHOC)):
+                        for s in ((plan.label, plan.label + POSTHOC) if plan.latent is None
+                                  else (f"{plan.label}@{plan.latent}",))):
                     continue
                 bad_input(str(e))
+            if plan.latent is not None and not has_code(agent):
+                bad_input(f"run {rec.id} is {rec.algo}, which has no code to replace; --latent is for "
+                          f"{', '.join(sorted(CODED))} runs (select them with --algo)")
             # never the training-time rows: a label the run trained with is stored as <label>@posthoc
-            split = stored_split(plan.label, cfg)
+            split = stored_split(plan.label, cfg, plan.latent)
             if force or not already_evaluated(store, rec, split, plan.kappas(agent.train_set, cfg.taskspec)):
                 todo.append(rec)
                 splits.add(split)

@@ -60,6 +60,10 @@ SEPARATED = 0.5
 """Fig. 7's clusters "separate": at least this share of context pairs have disjoint 95 % ellipses."""
 ELLIPSE_R = float(np.sqrt(5.991))
 """Radius of a 2-D 95 % Gaussian ellipse in standard deviations (chi-square, 2 dof)."""
+LATENT_EQUIV = 0.05
+"""The latent-use claim's equivalence margin: a shuffled code that moves the return by less than this
+share of it, CI included, is "not used" (studies/hopper-ratio-beta/PLAN.md, rule D)."""
+LATENT_MODES = ("shuffle", "prior", "zero")
 MIN_RUNS = 3
 """Fewest runs on each side of a statistic for a verdict other than "not resolved" (module docstring)."""
 
@@ -70,6 +74,7 @@ CLAIMS: dict[str, str] = {
     "bcpo-graceful-stress": "BCPO degrades gracefully in the stress test (Fig. 5)",
     "latent-clusters": "BCPO's latent clusters separate (Fig. 7)",
     "nce-approaches-log-n": "Î_NCE approaches log N while the whole-buffer probe accuracy stays high",
+    "latent-use": "BCPO's policy uses its code z (return changes when z is shuffled)",
 }
 
 
@@ -101,6 +106,7 @@ def paper_says(claim: str, env: str) -> str:
                 if env == "cartpole" else "— (Fig. 7 shows CartPole only)")
     return {"bcpo-graceful-stress": "Sec. 7.2, Fig. 5: declines smoothly, no collapse at the boundary "
                                     "(all six tasks, in words)",
+            "latent-use": "Sec. 6, Alg. 1: the policy is π(a | s, z) (assumed, not measured)",
             "nce-approaches-log-n": "Sec. 6: a diagnostic to monitor (in words, no number)"}.get(claim, "—")
 
 
@@ -391,6 +397,57 @@ def nce_approaches_log_n(store: ResultStore, runs: pd.DataFrame, envs: list[str]
     return out
 
 
+def latent_drops(store: ResultStore, runs: pd.DataFrame) -> pd.DataFrame:
+    """Per coded run with a latent-use evaluation (``bcpo eval --latent MODE``, default test contexts):
+    ``run_id, algo, env, seed, step, own, mode, replaced, drop`` where ``own`` is the run's own test
+    return at its final step (the same rollouts' contexts and env seeds) and ``drop = 1 - replaced /
+    own``, the share of its return lost (NaN where ``own`` is not positive)."""
+    keys = ["eval/test_return"] + [f"eval/test@{m}_return" for m in LATENT_MODES]
+    m = metric_frame(store, runs, keys)
+    cols = ["run_id", "algo", "env", "seed", "step", "own", "mode", "replaced", "drop"]
+    if m.empty:
+        return pd.DataFrame(columns=cols)
+    final = runs.set_index("run_id").steps
+    m = m[m.step == m.run_id.map(final)]
+    own = m[m.key == "eval/test_return"].set_index("run_id").value
+    rep = m[m.key != "eval/test_return"].copy()
+    rep["mode"] = rep.key.str.removeprefix("eval/test@").str.removesuffix("_return")
+    rep["own"], rep["replaced"] = rep.run_id.map(own), rep.value
+    rep = rep.dropna(subset=["own"])
+    rep["drop"] = (1 - rep.replaced / rep.own).where(rep.own > 0)
+    return rep[cols].reset_index(drop=True)
+
+
+def latent_use(store: ResultStore, runs: pd.DataFrame, envs: list[str]) -> list[dict]:
+    """Does BCPO's policy use its code?  The IQM over BCPO runs of the share of the final test return
+    lost when each episode acts on another context's code (``--latent shuffle``: the code of the
+    rollout half the test range away, ``evaluation.LatentSwap``), with its 95 % CI.  Unlike the other
+    claims this one is two-sided: it **holds** (the code is used) when the CI excludes 0, **does not hold**
+    when the CI lies within ±LATENT_EQUIV (the return does not depend on the code), else not resolved.
+    The detail gives the prior and zero codes' drops and the seed-mean returns."""
+    d = latent_drops(store, runs[runs.algo == "bcpo"])
+    out = []
+    for env in envs:
+        e = d[(d.env == env)].dropna(subset=["drop"])
+        sh = e[e["mode"] == "shuffle"].sort_values("seed")
+        if sh.empty:
+            out.append(_missing("latent-use", env, "needs `bcpo eval --algo bcpo --latent shuffle` on "
+                                "COMPLETED bcpo runs (their final policies)"))
+            continue
+        v, lo, hi = _iqm(sh["drop"].to_numpy())
+        used = lo > 0 or hi < 0
+        unused = -LATENT_EQUIV < lo and hi < LATENT_EQUIV
+        others = "; ".join(f"{m} {_fmt(*_iqm(g['drop'].to_numpy()))} (n {len(g)})"
+                           for m in ("prior", "zero") if not (g := e[e["mode"] == m]).empty)
+        row = _row("latent-use", env, "IQM share of the test return lost with z shuffled", len(sh),
+                   v, lo, hi, 0.0, True,
+                   f"return own {sh.own.mean():.1f}, shuffled {sh.replaced.mean():.1f} (seed means); "
+                   f"equivalence ±{LATENT_EQUIV:g}" + (f"; other codes: {others}" if others else ""))
+        row["verdict"] = gated("holds" if used else "does not hold" if unused else "not resolved", len(sh))
+        out.append(row)
+    return out
+
+
 def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
     """Every claim of CLAIMS on every task with runs: one row per (claim, task), ``CLAIM_COLUMNS`` and
     ``env_label``, ``paper`` (``paper_says``) (bootstrap repetitions: stats.IQM_REPS / POI_REPS).
@@ -415,7 +472,7 @@ def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) ->
     stress = stress.groupby(["run_id", "algo", "env", "seed", "kappa"], as_index=False).episode_return.mean()
     rows = (bcpo_ahead_of_dr(test, envs) + mse_degrades_ood(test, train, envs) + obsaug_strong(test, envs)
             + bcpo_graceful_stress(stress, envs) + latent_clusters(store, runs, envs)
-            + nce_approaches_log_n(store, runs, envs))
+            + nce_approaches_log_n(store, runs, envs) + latent_use(store, runs, envs))
     t = pd.DataFrame(rows, columns=CLAIM_COLUMNS)
     t["env_label"] = t.env.map(env_label)
     t["paper"] = [paper_says(c, e) for c, e in zip(t.claim, t.env, strict=True)]

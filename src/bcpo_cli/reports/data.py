@@ -33,6 +33,7 @@ ENV_LABELS: dict[str, str] = {
 
 REPORT_METRICS: tuple[str, ...] = (
     "eval/train_return", "eval/test_return",  # Tables 2/6, sample efficiency, Figs. 3/4/6/8, claims
+    "eval/test@shuffle_return", "eval/test@prior_return", "eval/test@zero_return",  # the latent-use claim
     "ib/beta",  # Fig. 6a
     "ib/nce_running", "ib/nce_eval", "ib/log_n",  # the Î_NCE / probe claim
     "ib/probe_acc%",  # the probe claim; diagnostics.replay_gap (by age fifth and by context)

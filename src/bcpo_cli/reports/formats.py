@@ -249,7 +249,7 @@ def claim_value(value: float, lo: float, hi: float) -> str:
 
 
 def claims_grid(t: pd.DataFrame) -> Grid:
-    from .claims import CLAIMS
+    from .claims import CLAIMS, LATENT_EQUIV
 
     rows = []
     for r in t.itertuples():
@@ -262,7 +262,9 @@ def claims_grid(t: pd.DataFrame) -> Grid:
              "Value: the statistic with its 95 % stratified-bootstrap CI over runs (rliable; IQM of a "
              "per-run score, or the probability of improvement P(X > Y)). n: runs (X/Y for a comparison). "
              "Verdict: holds / does not hold when the CI lies wholly above / below the threshold, "
-             "not resolved when it straddles it or a side has fewer than 3 runs (docs/reports.md)."]
+             "not resolved when it straddles it or a side has fewer than 3 runs (docs/reports.md); the "
+             "latent-use claim is two-sided: holds when the CI excludes 0, does not hold when it lies "
+             f"within ±{LATENT_EQUIV * 100:g} % (the return does not depend on the code)."]
     if t.attrs.get("arm_left_out"):
         notes.append(f"Arm {t.attrs['arm']}: tasks it has no run on are left out (their rows would be the "
                      f"main runs'): {', '.join(env_label(e) for e in t.attrs['arm_left_out'])}.")
