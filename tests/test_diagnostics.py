@@ -70,11 +70,14 @@ def test_enc_ratio_study_reads_final_and_mean_test_return_per_ratio(db_url):
     store.close()
 
 
-SPDRL_TRACE = [MetricRow(k, s, v, 0.0) for s, u, a in
-               [(100, 0, 0.0), (200, 1, 0.0), (300, 1, 0.0), (400, 2, 3.0), (500, 2, 0.0), (600, 3, 2.0)]
-               for k, v in (("curriculum/teacher_updates", float(u)), ("curriculum/alpha", a))]
+SPDRL_TRACE = [MetricRow(k, s, v, 0.0) for s, u, a, kl in
+               [(100, 0, 0.0, 0.9), (200, 1, 0.0, 0.5), (300, 1, 0.0, 0.5), (400, 2, 3.0, 0.2),
+                (500, 2, 0.0, 0.009), (600, 3, 2.0, 0.001)]
+               for k, v in (("curriculum/teacher_updates", float(u)), ("curriculum/alpha", a),
+                            ("curriculum/kl_target", kl))]
 """An SPDRL run's curriculum rows: iteration ends at 100..600; teacher updates at 200 (alpha 0), 400
-(alpha 3) and 600 (alpha 2); none at 100/300/500."""
+(alpha 3) and 600 (alpha 2); none at 100/300/500; KL to the target below 0.01 from step 500, when 2
+updates are done."""
 
 
 def test_spdrl_alpha_counts_updates_with_alpha_on(db_url):
@@ -84,6 +87,7 @@ def test_spdrl_alpha_counts_updates_with_alpha_on(db_url):
     t = spdrl_alpha(store)
     assert t[["updates", "alpha_on"]].iloc[0].tolist() == [3, 2]
     assert t.share.iloc[0] == pytest.approx(2 / 3) and t.first_alpha_step.iloc[0] == 400
+    assert t.alpha_zero.iloc[0] == 1 and t.on_target_step.iloc[0] == 500 and t.updates_to_target.iloc[0] == 2
     store.close()
 
 
@@ -132,8 +136,8 @@ def test_report_tables_spdrl_alpha_and_replay_gap(db_url):
     store = ResultStore(db_url)
     rows = SPDRL_TRACE
     _run(store, "spdrl", 0, {}, None, rows)
-    _run(store, "spdrl", 1, {}, None, rows[:8])  # updates at 200 (alpha 0) and 400 (alpha 3): share 1/2
-    _run(store, "spdrl", 2, {}, None, rows[:4])  # one update, alpha 0: fails the check
+    _run(store, "spdrl", 1, {}, None, rows[:12])  # updates at 200 (alpha 0) and 400 (alpha 3): share 1/2
+    _run(store, "spdrl", 2, {}, None, rows[:6])  # one update, alpha 0: fails the check
     for seed, acc in ((0, 0.8), (1, 0.4)):
         ages = [MetricRow(f"ib/probe_acc_age{q}", 1000, acc - 0.1 * q, 0.0) for q in range(5)]
         _run(store, "bcpo", seed, {}, None, [*ages, MetricRow("ib/probe_acc", 1000, acc, 0.0),

@@ -356,3 +356,31 @@ def test_the_readmes_measured_walker2d_cost_is_the_examples():
     # the estimate as the README quotes it: the measuring machine's rates, unscaled
     est = cost.estimate([make_run_config("bcpo", "walker2d", s, 500_000) for s in range(5)], 2)
     assert f"the estimate's {est.wall_hours:.0f} lies inside" in readme and lo <= est.wall_hours <= hi
+
+
+def test_the_spdrl_baseline_files_pacing_numbers_are_the_examples():
+    """baselines/spdrl.toml states how SPDRL's teacher updates are paced against spdl's ≈ 400: every number
+    there is recomputed here from the example (diagnostics.spdrl_alpha)."""
+    import re
+
+    from bcpo_cli.reports.diagnostics import spdrl_alpha
+
+    text = " ".join((Path(__file__).parents[1] / "baselines" / "spdrl.toml").read_text()
+                    .replace("#", " ").split())
+    store = ResultStore(f"sqlite:///{EXAMPLE}", migrate=False)
+    t = spdrl_alpha(store)
+    store.close()
+    cp, mj = t[t.env == "cartpole"], t[t.env.isin(["hopper", "walker2d"])]
+    assert set(cp.updates) == {11} and set(mj.updates) == {26}
+    assert "11 updates in a 30k CartPole run and 26 in a 60k Hopper or Walker2d run" in text
+    assert set(cp.alpha_zero) == {0} and set(mj.alpha_zero) == {1}
+    assert "0 updates at alpha = 0 on CartPole, 1 on Hopper and Walker2d" in text
+    words = "zero one two three four five six seven eight nine".split()
+    lo, hi = int(min(t.updates_to_target)), int(max(t.updates_to_target))
+    assert f"{words[lo].capitalize()} to {words[hi]} updates carry" in text
+    k = lambda v: f"{v / 1000:.1f}k"  # noqa: E731
+    assert (f"by step {k(cp.on_target_step.min())}-{k(cp.on_target_step.max())} on CartPole and "
+            f"{k(mj.on_target_step.min())}-{k(mj.on_target_step.max())} on Hopper and Walker2d") in text
+    held = sorted({int(u - d) for u, d in zip(mj.updates, mj.updates_to_target, strict=True)})
+    assert f"{held[0]}-{held[-1]} of a 60k run's 26 updates only hold it there" in text
+    assert re.search(r"about 396 teacher updates", text)

@@ -133,7 +133,7 @@ def diagnostic_grids(store: ResultStore, name: str, sel: Selection) -> tuple[lis
         t = D.spdrl_alpha(store, sel)
         if t.empty:
             raise NoData("no COMPLETED SPDRL run")
-        return [fm.spdrl_alpha_grid(t, D.ALPHA_SHARE)], t
+        return [fm.spdrl_alpha_grid(t, D.ALPHA_SHARE, D.ON_TARGET_KL)], t
     t = D.replay_gap(store, sel)
     if t.empty:
         raise NoData("no COMPLETED BCPO run with the probe split by data age (runs since issue 21)")

@@ -239,26 +239,41 @@ def _read_recency(summary: pd.DataFrame, min_seeds: int) -> tuple[str | None, st
     return "data age does not explain the gap", f"{head}: coding the whole buffer lowers the probe"
 
 
+ON_TARGET_KL = 0.01
+"""SPDRL's context distribution is "on its target" once KL(p || target) (``curriculum/kl_target``) is below
+this: from then on each update can only hold it there, and SPDRL is Gaussian domain randomisation."""
+
+
 def spdrl_alpha(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:
-    """Per SPDRL run: ``run_id, env, seed, updates`` (teacher updates, ``curriculum/updated`` rows with
-    a solve), ``alpha_on`` (of those, with ``curriculum/alpha`` > 0), ``share`` and the first step with
-    alpha > 0.  Issue 21's check that the target term acts in every run."""
+    """Per SPDRL run: ``run_id, env, seed, updates`` (teacher updates, ``curriculum/teacher_updates``
+    increments), ``alpha_on`` (of those, with ``curriculum/alpha`` > 0), ``alpha_zero`` (the others: spdl
+    makes its first 24 at alpha = 0), ``share``, the first step with alpha > 0, ``on_target_step`` (the
+    first step with KL(p || target) < ON_TARGET_KL, NaN if never) and ``updates_to_target`` (updates done
+    by then).  The checks that the target term acts in every run and of how the updates are paced
+    against spdl's ≈ 400 (baselines/spdrl.toml)."""
     runs = completed(load_runs(store, Selection("spdrl", sel.env, sel.tag, sel.arm)))
-    cols = ["run_id", "env", "seed", "updates", "alpha_on", "share", "first_alpha_step"]
+    cols = ["run_id", "env", "seed", "updates", "alpha_on", "alpha_zero", "share", "first_alpha_step",
+            "on_target_step", "updates_to_target"]
     if runs.empty:
         return pd.DataFrame(columns=cols)
-    m = metric_frame(store, runs, ["curriculum/alpha", "curriculum/teacher_updates"])
+    keys = ["curriculum/alpha", "curriculum/teacher_updates", "curriculum/kl_target"]
+    m = metric_frame(store, runs, keys)
     w = m.pivot_table(index=["run_id", "step"], columns="key", values="value").reset_index()
+    w = w.reindex(columns=["run_id", "step", *keys])
     rows = []
     for r in runs.itertuples():
         x = w[w.run_id == r.run_id].sort_values("step")
-        if x.empty or "curriculum/teacher_updates" not in x:
-            rows.append((r.run_id, r.env, r.seed, 0, 0, math.nan, math.nan))
+        if x.empty or x["curriculum/teacher_updates"].isna().all():
+            rows.append((r.run_id, r.env, r.seed, 0, 0, 0, math.nan, math.nan, math.nan, math.nan))
             continue
         upd = x[x["curriculum/teacher_updates"].diff().fillna(x["curriculum/teacher_updates"]) > 0]
         on = upd[upd["curriculum/alpha"] > 0]
-        rows.append((r.run_id, r.env, r.seed, len(upd), len(on), len(on) / len(upd) if len(upd) else math.nan,
-                     float(on.step.min()) if len(on) else math.nan))
+        hit = x[x["curriculum/kl_target"] < ON_TARGET_KL]
+        t = float(hit.step.min()) if len(hit) else math.nan
+        done = float(x[x.step <= t]["curriculum/teacher_updates"].max()) if len(hit) else math.nan
+        rows.append((r.run_id, r.env, r.seed, len(upd), len(on), len(upd) - len(on),
+                     len(on) / len(upd) if len(upd) else math.nan,
+                     float(on.step.min()) if len(on) else math.nan, t, done))
     return pd.DataFrame(rows, columns=cols)
 
 

@@ -687,16 +687,20 @@ def cost_grids(summary: pd.DataFrame, costs: pd.DataFrame) -> list[Grid]:
     return [per_cell, per_run]
 
 
-def spdrl_alpha_grid(t: pd.DataFrame, need: float) -> Grid:
+def spdrl_alpha_grid(t: pd.DataFrame, need: float, on_target_kl: float) -> Grid:
     """SPDRL's target term per run (``diagnostics.spdrl_alpha``) and how many runs pass issue 21's check."""
     rows = [(str(r.run_id), [env_label(r.env), str(r.seed), str(r.updates), str(r.alpha_on),
-                             _g(r.share, ".2f"), _g(r.first_alpha_step, ",.0f")]) for r in t.itertuples()]
+                             _g(r.share, ".2f"), _g(r.first_alpha_step, ",.0f"), _g(r.on_target_step, ",.0f"),
+                             _g(r.updates_to_target, ".0f")]) for r in t.itertuples()]
     ok = int((t.share >= need).sum())
     notes = [f"{ok} of {len(t)} runs have curriculum/alpha > 0 at ≥ {need:.0%} of their teacher updates. "
-             "Teacher updates: logged iterations whose curriculum/teacher_updates count rose."]
+             "Teacher updates: logged iterations whose curriculum/teacher_updates count rose. On target: "
+             f"the first step with KL(p || target) < {on_target_kl:g}, and the updates made by then "
+             "(after it SPDRL samples its target Gaussian: domain randomisation). spdl makes ≈ 400 "
+             "updates, its first 24 at α = 0 (baselines/spdrl.toml)."]
     return _plain_grid("SPDRL: teacher updates with the target term on (α > 0)", "tab:spdrl-alpha",
-                       ["Run", "Task", "Seed", "Teacher updates", "With α > 0", "Share", "First step α > 0"],
-                       rows, notes)
+                       ["Run", "Task", "Seed", "Teacher updates", "With α > 0", "Share", "First step α > 0",
+                        "On target at step", "Updates by then"], rows, notes)
 
 
 def replay_gap_grids(t: pd.DataFrame) -> list[Grid]:
