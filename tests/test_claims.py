@@ -260,3 +260,24 @@ def test_latent_use_claim_known_answers(db_url, own, shuffled, value, verdict):
     d = C.latent_drops(s, C.completed(C.load_runs(s)))
     assert set(d["mode"]) == {"shuffle", "prior"} and (d.step == 100).all()
     s.close()
+
+
+def test_efficiency_multiple_known_answers():
+    """DR's steps over BCPO's to 80 % of BCPO's final score, with the first-evaluation and never rules."""
+    steps = np.array([5000.0, 10000, 15000, 20000])
+    bcpo = np.array([[0, 90, 100, 100], [0, 85, 100, 100], [0, 95, 100, 100]], float)  # 80 reached at 10k
+    asym = np.array([100.0, 100, 100])
+    dr = np.array([[0, 10, 50, 90], [0, 20, 60, 85]], float)  # 80 at 20k
+    point, boot = C.efficiency_multiple(bcpo, dr, steps, steps, asym, reps=200)
+    assert point == 2.0 and np.all(boot == 2.0)  # every resample: BCPO at 10k, DR at 20k
+    never = np.array([[0, 10, 50, 60]], float)
+    assert C.efficiency_multiple(bcpo, never, steps, steps, asym, reps=10)[0] == np.inf
+    early = bcpo.copy()
+    early[:, 0] = 90  # BCPO above the target at its first evaluation: only a bound, no multiple
+    assert np.isnan(C.efficiency_multiple(early, dr, steps, steps, asym, reps=10)[0])
+    dr_early = dr.copy()
+    dr_early[:, 0] = 85
+    assert np.isnan(C.efficiency_multiple(bcpo, dr_early, steps, steps, asym, reps=10)[0])
+    # the target is 80 % of BCPO's final score: at 60, 48, which DR's mean (55 at 15k) reaches at 15k
+    point, _ = C.efficiency_multiple(bcpo, dr, steps, steps, np.array([60.0, 60, 60]), reps=10)
+    assert point == 1.5

@@ -95,6 +95,25 @@ def test_sample_efficiency_80_percent_step_and_multiple(store):
     assert "| RR | 900 (1.29×) | N/A |" in md
 
 
+def test_a_target_reached_at_the_first_evaluation_is_a_bound_and_forms_no_multiple(db_url):
+    """Ant in the example: BCPO above its own target at 5k, then dipping; such a step is "≤ 5k" and
+    no multiple is formed with it, on either side."""
+    s = ResultStore(db_url)
+    curves = {"bcpo": (90.0, 60.0, 100.0), "dr": (10.0, 85.0, 90.0), "rr": (85.0, 85.0, 85.0)}
+    for algo, vals in curves.items():
+        rid = s.create_run(config_hash=algo, algo=algo, env="ant", seed=0, steps=300, config={},
+                           params={"steps": 1}, provenance={})
+        s.record(rid, [MetricRow("eval/test_return", st, v, 0.0) for st, v in zip((100, 200, 300), vals)])
+        s.finish_run(rid, "COMPLETED")
+    t = tables.sample_efficiency(s, k=1).set_index("algo")  # target 80
+    assert t.loc["bcpo"].step == 100 and t.loc["bcpo"]["first"] and not t.loc["dr"]["first"]
+    assert t.loc["dr"].step == 200 and np.isnan(t.loc["dr"].multiple)  # BCPO's 100 is only a bound
+    assert t.loc["rr"]["first"] and np.isnan(t.loc["rr"].multiple)
+    md = fm.render([fm.sample_efficiency_grid(t.reset_index())], "markdown")
+    assert "| BCPO (ours) | ≤ 100 |" in md and "| DR | 200 |" in md and "first evaluation" in md
+    s.close()
+
+
 def test_negative_final_score_target(db_url):
     s = ResultStore(db_url)
     rid = s.create_run(config_hash="neg", algo="bcpo", env="pendulum", seed=0, steps=300, config={},

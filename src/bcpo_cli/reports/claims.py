@@ -42,7 +42,7 @@ from .data import (
     order_envs,
 )
 from .figures import embedding_frame
-from .tables import LAST_K, REFERENCE, asymptotic_returns, sample_efficiency, summarize
+from .tables import LAST_K, REFERENCE, THRESHOLD, asymptotic_returns, sample_efficiency, summarize
 
 CLAIM_COLUMNS = ["claim", "env", "statistic", "n", "value", "lo", "hi", "threshold", "verdict", "detail"]
 TRAIN_LOW, TRAIN_HIGH = TRAIN_RANGE
@@ -75,6 +75,7 @@ CLAIMS: dict[str, str] = {
     "latent-clusters": "BCPO's latent clusters separate (Fig. 7)",
     "nce-approaches-log-n": "Î_NCE approaches log N while the whole-buffer probe accuracy stays high",
     "latent-use": "BCPO's policy uses its code z (return changes when z is shuffled)",
+    "dr-needs-more-data": "DR needs more data than BCPO to reach 80 % of BCPO's final score (Sec. 7.2)",
 }
 
 
@@ -107,6 +108,9 @@ def paper_says(claim: str, env: str) -> str:
     return {"bcpo-graceful-stress": "Sec. 7.2, Fig. 5: declines smoothly, no collapse at the boundary "
                                     "(all six tasks, in words)",
             "latent-use": "Sec. 6, Alg. 1: the policy is π(a | s, z) (assumed, not measured)",
+            "dr-needs-more-data": (f"Sec. 7.2: DR needs 2-3× BCPO's data (BCPO at 80 % by "
+                                   f"{paper.BCPO_80_STEPS[env] / 1000:g}k)" if env in paper.BCPO_80_STEPS
+                                   else "Sec. 7.2: DR needs 2-3× BCPO's data"),
             "nce-approaches-log-n": "Sec. 6: a diagnostic to monitor (in words, no number)"}.get(claim, "—")
 
 
@@ -448,6 +452,82 @@ def latent_use(store: ResultStore, runs: pd.DataFrame, envs: list[str]) -> list[
     return out
 
 
+EFF_REPS = 2_000
+"""Bootstrap resamples of the sample-efficiency multiple's CI."""
+
+
+def _crossings(curves_: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Per row of ``curves_`` [R, T], the first column index reaching that row's target (-1 = never)."""
+    hit = curves_ >= targets[:, None]
+    return np.where(hit.any(1), hit.argmax(1), -1)
+
+
+def efficiency_multiple(bcpo: np.ndarray, dr: np.ndarray, steps_b: np.ndarray, steps_d: np.ndarray,
+                        asym: np.ndarray, reps: int = EFF_REPS, seed: int = S.SEED,
+                        threshold: float = THRESHOLD) -> tuple[float, np.ndarray]:
+    """Sec. 7.2's "DR requires 2-3× more data": DR's steps over BCPO's to reach ``threshold`` of BCPO's
+    final score (its asymptotic test return, Table 2's metric: the target ``sample_efficiency`` uses),
+    each on its seed-mean test curve.  ``bcpo`` [n_b, T] and ``dr`` [n_d, T'] are the runs' curves at
+    ``steps_b`` / ``steps_d``, ``asym`` [n_b] BCPO's asymptotic returns.  Returns the point value and
+    ``reps`` bootstrap values (BCPO's and DR's runs resampled independently, the target recomputed from
+    each BCPO resample): ``inf`` where DR never reaches the target, NaN where either side is above it at
+    its first evaluation (the step is then only a bound)."""
+    rng = np.random.default_rng(seed)
+
+    def ratio(ib: np.ndarray, id_: np.ndarray) -> np.ndarray:
+        f = asym[ib].mean(1)
+        target = f - (1 - threshold) * np.abs(f)
+        cb, cd = _crossings(bcpo[ib].mean(1), target), _crossings(dr[id_].mean(1), target)
+        r = np.where(cd < 0, np.inf, steps_d[np.maximum(cd, 0)] / steps_b[np.maximum(cb, 0)])
+        return np.where((cb <= 0) | (cd == 0), np.nan, r)  # cb < 0 cannot be: BCPO reaches 80 % of itself
+
+    point = float(ratio(np.arange(len(bcpo))[None], np.arange(len(dr))[None])[0])
+    boot = ratio(rng.integers(len(bcpo), size=(reps, len(bcpo))), rng.integers(len(dr), size=(reps, len(dr))))
+    return point, boot
+
+
+def dr_needs_more_data(curve: pd.DataFrame, envs: list[str], k: int = LAST_K) -> list[dict]:
+    """DR's steps over BCPO's to 80 % of BCPO's final score (``efficiency_multiple``) with its 95 %
+    bootstrap CI; holds when the CI lies above 1 (DR needs more data).  The evaluation grid's step is the
+    ratio's resolution: the detail gives it and the paper's 2-3×."""
+    claim, out = "dr-needs-more-data", []
+    for env in envs:
+        c = curve[curve.env == env]
+        wide = {a: c[c.algo == a].pivot_table(index="run_id", columns="step", values="value").dropna(axis=1)
+                for a in ("bcpo", "dr")}
+        if any(w.empty for w in wide.values()):
+            out.append(_missing(claim, env, "needs COMPLETED bcpo and dr runs with test curves"))
+            continue
+        b, d = wide["bcpo"], wide["dr"]
+        asym = asymptotic_returns(c[c.algo == "bcpo"], k).set_index("run_id").score.reindex(b.index)
+        steps_b, steps_d = b.columns.to_numpy(float), d.columns.to_numpy(float)
+        point, boot = efficiency_multiple(b.to_numpy(float), d.to_numpy(float), steps_b, steps_d,
+                                          asym.to_numpy(float))
+        n = f"{len(b)}/{len(d)}"
+        grid = float(np.min(np.diff(steps_b))) if len(steps_b) > 1 else float(steps_b[0])
+        kept = boot[~np.isnan(boot)]
+        if np.isnan(point) or not len(kept):
+            out.append({**_missing(claim, env, "BCPO or DR is above the target at its first evaluation "
+                                   f"(≤ {grid:,.0f} steps): the step is only a bound, no multiple"), "n": n})
+            continue
+        lo, hi = (float(np.quantile(kept, q, method="inverted_cdf")) for q in (0.025, 0.975))
+        f = float(asym.mean())
+        target = np.array([f - (1 - THRESHOLD) * abs(f)])
+        b_step = steps_b[_crossings(b.to_numpy(float).mean(0)[None], target)[0]]
+        never = (f"DR never reaches it in {steps_d[-1]:,.0f} steps: the multiple is above "
+                 f"{steps_d[-1] / b_step:.2g}; " if point == np.inf else "")
+        row = _row(claim, env, "DR's steps / BCPO's to 80 % of BCPO's final test score", n, point, lo, hi,
+                   1.0, True,
+                   f"{never}evaluations every {grid:,.0f} steps: BCPO's step {b_step:,.0f}, so the multiple "
+                   f"moves in steps of {grid / b_step:.2g}; ∞: a resample where DR never reaches it; "
+                   f"{1 - len(kept) / len(boot):.0%} of resamples left out (a first-evaluation hit); "
+                   "the paper: 2-3×")
+        big = np.finfo(float).max  # a CI end at ∞ (DR never there) still lies above 1
+        row["verdict"] = gated(verdict(min(lo, big), min(hi, big), 1.0), n)
+        out.append(row)
+    return out
+
+
 def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
     """Every claim of CLAIMS on every task with runs: one row per (claim, task), ``CLAIM_COLUMNS`` and
     ``env_label``, ``paper`` (``paper_says``) (bootstrap repetitions: stats.IQM_REPS / POI_REPS).
@@ -466,13 +546,15 @@ def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) ->
         if not envs:
             raise NoData(f"arm {sel.arm!r} has no COMPLETED run to test the paper's claims on")
         runs = runs[runs.env.isin(envs)].reset_index(drop=True)
-    test = asymptotic_returns(curves(store, runs, "test"), k)
+    test_curve = curves(store, runs, "test")
+    test = asymptotic_returns(test_curve, k)
     train = asymptotic_returns(curves(store, runs, "train"), k)
     stress = evaluation_rows(store, runs, "stress")
     stress = stress.groupby(["run_id", "algo", "env", "seed", "kappa"], as_index=False).episode_return.mean()
     rows = (bcpo_ahead_of_dr(test, envs) + mse_degrades_ood(test, train, envs) + obsaug_strong(test, envs)
             + bcpo_graceful_stress(stress, envs) + latent_clusters(store, runs, envs)
-            + nce_approaches_log_n(store, runs, envs) + latent_use(store, runs, envs))
+            + nce_approaches_log_n(store, runs, envs) + latent_use(store, runs, envs)
+            + dr_needs_more_data(test_curve, envs, k))
     t = pd.DataFrame(rows, columns=CLAIM_COLUMNS)
     t["env_label"] = t.env.map(env_label)
     t["paper"] = [paper_says(c, e) for c, e in zip(t.claim, t.env, strict=True)]

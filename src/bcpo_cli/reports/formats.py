@@ -152,6 +152,8 @@ def sample_efficiency_grid(t: pd.DataFrame) -> Grid:
                 cells.append(Cell("N/A", "N/A"))
             elif pd.isna(r.step):
                 cells.append(Cell("—", "---"))
+            elif r["first"]:  # above the target at the first evaluation: "at most this"
+                cells.append(Cell(f"≤ {_steps(int(r.step))}", f"$\\leq$ {_steps(int(r.step))}"))
             else:
                 m = f" ({r.multiple:.2f}×)" if math.isfinite(r.multiple) else ""
                 ml = f" (${r.multiple:.2f}\\times$)" if math.isfinite(r.multiple) else ""
@@ -159,7 +161,8 @@ def sample_efficiency_grid(t: pd.DataFrame) -> Grid:
         rows.append((algo_label(a), cells))
     notes = [f"First env step at which the seed-mean test curve reaches {THRESHOLD * 100:.0f} % of "
              "BCPO's final score (its Table 2 value; for a negative score, final − 20 % of |final|), "
-             "and that step as a multiple of BCPO's. —: never reached. "
+             "and that step as a multiple of BCPO's. ≤: already reached at the first evaluation, so the "
+             "step is only a bound and no multiple is formed with it (on either side). —: never reached. "
              "N/A: no COMPLETED run, or no BCPO run to set the target."]
     return Grid("Sample efficiency: steps to 80 % of BCPO's final test score (Sec. 7.2)",
                 "tab:sample-efficiency", header, rows, notes, {0}, ranked=False)
@@ -244,8 +247,10 @@ def efficiency_vs_paper_grid(t: pd.DataFrame) -> Grid:
 
 
 def claim_value(value: float, lo: float, hi: float) -> str:
-    """A claim's statistic and 95 % CI as the claims table prints it ("—" when it has none)."""
-    return f"{value:.3g} [{lo:.3g}, {hi:.3g}]" if math.isfinite(value) else "—"
+    """A claim's statistic and 95 % CI as the claims table prints it ("—" when it has none; ``inf``, a
+    bound past the data such as a step never reached, as ∞)."""
+    g = lambda v: "∞" if v == math.inf else f"{v:.3g}"  # noqa: E731
+    return f"{g(value)} [{g(lo)}, {g(hi)}]" if math.isfinite(value) or value == math.inf else "—"
 
 
 def claims_grid(t: pd.DataFrame) -> Grid:

@@ -132,7 +132,9 @@ def sample_efficiency(store: ResultStore, sel: Selection = Selection(), k: int =
     """Sec. 7.2's comparison: per (algo, env), the first env step at which the algorithm's seed-mean
     test curve reaches ``threshold`` of BCPO's final score (its Table 2 value), and that step as a
     multiple of BCPO's own.  Returns ``algo, env, target, step, multiple`` (``step`` None = never;
-    ``target`` NaN = no COMPLETED BCPO run on that task, so no target)."""
+    ``target`` NaN = no COMPLETED BCPO run on that task, so no target) and ``first`` (the step is the
+    curve's first evaluation: the curve started above the target, so the step says only "at most
+    this", and ``multiple`` is left NaN where either side's step is such a first-evaluation hit)."""
     base = Selection(None, sel.env, sel.tag)
     runs = load_runs(store, base)
     if sel.algo:
@@ -155,11 +157,13 @@ def sample_efficiency(store: ResultStore, sel: Selection = Selection(), k: int =
             if np.isfinite(target) and not m.empty:
                 step = first_crossing(m.step.to_numpy(), m["mean"].to_numpy(), target)
             rows.append({"algo": algo, "env": env, "target": target, "step": step,
+                         "first": step is not None and step == int(m.step.min()),
                          "has_runs": not m.empty})
     t = pd.DataFrame(rows)
     t["step"] = pd.array([s if s is not None else pd.NA for s in t.step], dtype="Int64")
-    ref = t[t.algo == REFERENCE].set_index("env").step.astype("Float64")
-    mult = t.step.astype("Float64") / t.env.map(ref).astype("Float64")
+    ref = t[t.algo == REFERENCE].set_index("env")
+    mult = t.step.astype("Float64") / t.env.map(ref.step.astype("Float64")).astype("Float64")
+    mult = mult.where(~(t["first"] | t.env.map(ref["first"]).fillna(False).astype(bool)))
     t["multiple"] = mult.where(np.isfinite(mult.fillna(np.nan).astype(float))).astype(float)
     if sel.algo and sel.algo != REFERENCE:
         t = t[t.algo == sel.algo]
