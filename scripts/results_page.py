@@ -38,6 +38,9 @@ runs are the main COMPLETED runs of ALGO on ENV, or with ARM the runs of ``--arm
 - ``claim KEY ENV [ARM]``: the claims table's value and 95 % CI of claim KEY (``claims.CLAIMS``) on ENV,
   "v [lo, hi]" as the table prints it (with ARM, ``--arm ARM``'s runs in place of the main ones);
 - ``verdict KEY ENV [ARM]``: that row's verdict;
+- ``verdict-tasks KEY VERDICT``: the tasks whose claim KEY has VERDICT, joined by ", " ("none");
+- ``data-date``: the day the newest COMPLETED run ended, "%Y-%m-%d" (the page's status date);
+- ``beta-end``: the largest β a main BCPO run ended at, "%.2g" (what the budget says of β);
 - ``paper-ratio ENV SPLIT``: lowest and highest over the methods with runs on ENV of our seed-mean
   asymptotic return over the paper's (Table 2 / Table 6), "%.2f-%.2f", leaving out a paper cell under 5 %
   of its column's largest |mean| (the tables' † rule).
@@ -185,15 +188,23 @@ def _paper_ratio(store, env: str, split: str) -> str:
 _CLAIMS: dict[str, object] = {}
 
 
-def _claim_row(store, key: str, env: str, arm: str = ""):
-    from bcpo_cli.reports.claims import CLAIMS, claims
+def _claims_table(store, arm: str = ""):
+    """The claims table of the page's database (with ARM, of ``--arm ARM``), once per arm and page: its
+    bootstraps are the slow part."""
+    from bcpo_cli.reports.claims import claims
     from bcpo_cli.reports.data import Selection
+
+    if arm not in _CLAIMS:
+        _CLAIMS[arm] = claims(store, Selection(arm=arm or None))
+    return _CLAIMS[arm]
+
+
+def _claim_row(store, key: str, env: str, arm: str = ""):
+    from bcpo_cli.reports.claims import CLAIMS
 
     if key not in CLAIMS:
         raise SystemExit(f"unknown claim {key!r}; valid: {', '.join(CLAIMS)}")
-    if arm not in _CLAIMS:  # one claims table per arm and page: its bootstraps are the slow part
-        _CLAIMS[arm] = claims(store, Selection(arm=arm or None))
-    t = _CLAIMS[arm]
+    t = _claims_table(store, arm)
     row = t[(t.claim == key) & (t.env == env)]
     if row.empty:
         where = f" (arm {arm})" if arm else ""
@@ -212,9 +223,34 @@ def _verdict(store, key: str, env: str, arm: str = "") -> str:
     return str(_claim_row(store, key, env, arm).verdict)
 
 
+def _verdict_tasks(store, key: str, verdict: str) -> str:
+    """The tasks (labels, in the tables' order) whose claim KEY has VERDICT, joined; "none"."""
+    from bcpo_cli.reports.data import env_label, order_envs
+
+    t = _claims_table(store)
+    envs = [e for e in order_envs(t.env) if ((t.claim == key) & (t.env == e) & (t.verdict == verdict)).any()]
+    return ", ".join(env_label(e) for e in envs) or "none"
+
+
+def _data_date(store) -> str:
+    """The day the newest COMPLETED run of the database ended, "%Y-%m-%d": the data's date."""
+    ends = [r.ended_at for r in store.list_runs(status="COMPLETED") if r.ended_at is not None]
+    if not ends:
+        raise SystemExit("no COMPLETED run with an end time in the page's database")
+    return max(ends).strftime("%Y-%m-%d")
+
+
+def _beta_end(store) -> str:
+    """The largest β a main COMPLETED BCPO run ended at (``ib/beta``'s last row), "%.2g"."""
+    from bcpo_cli.reports.claims import summary
+
+    return f"{summary(store).attrs['beta_end']:.2g}"
+
+
 VALUES = {"curve": _curve, "asym": _asym, "asym-se": _asym_se, "rank": _rank, "per-run": _per_run,
           "last": _last, "stress-range": _stress_range, "wall": _wall, "runs": _runs, "warmup": _warmup,
-          "claim": _claim, "verdict": _verdict, "paper-ratio": _paper_ratio}
+          "claim": _claim, "verdict": _verdict, "paper-ratio": _paper_ratio,
+          "verdict-tasks": _verdict_tasks, "data-date": _data_date, "beta-end": _beta_end}
 
 
 def value(store, spec: str) -> str:

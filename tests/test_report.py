@@ -103,7 +103,8 @@ def test_a_target_reached_at_the_first_evaluation_is_a_bound_and_forms_no_multip
     for algo, vals in curves.items():
         rid = s.create_run(config_hash=algo, algo=algo, env="ant", seed=0, steps=300, config={},
                            params={"steps": 1}, provenance={})
-        s.record(rid, [MetricRow("eval/test_return", st, v, 0.0) for st, v in zip((100, 200, 300), vals)])
+        s.record(rid, [MetricRow("eval/test_return", st, v, 0.0)
+                       for st, v in zip((100, 200, 300), vals, strict=True)])
         s.finish_run(rid, "COMPLETED")
     t = tables.sample_efficiency(s, k=1).set_index("algo")  # target 80
     assert t.loc["bcpo"].step == 100 and t.loc["bcpo"]["first"] and not t.loc["dr"]["first"]

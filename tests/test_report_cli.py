@@ -146,7 +146,7 @@ def test_no_data_exits_1_with_a_message(db_url, tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--table", "nope"], "valid: testing, training, sample-efficiency"),
+    (["--table", "nope"], "valid: summary, testing, training, sample-efficiency"),
     (["--table", "testing", "--format", "html"], "valid: rich, markdown, latex, csv"),
     (["--figure", "nope", "--out", "x.png"], "valid: eval-curves"),
     (["--figure", "stress"], "--out FILE ending in .png or .pdf"),

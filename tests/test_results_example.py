@@ -384,3 +384,52 @@ def test_the_spdrl_baseline_files_pacing_numbers_are_the_examples():
     held = sorted({int(u - d) for u, d in zip(mj.updates, mj.updates_to_target, strict=True)})
     assert f"{held[0]}-{held[-1]} of a 60k run's 26 updates only hold it there" in text
     assert re.search(r"about 396 teacher updates", text)
+
+
+def test_results_page_summary_kinds_known_answers(tmp_path, monkeypatch, quick_bootstrap):
+    """``verdict-tasks``, ``data-date`` and ``beta-end`` on the synthetic report store (reportdb: BCPO
+    below DR on every CartPole seed, above on every Hopper seed; β's last row 0.1)."""
+    import datetime as dt
+
+    from reportdb import build
+
+    mod = _page_script(monkeypatch)
+    url = f"sqlite:///{tmp_path / 'r.db'}"
+    store = build(url)
+    with store.engine.begin() as c:
+        c.exec_driver_sql("UPDATE runs SET ended_at = '2025-05-05 00:00:00' WHERE id != 2")
+        c.exec_driver_sql("UPDATE runs SET ended_at = '2026-01-02 03:04:05' WHERE id = 2")
+    monkeypatch.setattr(mod, "PAGE_DB", url)
+    mod._CLAIMS.clear()
+    assert mod.value(store, 'verdict-tasks bcpo-ahead-of-dr "does not hold"') == "CartPole"
+    assert mod.value(store, "verdict-tasks bcpo-ahead-of-dr holds") == "Hopper"
+    assert mod.value(store, 'verdict-tasks bcpo-ahead-of-dr "not resolved"') == "none"
+    assert mod.value(store, "data-date") == dt.date(2026, 1, 2).isoformat()
+    assert mod.value(store, "beta-end") == "0.1"
+    mod._CLAIMS.clear()
+    store.close()
+
+
+def test_the_summary_is_the_claims_tables_own(tmp_path, quick_bootstrap):
+    """``bcpo report --summary``: one row per task with BCPO runs; P(BCPO > DR) and its verdict are the
+    claims table's, the rank is BCPO's among the contextual methods (SAC left out), the best rival is
+    the other method with the highest seed mean."""
+    from bcpo_cli.reports import claims as C
+    from bcpo_cli.reports import formats as fm
+    from reportdb import build
+
+    store = build(f"sqlite:///{tmp_path / 's.db'}")
+    t = C.summary(store).set_index("env")
+    c = C.claims(store).set_index(["claim", "env"])
+    for env in ("cartpole", "hopper"):
+        assert t.loc[env, "vs_dr"]["value"] == c.loc[("bcpo-ahead-of-dr", env), "value"]
+        assert t.loc[env, "vs_dr"]["verdict"] == c.loc[("bcpo-ahead-of-dr", env), "verdict"]
+    # CartPole test means (0.8 A): DR 400, BCPO 320, RR 240, MSE 80: BCPO second, DR its best rival
+    assert t.loc["cartpole", "rank"] == "2 of 4" and t.loc["cartpole", "rival"] == "dr"
+    assert t.loc["hopper", "rank"] == "1 of 3" and t.loc["hopper", "rival"] == "dr"
+    assert t.loc["cartpole", "runs"] == "3/3/0" and t.attrs["beta_end"] == pytest.approx(0.1)
+    lines = fm.summary_lines(t.reset_index())
+    assert any(line.startswith("CartPole (runs BCPO/DR/SAC 3/3/0): BCPO 2 of 4; vs DR 0 [0, 0] ✗")
+               for line in lines)
+    assert any("Hopper" in line and "vs DR 1 [1, 1] ✓" in line for line in lines)
+    store.close()

@@ -11,7 +11,7 @@ from ..reports.tables import LAST_K
 from ..store import ResultStore
 from .common import DBOption, bad_input, console, open_for_reading, out, tag_filter, task_filter
 
-TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
+TABLES = ("summary", "testing", "training", "sample-efficiency", "vs-paper", "claims")
 """Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
 DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost")
 """= reports.bundle.DIAGNOSTIC_TABLES: issue 21's studies and diagnostics, --table only."""
@@ -24,6 +24,9 @@ def report(
     table: str | None = typer.Option(
         None, "--table",
         help=f"A table: {', '.join(TABLES)}; or a diagnostic: {', '.join(DIAGNOSTIC_TABLES)}."),
+    summary: bool = typer.Option(
+        False, "--summary", help="The verdict summary: per task, is BCPO ahead of DR, SAC(κ = 1) and its "
+        "best rival, how sure, does it use its code (= --table summary)."),
     figure: str | None = typer.Option(
         None, "--figure", help="A figure: eval-curves, train-curves, stress, beta, embedding, sac-baseline."),
     all_: bool = typer.Option(False, "--all", help="Every table and figure plus index.html into --out DIR."),
@@ -58,10 +61,13 @@ def report(
     from ..reports import plots as P
     from ..reports.data import NoData, Selection
 
-    chosen = [n for n, v in (("--table", table), ("--figure", figure), ("--all", all_)) if v]
+    chosen = [n for n, v in (("--table", table), ("--summary", summary), ("--figure", figure),
+                             ("--all", all_)) if v]
     if len(chosen) != 1:
-        bad_input("give exactly one of --table, --figure or --all"
+        bad_input("give exactly one of --table, --summary, --figure or --all"
                   + (f" (got {' and '.join(chosen)})" if chosen else ""))
+    if summary:
+        table = "summary"
     if table is not None and table not in TABLES + DIAGNOSTIC_TABLES:
         bad_input(f"invalid --table {table!r}; valid: {', '.join(TABLES + DIAGNOSTIC_TABLES)}")
     if figure is not None and figure not in P.FIGURES:
@@ -119,7 +125,12 @@ def report(
     sel = Selection(algo, env, tag, arm)
     url = store.url
     try:
-        if table is not None:
+        if table == "summary" and fmt == "rich":  # one line per task: wraps at any width, never cuts
+            from ..reports import claims as C
+
+            for line in fm.summary_lines(C.summary(store, sel, last_k)):
+                out.print(line, highlight=False, markup=False)
+        elif table is not None:
             if stats:
                 grids, tidy = bundle.stats_grids(store, table, sel, last_k)
             else:

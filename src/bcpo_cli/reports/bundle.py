@@ -30,7 +30,7 @@ from . import stats as S
 from . import tables as T
 from .data import NoData, Selection
 
-TABLES = ("testing", "training", "sample-efficiency", "vs-paper", "claims")
+TABLES = ("summary", "testing", "training", "sample-efficiency", "vs-paper", "claims")
 DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost")
 """Issue 21's diagnostics and the runs' measured cost (``reports.diagnostics``): ``--table`` only, not in
 ``--all`` (most databases hold no study)."""
@@ -90,6 +90,10 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
         except NoData:
             pass
         return grids, pd.concat(tidy, ignore_index=True)
+    if name == "summary":
+        t = C.summary(store, sel, k)
+        tidy = pd.json_normalize(t.to_dict("records"), sep="_")
+        return [fm.summary_grid(t)], tidy
     if name == "claims":
         t = C.claims(store, sel, k)
         return [fm.claims_grid(t)], t.drop(columns="env_label")

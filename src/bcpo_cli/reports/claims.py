@@ -560,3 +560,57 @@ def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) ->
     t["paper"] = [paper_says(c, e) for c, e in zip(t.claim, t.env, strict=True)]
     t.attrs["arm"], t.attrs["arm_left_out"] = sel.arm, left_out
     return t
+
+
+# -- the verdict summary --------------------------------------------------------------------------------
+SUMMARY_COLUMNS = ["env", "runs", "rank", "vs_dr", "vs_sac", "rival", "vs_rival", "latent", "data"]
+
+
+def _comparison(by: dict[str, np.ndarray], x: str, y: str) -> dict:
+    """P(X > Y) with its CI and gated verdict (``value, lo, hi, verdict``), or no data."""
+    if x not in by or y not in by:
+        return {"value": np.nan, "lo": np.nan, "hi": np.nan, "verdict": "no data", "n": "0"}
+    v, lo, hi = _poi(by[x], by[y])
+    n = f"{len(by[x])}/{len(by[y])}"
+    return {"value": v, "lo": lo, "hi": hi, "verdict": gated(verdict(lo, hi, 0.5), n), "n": n}
+
+
+def summary(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
+    """The answer at a glance (``bcpo report --summary``), one row per task with BCPO runs: ``runs``
+    (BCPO / DR / SAC(κ = 1)), BCPO's ``rank`` among the contextual methods by seed-mean test return
+    (Table 2's rank, "r of m"), and as dicts ``value, lo, hi, verdict, n``: P(BCPO > DR) (the claim
+    bcpo-ahead-of-dr), P(BCPO > SAC(κ = 1)), P(BCPO > the best rival, ``rival``: the other contextual
+    method with the highest seed mean), the latent-use claim and DR's data multiple (dr-needs-more-data).
+    ``attrs["beta_end"]``: the largest β any main BCPO run reached, what this budget can say about the
+    bottleneck."""
+    c = claims(store, sel, k)
+    runs = completed(load_runs(store, sel))
+    test = asymptotic_returns(curves(store, runs, "test"), k)
+    rows = []
+    for env in order_envs(test.env):
+        by = _by_algo(test, env)
+        if "bcpo" not in by:
+            continue
+        means = {a: float(np.mean(v)) for a, v in by.items() if a != "sac"}
+        rank = 1 + sum(m > means["bcpo"] for m in means.values())
+        rivals = {a: m for a, m in means.items() if a != "bcpo"}
+        rival = max(rivals, key=rivals.get) if rivals else None  # type: ignore[arg-type]
+
+        def claim_row(key: str, env: str = env) -> dict:
+            r = c[(c.claim == key) & (c.env == env)]
+            if r.empty:
+                return {"value": np.nan, "lo": np.nan, "hi": np.nan, "verdict": "no data", "n": "0"}
+            r = r.iloc[0]
+            return {"value": r.value, "lo": r.lo, "hi": r.hi, "verdict": r.verdict, "n": r.n}
+
+        rows.append({"env": env, "runs": "/".join(str(len(by.get(a, ()))) for a in ("bcpo", "dr", "sac")),
+                     "rank": f"{rank} of {len(means)}", "vs_dr": claim_row("bcpo-ahead-of-dr"),
+                     "vs_sac": _comparison(by, "bcpo", "sac"), "rival": rival,
+                     "vs_rival": _comparison(by, "bcpo", rival) if rival else _comparison({}, "", ""),
+                     "latent": claim_row("latent-use"), "data": claim_row("dr-needs-more-data")})
+    if not rows:
+        raise NoData("no COMPLETED bcpo run to summarise")
+    t = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+    beta = metric_frame(store, runs[runs.algo == "bcpo"], "ib/beta")
+    t.attrs["beta_end"] = float(beta.groupby("run_id").value.last().max()) if not beta.empty else np.nan
+    return t

@@ -253,6 +253,53 @@ def claim_value(value: float, lo: float, hi: float) -> str:
     return f"{g(value)} [{g(lo)}, {g(hi)}]" if math.isfinite(value) or value == math.inf else "—"
 
 
+VERDICT_MARKS = {"holds": "✓", "does not hold": "✗", "not resolved": "?", "no data": ""}
+"""The summary's marks after a statistic: its claim holds, does not hold, is not resolved."""
+
+
+def _summary_cell(d: dict) -> str:
+    if not (math.isfinite(d["value"]) or d["value"] == math.inf):
+        return "no data" if d["verdict"] == "no data" else "—"
+    return f"{claim_value(d['value'], d['lo'], d['hi'])} {VERDICT_MARKS[d['verdict']]}".strip()
+
+
+def summary_lines(t: pd.DataFrame) -> list[str]:
+    """The verdict summary as one line per task (the terminal's form; it wraps, never cuts)."""
+    g = summary_grid(t)
+    out = []
+    for r in t.itertuples():
+        rival = f"vs {algo_label(r.rival)} {_summary_cell(r.vs_rival)}" if r.rival else "no rival"
+        out.append(f"{env_label(r.env)} (runs BCPO/DR/SAC {r.runs}): BCPO {r.rank}; "
+                   f"vs DR {_summary_cell(r.vs_dr)}; vs SAC(κ=1) {_summary_cell(r.vs_sac)}; {rival}; "
+                   f"uses z: {_summary_cell(r.latent)}; DR's data / BCPO's {_summary_cell(r.data)}")
+    return [g.title, *out, *g.notes]
+
+
+def summary_grid(t: pd.DataFrame) -> Grid:
+    """The verdict summary (``claims.summary``): one line per task."""
+    cell = _summary_cell
+
+    rows = [(env_label(r.env), [r.runs, r.rank, cell(r.vs_dr), cell(r.vs_sac),
+                                f"{algo_label(r.rival)} {cell(r.vs_rival)}" if r.rival else "—",
+                                cell(r.latent), cell(r.data)]) for r in t.itertuples()]
+    beta = t.attrs.get("beta_end", math.nan)
+    notes = ["P(X > Y): the probability that a run of X beats a run of Y on the asymptotic test return "
+             "(Table 2's metric), with its 95 % bootstrap CI; ✓ the CI lies above ½ (or, for the code, "
+             "excludes 0), ✗ below it, ? not resolved (it straddles, or a side has fewer than 3 runs). "
+             "Runs: BCPO / DR / SAC(κ = 1). Rank: BCPO's among the contextual methods by seed mean. Best "
+             "rival: the other contextual method with the highest seed mean. Uses z: the share of BCPO's "
+             "test return lost when its code is shuffled across contexts. DR's data: DR's steps over "
+             "BCPO's to 80 % of BCPO's final score (the paper: 2-3×). Rows in full: --table claims."]
+    if math.isfinite(beta):
+        notes.append(f"What this budget cannot test: the main BCPO runs end at β ≤ {beta:.2g} (Table 5's "
+                     "schedule reaches 0.1 at 500k steps), so the bottleneck barely compresses; "
+                     "β-dependent claims (annealing, Fig. 6's final β, Fig. 7's late clusters) are not "
+                     "tested here.")
+    return _plain_grid("The answer at a glance: is BCPO ahead, where, how sure?", "tab:summary",
+                       ["Task", "Runs", "BCPO's rank", "P(BCPO > DR)", "P(BCPO > SAC κ=1)",
+                        "Best rival: P(BCPO > it)", "Uses z: return lost", "DR's data / BCPO's"], rows, notes)
+
+
 def claims_grid(t: pd.DataFrame) -> Grid:
     from .claims import CLAIMS, LATENT_EQUIV
 
