@@ -79,6 +79,35 @@ def test_fast_sac_equals_autograd_reference_float64(float64, hidden):
             assert torch.allclose(moments, opt_fast.state_dict()[name][0], rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.parametrize("settings", [
+    {"target_update_interval": 2, "tau": 0.02},
+    {"target_update_interval": 3, "tau": 0.1, "alpha": 0.25, "gamma": 0.9},
+])
+def test_fast_sac_equals_reference_float64_at_non_default_settings(float64, settings):
+    """Every setting whose default hides a path: a target-update interval above 1 (an off-by-one in the
+    fast path's ``n_updates % interval`` passed while the interval was always 1), τ and α and γ away from
+    Table 4's values.  Equal to the autograd reference to float64 rounding, the target networks too."""
+    ref, fast = _pair(7, 3, (32, 32), **settings)
+    batches = _batches(7, 3, 7)
+    _run(ref, fast, batches)
+    assert _max_diff(ref, fast) < 1e-12
+    assert _max_diff(ref.critic_target, fast.critic_target) < 1e-12
+
+
+def test_the_target_networks_move_only_every_interval_updates(float64):
+    """The reference's schedule by hand: with interval 2 the target is the initial critic after update 1
+    and Polyak-averaged (τ) toward the critic after update 2."""
+    ref, _ = _pair(7, 3, (32,), target_update_interval=2, tau=0.5)
+    init = {k: v.clone() for k, v in ref.critic_target.state_dict().items()}
+    b = _batches(7, 3, 2)
+    ref.update(b[0])
+    assert all(torch.equal(v, init[k]) for k, v in ref.critic_target.state_dict().items())
+    ref.update(b[1])
+    crit = ref.critic.state_dict()
+    for k, v in ref.critic_target.state_dict().items():
+        assert torch.allclose(v, 0.5 * init[k] + 0.5 * crit[k], rtol=0, atol=1e-15)
+
+
 def test_fast_sac_equals_reference_float32_and_with_target_interval():
     ref, fast = _pair(11, 3, (64, 64), target_update_interval=2)
     _run(ref, fast, _batches(11, 3, 10, bsz=128))

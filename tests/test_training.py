@@ -809,3 +809,61 @@ def test_bcpo_continuous_cells_and_iw_clip_resume_exactly(db_url, monkeypatch):
     lp = ref.data[: ref.t, col].squeeze(-1)
     assert torch.allclose(lp[:100], torch.full((100,), -math.log(2.0)))  # warm-up: U[-1, 1]
     assert bool((lp[100:] != 0).all()) and bool(torch.isfinite(lp).all())  # the policy's log-density
+
+
+def _routing_run(cfg, url, monkeypatch, stop_at=None):
+    """Train ``cfg`` with the training env's (terminated, truncated) recorded step by step, and the
+    final buffer's ``terminated`` column captured when the run completes."""
+    seen: list[tuple[bool, bool]] = []
+    captured: dict[str, torch.Tensor] = {}
+    real_make, real_finish = training.make_env, training.Trainer._finish_completed
+
+    def make(*a, **k):
+        env = real_make(*a, **k)
+        step = env.step
+
+        def recorded(action):
+            out = step(action)
+            seen.append((bool(out[2]), bool(out[3])))
+            return out
+
+        env.step = recorded
+        return env
+
+    def finish(self):
+        b = self.buffer
+        captured["terminated"] = b.data[: len(b), b.column("terminated")].squeeze(-1).clone()
+        real_finish(self)
+
+    monkeypatch.setattr(training, "make_env", make)
+    monkeypatch.setattr(training.Trainer, "_finish_completed", finish)
+
+    def stop(info):
+        if stop_at is not None and info["step"] >= stop_at:
+            raise KeyboardInterrupt
+
+    res = training.run(cfg, url, progress=stop if stop_at else None, threads=1)
+    return res, seen, captured
+
+
+def test_the_loop_stores_terminated_and_never_a_time_limit_truncation(db_url, monkeypatch):
+    """Terminated is not truncated (the brief's spec): the buffer's flag is the env's ``terminated``
+    alone, so a time-limit truncation keeps its bootstrap.  A Hopper run with a 40-step limit has both
+    (it falls under the warm-up's random actions, or the limit cuts the episode), and a run
+    interrupted and resumed from its checkpoint stores the same flags."""
+    cfg = make_run_config("dr", "hopper", 0, 400, {**tiny_overrides(), "env": {"max_episode_steps": 40}})
+    res, seen, captured = _routing_run(cfg, db_url, monkeypatch)
+    assert res.status == "COMPLETED"
+    term = np.array([t for t, _ in seen])
+    trunc = np.array([u and not t for t, u in seen])
+    assert term.sum() >= 3 and trunc.sum() >= 3, (term.sum(), trunc.sum())  # both happen
+    stored = captured["terminated"].numpy()
+    assert len(stored) == len(seen) == cfg.steps
+    assert np.array_equal(stored, term.astype(np.float32))  # a truncation is stored as not terminated
+    assert not stored[trunc].any()
+    # resumed from a checkpoint taken mid-run: the same flags, the restored rows and the new ones
+    other = db_url.replace("results.db", "resumed.db")
+    first, _, _ = _routing_run(cfg, other, monkeypatch, stop_at=250)
+    assert first.status == "KILLED"
+    again, _, resumed = _routing_run(cfg, other, monkeypatch)
+    assert again.status == "COMPLETED" and torch.equal(resumed["terminated"], captured["terminated"])
