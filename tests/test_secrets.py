@@ -46,6 +46,10 @@ COMMANDS = [  # every command that takes --db
      "postgresql+psycopg://me@h/db?sslmode=require&sslpassword=***"),
     ("postgresql+psycopg://me@h/db", "postgresql+psycopg://me@h/db"),
     ("sqlite:///results.db", "sqlite:///results.db"),
+    # unparsable or ambiguous: only the scheme is shown, never a part of the password
+    (f"postgresql+psycopg://h:notaport/db?password={SECRET}", "postgresql+psycopg://<URL not shown>"),
+    (f"postgresql+psycopg://me:{SECRET}@x@h/db", "postgresql+psycopg://<URL not shown>"),
+    (f"sqlite://me:{SECRET}@/", "sqlite://<URL not shown>"),
 ])
 def test_redact_masks_every_form_of_a_password(url, shown):
     assert redact(url) == shown
@@ -62,20 +66,31 @@ def _run_all(url: str, tmp: Path) -> dict[str, str]:
     seen = {}
     for cmd in COMMANDS:
         r = CliRunner().invoke(app, [*cmd, "--db", url])
-        exc = "".join(traceback.format_exception(r.exception)) if r.exception and r.exit_code not in (
-            0, 1, 2) else ""
+        exc = ("".join(traceback.format_exception(r.exception))
+               if r.exception and not isinstance(r.exception, SystemExit) else "")
         seen[" ".join(cmd)] = r.output + exc
     return seen
 
 
-def test_no_command_shows_the_password_of_an_unreachable_server(tmp_path, monkeypatch):
+@pytest.mark.parametrize("url, secret", [
+    (UNREACHABLE, SECRET),
+    # a query-string password beside a port that does not parse: the whole URL was in the error
+    (f"postgresql+psycopg://127.0.0.1:notaport/db?user=me&password={SECRET}", SECRET),
+    # a raw '@' in the password: the part after it was printed as the host
+    (f"postgresql+psycopg://me:{SECRET}@x@127.0.0.1:9/db", "x@127"),
+    # a password in an in-memory SQLite URL: printed by the in-memory refusal and SQLAlchemy's own error
+    (f"sqlite://me:{SECRET}@/", SECRET),
+], ids=["unreachable", "query-bad-port", "raw-at", "sqlite-memory"])
+def test_no_command_shows_the_password_of_an_unreachable_server(tmp_path, monkeypatch, url, secret):
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("BCPO_DB", raising=False)
     monkeypatch.setenv("BCPO_ARTIFACTS", str(tmp_path / "artifacts"))
-    seen = _run_all(UNREACHABLE, tmp_path)
-    leaks = [c for c, text in seen.items() if SECRET in text]
+    seen = _run_all(url, tmp_path)
+    leaks = [c for c, text in seen.items() if SECRET in text or secret in text]
     assert not leaks, {c: seen[c][-400:] for c in leaks}
     assert SECRET not in _files_text(tmp_path)
+    if url != UNREACHABLE:
+        return
     # the commands that open the database (not the report ones: another engineer's tracebacks) name it
     for cmd in ("runs list", " ".join(COMMANDS[0])):
         assert "me:***@127.0.0.1:9" in seen[cmd], seen[cmd]
@@ -107,3 +122,38 @@ def test_no_command_shows_or_stores_the_password_of_a_real_server(tmp_path, monk
         eng.dispose()
     finally:
         drop_db(plain)
+
+
+def test_an_unexpected_error_is_one_line_with_the_secrets_masked(monkeypatch, capsys):
+    """``bcpo``'s console script never prints a raw traceback: an exception no command turned into a
+    message is one line (exit 1) with every secret of the command's database URL masked."""
+    import bcpo_cli.cli as cli
+    from bcpo_cli.cli import common
+
+    url = f"postgresql+psycopg://me:{SECRET}@h/db"
+    monkeypatch.setattr(common, "_URLS", [url])
+
+    def boom():
+        raise RuntimeError(f"driver said: could not log in to {url} with {SECRET}\nsecond line")
+
+    monkeypatch.setattr(cli, "app", boom)
+    monkeypatch.delenv(cli.TRACEBACK_ENV, raising=False)
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    err = capsys.readouterr().err
+    assert e.value.code == 1 and SECRET not in err and "second line" not in err
+    assert err.count("\n") == 1 and "RuntimeError" in err and "me:***@h/db" in err
+    monkeypatch.setenv(cli.TRACEBACK_ENV, "1")
+    with pytest.raises(RuntimeError):
+        cli.main()
+
+
+def test_scrub_masks_secrets_and_short_ones_only_as_whole_tokens():
+    from bcpo_cli.store import scrub
+
+    url = f"postgresql+psycopg://me:{SECRET}@h/db?sslpassword=k3yPW"
+    text = f"at {url}: auth {SECRET} failed, key k3yPW"
+    assert scrub(text, url) == "at postgresql+psycopg://me:***@h/db?sslpassword=***: auth *** failed, key ***"
+    short = "postgresql+psycopg://u:p@h/db"
+    got = scrub("psycopg: password 'p' refused; pip install", short)
+    assert got == "psycopg: password '***' refused; pip install"

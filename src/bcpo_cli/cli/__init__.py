@@ -41,5 +41,25 @@ def _one_line_summaries(t: typer.Typer) -> None:
 _one_line_summaries(app)
 
 
+TRACEBACK_ENV = "BCPO_TRACEBACK"
+"""Set to 1 to see the traceback of an unexpected error (for a bug report) instead of its one line."""
+
+
 def main() -> None:
-    app()
+    """The console script.  An error that no command turned into its own message is a bug: it prints one
+    line naming the exception (its database secrets masked, ``common.hide_secrets``) and how to see the
+    traceback, and exits 1, never a raw traceback that could quote a URL or a user's file."""
+    import os
+    import sys
+
+    from .common import hide_secrets
+
+    try:
+        app()
+    except Exception as e:  # SystemExit and KeyboardInterrupt pass (typer's exit codes, Ctrl-C)
+        if os.environ.get(TRACEBACK_ENV) == "1":
+            raise
+        first = hide_secrets(str(e).strip().splitlines()[0] if str(e).strip() else "")
+        print(f"Error: unexpected {type(e).__name__}: {first} (a bug in bcpo-cli; {TRACEBACK_ENV}=1 shows "
+              "the traceback)", file=sys.stderr)
+        sys.exit(1)

@@ -23,7 +23,15 @@ from rich.text import Text
 from sqlalchemy.engine import make_url
 
 from ..eta import RunClock, format_eta
-from ..store import ResultStore, StoreOpenError, StoreURLError, heartbeat_limit, redact, validate_url
+from ..store import (
+    ResultStore,
+    StoreOpenError,
+    StoreURLError,
+    heartbeat_limit,
+    redact,
+    scrub,
+    validate_url,
+)
 from ..training import ARTIFACTS_ENV, resolve_artifacts
 
 DEFAULT_DB = "sqlite:///results.db"
@@ -46,11 +54,22 @@ ArtifactsOption = typer.Option(
 )
 
 
+_URLS: list[str] = []
+"""Every database URL this command was given (``resolve_db``): their secrets never reach a message."""
+
+
+def hide_secrets(text: str) -> str:
+    """``text`` with every secret of the command's database URLs masked (``store.scrub``)."""
+    for url in _URLS:
+        text = scrub(text, url)
+    return text
+
+
 def bad_input(msg: str) -> NoReturn:
     """Report invalid input and exit with code 2 (nothing has been written)."""
     # As plain text: messages quote user input and TOML sections ("[algo]", "A:B:N") that rich would
     # otherwise read as markup or emoji codes.  One line whatever the terminal's width (soft_wrap).
-    console.print(Text.assemble(("Error: ", "bold red"), msg), highlight=False, soft_wrap=True)
+    console.print(Text.assemble(("Error: ", "bold red"), hide_secrets(msg)), highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -113,6 +132,8 @@ def require_extra(module: str, extra: str, what: str) -> None:
 
 def resolve_db(db: str | None) -> str:
     url = db or os.environ.get("BCPO_DB") or DEFAULT_DB
+    if url not in _URLS:
+        _URLS.append(url)
     try:
         return validate_url(url)
     except StoreURLError as e:
@@ -139,8 +160,8 @@ def open_store(db: str | None, *, write: bool = False) -> ResultStore:
     url = resolve_db(db)
     path = sqlite_file(url)
     if write and path is None and make_url(url).get_backend_name() == "sqlite":
-        bad_input(f"--db {url} is an in-memory database: every row would be lost when the command ends; "
-                  "valid: a SQLite file path or a server URL")
+        bad_input(f"--db {redact(url)} is an in-memory database: every row would be lost when the command "
+                  "ends; valid: a SQLite file path or a server URL")
     if not write and path is not None and not path.exists():
         bad_input(f"database {str(path)!r} does not exist; pass --db with an existing results database "
                   "(only commands that write create one)")

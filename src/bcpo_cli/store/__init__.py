@@ -10,9 +10,11 @@ from .store import (
     StoreURLError,
     heartbeat_limit,
     redact,
+    scrub,
+    url_secrets,
     validate_url,
 )
 
 __all__ = ["EvalRow", "MetricRow", "ResultStore", "RunLost", "RunRecord",
            "StoreOpenError", "StoreURLError",
-           "heartbeat_limit", "redact", "validate_url"]
+           "heartbeat_limit", "redact", "scrub", "url_secrets", "validate_url"]

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import random
+import re
 import socket
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -72,15 +73,76 @@ class RunLost(RuntimeError):
     The write was not made; the process must stop without writing anything more for the run."""
 
 
+HIDDEN = "<URL not shown>"
+"""What a URL that does not parse unambiguously shows after its scheme: no part of it can be told from a
+password."""
+
+
+def _scheme_only(url: str) -> str:
+    scheme, sep, _ = url.partition("://")
+    return f"{scheme}://{HIDDEN}" if sep else HIDDEN
+
+
 def redact(url: str) -> str:
     """``url`` with its password (if any) replaced by ``***``: the only form of a URL ever shown or logged.
-    libpq also takes passwords as query parameters (``?password=...``, ``sslpassword``): masked too."""
+    libpq also takes passwords as query parameters (``?password=...``, ``sslpassword``): masked too.  A
+    URL that does not parse, or parses ambiguously (a raw ``@`` in the password: the part after it would
+    show as the host; credentials in a SQLite URL, which takes none), shows only its scheme."""
+    if "://" not in url:
+        return url  # a bare path: a SQLite file
     try:
         u = make_url(url)
-        secret = {k: "bcpo-masked" for k in u.query if "password" in k.lower()}
-        return u.update_query_dict(secret).render_as_string(hide_password=True).replace("bcpo-masked", "***")
     except (ArgumentError, ValueError):
-        return "<unparsable URL>" if "@" in url else url
+        return _scheme_only(url)
+    netloc = url.partition("://")[2].split("/", 1)[0].split("?", 1)[0]
+    if netloc.count("@") > 1 or (u.get_backend_name() == "sqlite" and (u.username or u.password)):
+        return _scheme_only(url)
+    secret = {k: "bcpo-masked" for k in u.query if "password" in k.lower()}
+    return u.update_query_dict(secret).render_as_string(hide_password=True).replace("bcpo-masked", "***")
+
+
+def url_secrets(url: str) -> list[str]:
+    """The strings of ``url`` that must never be shown: its password (as typed and decoded), the values
+    of its password query parameters, its whole credentials part (everything before the host's last
+    ``@``, which holds a raw ``@`` in a password)."""
+    if "://" not in url:
+        return []
+    out = []
+    rest = url.partition("://")[2]
+    netloc = rest.split("/", 1)[0]
+    if "@" in netloc:
+        cred = netloc.rpartition("@")[0]
+        out += [cred, cred.partition(":")[2]]
+    for part in rest.partition("?")[2].split("&"):
+        k, _, v = part.partition("=")
+        if "password" in k.lower():
+            out.append(v)
+    try:
+        u = make_url(url)
+        if u.password:
+            out.append(str(u.password))
+        out += [str(v) for k, v in u.query.items() if "password" in k.lower()]
+    except (ArgumentError, ValueError):
+        pass
+    secrets = {s for s in out if s}
+    return sorted(secrets, key=len, reverse=True)  # the longest first: a URL before its password
+
+
+SHORT_SECRET = 4
+"""Secrets shorter than this are masked only as whole tokens (``scrub``)."""
+
+
+def scrub(text: str, url: str) -> str:
+    """``text`` with ``url`` shown as ``redact`` shows it and every one of its secrets masked: for
+    messages that quote a URL or a driver's own error (SQLAlchemy's "Invalid SQLite URL: ..." quotes it
+    whole)."""
+    text = text.replace(url, redact(url))
+    for s in url_secrets(url):
+        if len(s) >= SHORT_SECRET:
+            text = text.replace(s, "***")
+        else:  # a short one only where it stands alone: "p" must not mask every p of a message
+            text = re.sub(rf"(?<![A-Za-z0-9]){re.escape(s)}(?![A-Za-z0-9])", "***", text)
+    return text
 
 
 def _missing_driver(u: Any, e: ImportError) -> str:
@@ -129,6 +191,11 @@ def validate_url(url: str) -> str:
     """Parse ``url`` (SQLAlchemy URL or a bare path, taken as SQLite); raise ``StoreURLError``."""
     if "://" not in url:
         url = f"sqlite:///{url}"
+    if url.partition("://")[2].split("/", 1)[0].split("?", 1)[0].count("@") > 1:
+        raise StoreURLError(
+            f"invalid database URL {redact(url)!r}: its credentials hold a raw '@', so the host cannot be "
+            "told from the password; valid: percent-encode '@' in a user name or password as %40"
+        )
     try:
         u = make_url(url)
         dialect = u.get_dialect()
@@ -137,6 +204,9 @@ def validate_url(url: str) -> str:
             f"invalid database URL {redact(url)!r} ({type(e).__name__}); expected a SQLAlchemy URL such "
             "as sqlite:///results.db or postgresql+psycopg://user@host/db"
         ) from None
+    if u.get_backend_name() == "sqlite" and (u.username or u.password or u.host):
+        raise StoreURLError(f"invalid database URL {redact(url)!r}: a SQLite URL takes no user, password or "
+                            "host; valid: sqlite:///relative/path.db or sqlite:////absolute/path.db")
     try:  # the driver of an optional extra (psycopg): create_engine would raise a raw ModuleNotFoundError
         dialect.import_dbapi()
     except ImportError as e:
