@@ -93,6 +93,28 @@ def test_a_file_of_the_format_we_write_is_ours(tmp_path):
         outputs.check(pdf, force=False, ours=outputs.has_format)
 
 
+@pytest.mark.parametrize("suffix", [".png", ".pdf"])
+def test_a_figure_of_the_users_own_is_not_ours(db, suffix):
+    """A PNG or PDF another program wrote (a thesis, the user's own plot) is refused without --force,
+    whatever its extension: only a figure carrying bcpo's mark (outputs.MARK) is ours."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    fig.savefig(f"thesis{suffix}")
+    plt.close(fig)
+    before = _sha(Path(f"thesis{suffix}"))
+    assert outputs.has_format(Path(f"thesis{suffix}")) and not outputs.written_by_us(Path(f"thesis{suffix}"))
+    r = _invoke("report", "--figure", "stress", "--out", f"thesis{suffix}", "--db", str(db))
+    assert r.exit_code == 2 and "--force" in r.text and _sha(Path(f"thesis{suffix}")) == before
+    r = _invoke("report", "--figure", "eval-curves", "--out", f"ours{suffix}", "--db", str(db))
+    assert r.exit_code == 0 and outputs.written_by_us(Path(f"ours{suffix}")), r.output
+    r = _invoke("report", "--figure", "eval-curves", "--out", f"ours{suffix}", "--db", str(db))
+    assert r.exit_code == 0, r.output  # our own earlier figure: replaced without --force
+
+
 # -- through the CLI -------------------------------------------------------------------------------------
 def test_figure_onto_a_link_to_the_database_leaves_the_database_alone(db):
     before = _sha(db)

@@ -42,6 +42,22 @@ def has_format(path: Path, suffix: str | None = None) -> bool:
         return f.read(len(magic)) == magic
 
 
+MARK = "bcpo-cli"
+"""What a figure we write carries in its metadata (PNG ``Software``, PDF ``Creator``): ``written_by_us``
+tells our figure from any other PNG or PDF of the same name (a thesis, a plot of the user's own)."""
+
+
+def written_by_us(path: Path) -> bool:
+    """Whether ``path`` is a figure bcpo wrote: its format's header (``has_format``) and our mark in its
+    metadata.  A PNG's text chunks come before its image data; a PDF's Info dictionary is near its end."""
+    if not has_format(path):
+        return False
+    data = path.read_bytes()
+    if path.suffix.lower() == ".png":
+        return b"tEXtSoftware\x00" + MARK.encode() in data.split(b"IDAT", 1)[0]
+    return b"/Creator (" + MARK.encode() in data[-4096:]
+
+
 def check_writable(directory: Path, option: str = "--out") -> None:
     """Raise ``OutputRefused`` unless a file can be created in ``directory`` (or, if it does not exist
     yet, in its nearest existing ancestor): a probe file is created and removed, so a read-only

@@ -99,10 +99,10 @@ def report(
     if all_ and out_path is None:
         bad_input("--all needs --out DIR")
     try:
-        # A figure file is ours when it already holds the format we write (an earlier figure), never a
-        # database or a document that happens to carry the name.
+        # A figure file is ours when bcpo wrote it (our mark in its metadata), never a database, a
+        # document or another program's figure that happens to carry the name.
         if figure is not None and out_path is not None:
-            outputs.check(out_path, force=force, ours=outputs.has_format)
+            outputs.check(out_path, force=force, ours=outputs.written_by_us)
         if all_ and out_path is not None:
             bundle.check_out_dir(out_path, force)
     except outputs.OutputRefused as e:

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse, Patch
 from matplotlib.ticker import EngFormatter
 
+from .. import outputs
 from ..ablation import BETA_VARIANTS, DEFAULT_BETA_VARIANT
 from ..envs import STRESS_RANGE, TRAIN_RANGE
 from .data import algo_label, env_label, order_algos, order_envs
@@ -350,6 +351,8 @@ def _unique_handles(axes: list) -> tuple[list, list[str]]:
 def save(fig: Figure, out: Path) -> Path:
     out = Path(out)
     # No creation date in a PDF: the same store renders the same bytes (committed figures do not churn).
-    meta = {"CreationDate": None} if out.suffix == ".pdf" else None
+    # Our mark (outputs.MARK) lets a later run replace this file and refuse any other of the same name.
+    meta = ({"CreationDate": None, "Creator": outputs.MARK} if out.suffix == ".pdf"
+            else {"Software": outputs.MARK})
     fig.savefig(out, dpi=200 if out.suffix == ".png" else None, metadata=meta)
     return out
