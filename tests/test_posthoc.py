@@ -299,3 +299,20 @@ def test_plain_sac_trains_on_the_default_task_only(db_url):
     assert kappas and set(kappas) == {1.0}
     train_rows = [e for e in ResultStore(db_url).evaluations(res.run_id) if e["split"] == "train"]
     assert {e["kappa"] for e in train_rows} == {1.0}
+
+
+@pytest.mark.parametrize("args", [["--kappa", "1:2:2", "--label", "stress"], ["--contexts", "stress"],
+                                  ["--contexts", "stress", "--force"]])
+def test_eval_never_replaces_the_stress_tests_rows(db_url, trained, args):
+    """Only `bcpo stress` writes split stress (Fig. 5's rows): `eval --label stress` or `--contexts
+    stress` (whose label defaults to stress) store theirs as stress@posthoc, --force included."""
+    _, rid = trained
+    assert _invoke("stress", "--db", db_url, "--kappa", "0.1:5.0:4", "--episodes", "2").exit_code == 0
+    store = ResultStore(db_url)
+    stress = lambda: [e for e in store.evaluations(rid) if e["split"] == "stress"]  # noqa: E731
+    before = stress()
+    assert len(before) == 8
+    r = _invoke("eval", "--db", db_url, *args)
+    assert r.exit_code == 0, r.output
+    assert stress() == before and "stress@posthoc" in r.text
+    assert any(e["split"] == "stress@posthoc" for e in store.evaluations(rid))

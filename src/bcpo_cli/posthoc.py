@@ -93,6 +93,8 @@ class EvalPlan:
     latent: str | None = None
     """A ``LATENT_MODES`` name: roll a coded agent out with its code replaced (``evaluation.LatentSwap``),
     stored as ``<label>@<mode>``; its rollouts are the plain evaluation's (same contexts, same seeds)."""
+    stress: bool = False
+    """This is ``bcpo stress``, the one writer of split ``stress`` (``stored_split``)."""
 
     def __post_init__(self) -> None:
         if (self.contexts is None) == (self.grid is None):
@@ -135,14 +137,20 @@ class EvalPlan:
         return self.episodes * (self.grid.n if self.grid is not None else 1)
 
 
-def stored_split(label: str, cfg: RunConfig, latent: str | None = None) -> str:
+STRESS_SPLIT = "stress"
+"""The split ``bcpo stress`` writes (Fig. 5's rows): only that command writes it."""
+
+
+def stored_split(label: str, cfg: RunConfig, latent: str | None = None, stress: bool = False) -> str:
     """The split a post-hoc evaluation labelled ``label`` is stored under for a run trained with ``cfg``:
     ``label@<latent>`` for a latent-use evaluation (never a training split: training stores no ``@``),
-    else ``label@posthoc`` if training evaluated ``label`` (those rows are the training run's own), else
-    ``label``."""
+    else ``label@posthoc`` if another writer owns ``label`` (training evaluated it, so those rows are the
+    run's own; or it is ``bcpo stress``'s split and this is not ``bcpo stress``, ``stress``), else
+    ``label``: a post-hoc evaluation never replaces rows it did not write."""
     if latent is not None:
         return f"{label}@{latent}"
-    return label + POSTHOC if label in cfg.eval.splits else label
+    owned = label in cfg.eval.splits or (label == STRESS_SPLIT and not stress)
+    return label + POSTHOC if owned else label
 
 
 def policy_path(store: ResultStore, rec: RunRecord, artifacts_root: Path) -> Path:
@@ -208,7 +216,7 @@ def evaluate_run(
     kappas = plan.kappas(agent.train_set, cfg.taskspec)
     rolls: list[Rollout] = evaluate(agent, pool, kappas, cfg.seed, plan.label, device, on_done,
                                     latent=plan.latent)
-    step, split = rec.steps, stored_split(plan.label, cfg, plan.latent)
+    step, split = rec.steps, stored_split(plan.label, cfg, plan.latent, plan.stress)
     rets = np.array([r.episode_return for r in rolls])
     now = time.time()
     store.replace_evaluation(

@@ -11,12 +11,12 @@ from ..algos import ALGOS
 from ..algos.base import has_code
 from ..config import ConfigError
 from ..envs import TASKS
-from ..policy import PolicyError
+from ..policy import PolicyError, run_config
 from ..posthoc import (
     CONTEXTS,
-    POSTHOC,
     STRESS_PER_KAPPA,
     STRESS_POINTS,
+    STRESS_SPLIT,
     EvalPlan,
     EvalResult,
     KappaGrid,
@@ -123,7 +123,8 @@ def stress_cmd(
     beyond training, stored as split 'stress' ('stress@<mode>' with --latent); runs that already hold it
     are skipped (--force: again)."""
     try:
-        plan = EvalPlan("stress", grid=KappaGrid.parse(kappa), episodes=episodes, latent=latent)
+        plan = EvalPlan(STRESS_SPLIT, grid=KappaGrid.parse(kappa), episodes=episodes, latent=latent,
+                        stress=True)
     except ConfigError as e:
         bad_input(str(e))
     _run_plan(plan, run, algo, env, tag, db, device, artifacts, force)
@@ -148,6 +149,17 @@ def select_runs(
     return store.list_runs(algo=algo, env=env, tag=tag, status="COMPLETED")
 
 
+def _holds_grid(store: ResultStore, rec: RunRecord, plan: EvalPlan) -> bool:
+    """Whether ``rec`` already holds ``plan``'s kappa grid under the split the plan stores it as (its
+    config read from the store: the run's policy may be gone)."""
+    try:
+        cfg = run_config(rec.config_json)
+    except ConfigError:
+        return False
+    return already_evaluated(store, rec, stored_split(plan.label, cfg, plan.latent, plan.stress),
+                             plan.grid_kappas())
+
+
 def _run_plan(
     plan: EvalPlan, refs: list[str] | None, algo: str | None, env: str | None, tag: str | None,
     db: str | None, device: str, artifacts: str | None, force: bool = False,
@@ -166,17 +178,14 @@ def _run_plan(
                 cfg, agent = load_run_policy(store, rec, root, dev)
             except PolicyError as e:
                 # a run that already holds this grid needs no policy (an old run kept none): skip it
-                if not force and plan.grid is not None and any(
-                        already_evaluated(store, rec, s, plan.grid_kappas())
-                        for s in ((plan.label, plan.label + POSTHOC) if plan.latent is None
-                                  else (f"{plan.label}@{plan.latent}",))):
+                if not force and plan.grid is not None and _holds_grid(store, rec, plan):
                     continue
                 bad_input(str(e))
             if plan.latent is not None and not has_code(agent):
                 bad_input(f"run {rec.id} is {rec.algo}, which has no code to replace; --latent is for "
                           f"{', '.join(sorted(CODED))} runs (select them with --algo)")
             # never the training-time rows: a label the run trained with is stored as <label>@posthoc
-            split = stored_split(plan.label, cfg, plan.latent)
+            split = stored_split(plan.label, cfg, plan.latent, plan.stress)
             if force or not already_evaluated(store, rec, split, plan.kappas(agent.train_set, cfg.taskspec)):
                 todo.append(rec)
                 splits.add(split)
