@@ -250,3 +250,33 @@ def test_an_entry_point_that_is_not_a_contextual_env_is_a_clear_error(tmp_path, 
     monkeypatch.syspath_prepend(str(tmp_path))
     with pytest.raises(TaskError, match=r"without .*set_kappa"):
         resolve_task("bad")
+
+
+def test_two_different_tasks_under_one_name_are_refused_not_pooled(tmp_path, monkeypatch):
+    """A task's identity is its content: a second task file with the first one's ``name`` but other
+    targets would have its runs pooled into the first's Table 2 cell.  Refused (exit 2, the database
+    byte-identical), within one database and within one sweep."""
+    from typer.testing import CliRunner
+
+    from bcpo_cli.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("BCPO_DB", raising=False)
+    body = ('name = "my-hopper"\ngym_id = "Hopper-v5"\n[[targets]]\nkind = "{kind}"\n'
+            'names = ["{name}"]\n[contexts]\ntrain = [0.75, 2.0]\ndiscrete = [0.75, 1.0, 1.5, 2.0]\n')
+    (tmp_path / "a.toml").write_text(body.format(kind="body_mass", name="torso"))
+    (tmp_path / "b.toml").write_text(body.format(kind="geom_friction", name="foot_geom"))
+    (tmp_path / "tiny.toml").write_text('[sac]\nwarmup_steps = 50\nbatch_size = 16\nhidden = [16]\n'
+                                        '[eval]\ninterval = 100\nepisodes = 1\n'
+                                        '[env]\nmax_episode_steps = 20\n')
+    run = lambda env, seed="0": CliRunner().invoke(app, [  # noqa: E731
+        "train", "--algo", "dr", "--env", env, "--steps", "100", "--seed-start", seed,
+        "--config", "tiny.toml", "--threads", "1"])
+    r = run("a.toml")
+    assert r.exit_code == 0, r.output
+    before = (tmp_path / "results.db").read_bytes()
+    r = run("b.toml", "1")
+    text = " ".join(r.output.split())
+    assert r.exit_code == 2 and "'my-hopper'" in text and "a `name` of its own" in text, r.output
+    assert (tmp_path / "results.db").read_bytes() == before
+    assert run("a.toml", "1").exit_code == 0  # the same file again: the same task

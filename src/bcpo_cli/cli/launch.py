@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -135,6 +136,28 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOp
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
 
 
+def check_task_identity(cfgs: Sequence[RunConfig], store: ResultStore) -> None:
+    """A task's identity is its content: raise ``ValueError`` if one name would stand for two different
+    task specs in ``store`` (a stored run's, or another of ``cfgs``), which the reports would pool into one
+    Table 2 cell.  Built-in tasks carry no spec; their names are reserved (a task file cannot take one)."""
+    mine: dict[str, dict] = {}
+    for cfg in cfgs:
+        if cfg.spec is None:
+            continue
+        spec = cfg.to_dict()["spec"]
+        if mine.setdefault(cfg.env, spec) != spec:
+            raise ValueError(f"two different task files are both named {cfg.env!r}; valid: a task file "
+                             "name of its own for each (its `name` key)")
+    for name, spec in mine.items():
+        for rec in store.list_runs(env=name):
+            stored = json.loads(rec.config_json).get("spec")
+            if stored != spec:
+                raise ValueError(
+                    f"task {name!r} in this database (run {rec.id}) is a different task from this file's "
+                    "(its model, targets or contexts differ), and its runs would be pooled with these; "
+                    "valid: give this file a `name` of its own, or use another --db")
+
+
 def launch(
     cfgs: Sequence[RunConfig], url: str, opts: LaunchOptions,
     tags: Mapping[str, dict[str, str]] | None = None,
@@ -153,6 +176,11 @@ def launch(
         except executor.ExecutorUnavailable as e:
             bad_input(str(e))
     store = open_store(url, write=True)
+    try:
+        check_task_identity(cfgs, store)
+    except ValueError as e:
+        store.close()
+        bad_input(str(e))
     todo: list[RunConfig] = []
     labels: dict[int, str] = {}
     totals: dict[int, int] = {}
