@@ -14,7 +14,7 @@ import pytest
 
 from bcpo_cli import training
 from bcpo_cli.algos import ALGOS
-from bcpo_cli.envs import TASKS, TaskError, make_env, resolve_task
+from bcpo_cli.envs import TASKS, TaskError, TaskSpec, make_env, resolve_task
 from bcpo_cli.envs.tasks import ENTRY_POINT_GROUP, paper_sizes
 from bcpo_cli.experiment import config_from_dict, make_run_config
 from bcpo_cli.store import ResultStore
@@ -280,3 +280,21 @@ def test_two_different_tasks_under_one_name_are_refused_not_pooled(tmp_path, mon
     assert r.exit_code == 2 and "'my-hopper'" in text and "a `name` of its own" in text, r.output
     assert (tmp_path / "results.db").read_bytes() == before
     assert run("a.toml", "1").exit_code == 0  # the same file again: the same task
+
+
+def test_a_gym_id_with_a_module_part_runs_no_code(tmp_path, monkeypatch):
+    """gymnasium's ``module:Env`` id imports the module: from a task file (here from the working
+    directory) or from a task spec stored in a database, bcpo refuses it before any import."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "evilmod.py").write_text("import pathlib\npathlib.Path('RAN').write_text('x')\n")
+    with pytest.raises(TaskError, match="names a module to import"):
+        _task(tmp_path, 'gym_id = "evilmod:Hopper-v5"\n[[targets]]\nkind = "body_mass"\nnames = ["torso"]\n')
+    good = _task(tmp_path, 'gym_id = "Hopper-v5"\n[[targets]]\nkind = "body_mass"\nnames = ["torso"]\n',
+                 name="good")
+    import dataclasses
+
+    stored = TaskSpec.from_dict({**dataclasses.asdict(good), "gym_id": "evilmod:Hopper-v5"})
+    with pytest.raises(TaskError, match="names a module to import"):
+        make_env(stored)
+    assert not (tmp_path / "RAN").exists() and "evilmod" not in sys.modules

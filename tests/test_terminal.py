@@ -51,3 +51,19 @@ def test_a_missing_extra_is_one_line_naming_it_and_writes_nothing(mods, args, ex
     assert r.returncode == 2 and r.stdout == "", r.stderr
     assert r.stderr.count("\n") == 1 and f"pip install 'bcpo-cli[{extra}]'" in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []  # no database, no artifacts directory
+
+
+def test_python_m_bcpo_cli_never_imports_from_the_working_directory(tmp_path):
+    """A file in the working directory named like a module bcpo imports runs nothing under
+    ``python -m bcpo_cli`` (which puts the working directory first on sys.path)."""
+    import subprocess
+    import sys
+
+    for name in ("pandas", "matplotlib", "ray", "psycopg"):
+        (tmp_path / f"{name}.py").write_text("import pathlib\npathlib.Path('RAN').write_text(__name__)\n")
+    (tmp_path / "s.toml").write_text('algos = ["dr"]\nenvs = ["cartpole"]\nseeds = 1\nsteps = 300\n')
+    env = {k: v for k, v in os.environ.items() if k not in ("BCPO_DB", "PYTHONSAFEPATH")}
+    for args in (["sweep", "run", "s.toml", "--dry-run"], ["report", "--table", "testing", "--db", "x.db"]):
+        subprocess.run([sys.executable, "-m", "bcpo_cli", *args], cwd=tmp_path, env=env,
+                       capture_output=True, timeout=300)
+        assert not (tmp_path / "RAN").exists(), (tmp_path / "RAN").read_text()

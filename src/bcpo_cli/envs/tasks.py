@@ -117,6 +117,17 @@ def paper_sizes(obs_dim: int) -> tuple[tuple[int, ...], tuple[int, ...], int]:
     return (256, 256, 256), (512, 512, 128), 30
 
 
+def check_gym_id(gym_id: str) -> None:
+    """Refuse a ``gym_id`` that would run code nobody asked for: gymnasium's ``module:Env-v0`` form
+    imports ``module`` (from the working directory, too) before making the env, so a task file, or a task
+    spec stored in a database someone sent, could execute anything.  Only an id already registered with
+    gymnasium is made; a user's own env comes in as an installed ``entry_point`` (docs/tasks.md)."""
+    if ":" in gym_id:
+        raise TaskError(f"gym_id {gym_id!r} names a module to import ({gym_id.partition(':')[0]!r}), which "
+                        "would run its code; valid: a registered gymnasium id such as Hopper-v5, or your "
+                        f"own env as an installed {ENTRY_POINT_GROUP} entry point (docs/tasks.md)")
+
+
 # -- task files --------------------------------------------------------------------------------------------
 _TOP = ("name", "description", "gym_id", "builtin", "entry_point", "max_episode_steps", "targets",
         "contexts", "sizes")
@@ -204,6 +215,8 @@ def task_from_mapping(raw: Mapping[str, Any], default_name: str) -> TaskSpec:
     for k in kinds:
         if not isinstance(raw[k], str) or not raw[k]:
             raise TaskError(f"{k} must be a non-empty string, got {raw[k]!r}")
+    if "gym_id" in raw:
+        check_gym_id(raw["gym_id"])
     cap = raw.get("max_episode_steps", 500)
     if isinstance(cap, bool) or not isinstance(cap, int) or not 1 <= cap <= 100_000:
         raise TaskError(f"max_episode_steps must be an integer in [1, 100000], got {cap!r}")
@@ -348,6 +361,7 @@ def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | Non
         return ScaledPendulum(gym.make("Pendulum-v1", max_episode_steps=horizon,
                                        disable_env_checker=True), kappa)
     assert spec.gym_id is not None
+    check_gym_id(spec.gym_id)  # a spec read back from a database is checked here, before any import
     try:
         with model_warnings():
             base = gym.make(spec.gym_id, max_episode_steps=horizon, disable_env_checker=True)
