@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import sqlite3
 import sys
 from dataclasses import dataclass, field
@@ -405,3 +406,44 @@ if __name__ == "__main__":
 
     with tempfile.TemporaryDirectory() as t:
         sys.stdout.write(_table(Path(t)) + "\n")
+
+
+@pytest.fixture(scope="module")
+def one_run_db(tmp_path_factory):
+    """A database holding one COMPLETED DR CartPole run (300 steps), made once for the module's tests."""
+    from bcpo_cli import training
+    from bcpo_cli.experiment import make_run_config
+    from conftest import tiny_overrides
+
+    d = tmp_path_factory.mktemp("one-run")
+    url = f"sqlite:///{d / 'results.db'}"
+    res = training.run(make_run_config("dr", "cartpole", 0, 300, tiny_overrides()), url,
+                       artifacts=d / "artifacts")
+    assert res.status == "COMPLETED"
+    return d / "results.db"
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["train", "--algo", "dr", "--env", "cartpole", "--tag", "code_history=x"], "cannot be set or removed"),
+    (["train", "--algo", "dr", "--env", "cartpole", "--tag", "k" * 65 + "=v"], "at most 64"),
+    (["train", "--algo", "dr", "--env", "cartpole", "--tag", "k=" + "v" * 256], "at most 255"),
+    (["runs", "tag", "1", "--set", "k" * 100 + "=v"], "at most 64"),
+    (["runs", "tag", "1", "--set", "k=" + "v" * 300], "at most 255"),
+    (["runs", "tag", "1", "--remove", "code_history"], "cannot be set or removed"),
+    (["train", "--algo", "dr", "--env", "long.toml"], "at most 32"),
+])
+def test_tags_and_names_the_store_cannot_hold_alike_on_every_backend(tmp_path, monkeypatch, one_run_db,
+                                                                     args, needle):
+    """Limits checked before writing, the same on SQLite (which stores any length) and PostgreSQL (which
+    refused with a raw DataError and left a QUEUED run): tag keys 64, values 255, task names 32; tags the
+    trainer owns (code_history: a run given one by hand failed with an IndexError) are refused."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("BCPO_DB", raising=False)
+    shutil.copy(one_run_db, tmp_path / "results.db")
+    url = f"sqlite:///{tmp_path / 'results.db'}"
+    (tmp_path / "long.toml").write_text(f'name = "{"n" * 40}"\ngym_id = "Hopper-v5"\n[[targets]]\n'
+                                        'kind = "body_mass"\nnames = ["torso"]\n')
+    before = (tmp_path / "results.db").read_bytes()
+    r = CliRunner().invoke(app, [*args, "--db", url])
+    assert r.exit_code == 2 and needle in " ".join(r.output.split()), r.output
+    assert (tmp_path / "results.db").read_bytes() == before

@@ -322,3 +322,29 @@ def test_commands_that_only_read_leave_a_committed_database_byte_identical(tmp_p
         assert r.exit_code in (0, 1), (args, r.output)  # report: no COMPLETED run yet, said plainly
         assert hashlib.sha256(db.read_bytes()).hexdigest() == before, args
     assert sorted(p.name for p in tmp_path.iterdir()) == ["example.db", "s.toml"]
+
+
+@pytest.mark.parametrize("value", ["[/x]", "v[v2]", "[bold]x[/bold]"])
+def test_markup_in_user_strings_is_printed_as_text(tmp_path, monkeypatch, value):
+    """A tag value, a stored string or an --out name holding rich markup ("[/x]" crashed rich, "[v2]"
+    vanished from "wrote fig[v2].png") is printed as the text it is, by every command that shows it."""
+    from bcpo_cli import training
+    from bcpo_cli.experiment import make_run_config
+    from conftest import tiny_overrides
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("BCPO_DB", raising=False)
+    url = f"sqlite:///{tmp_path / 'results.db'}"
+    res = training.run(make_run_config("dr", "cartpole", 0, 300, tiny_overrides()), url)
+    assert res.status == "COMPLETED"
+    invoke = lambda *a: CliRunner().invoke(app, [*a, "--db", url])  # noqa: E731
+    r = invoke("runs", "tag", "1", "--set", f"note={value}")
+    assert r.exit_code == 0 and value in r.output, r.output
+    r = invoke("runs", "show", "1")
+    assert r.exit_code == 0 and value in r.output, r.output
+    r = invoke("runs", "list", "--tag", f"note={value}")
+    assert r.exit_code == 0 and "COMPLETED" in r.output, r.output
+    r = invoke("report", "--table", "testing", "--tag", f"note={value}")
+    assert r.exit_code == 0, r.output
+    r = invoke("report", "--figure", "eval-curves", "--out", "fig[v2].png")
+    assert r.exit_code == 0 and "wrote fig[v2].png" in r.output and (tmp_path / "fig[v2].png").is_file()

@@ -484,3 +484,21 @@ def test_drivers_registering_one_config_at_once_get_one_run(db_url):
     assert results == [rec.id] * CLAIMERS and rec.config_hash == "same" and rec.status == "QUEUED"
     assert store.params(rec.id) == {"sac.lr": 3e-4, "algo": "dr"}
     store.close()
+
+
+@pytest.mark.both_databases
+def test_selectors_never_feed_like_wildcards(db_url):
+    """``%`` and ``_`` in a run reference or a ``--tag key=prefix*`` are text, not SQL LIKE wildcards: a
+    lone ``%`` picked a run, and ``arm=%*`` matched every arm."""
+    s = ResultStore(db_url)
+    a = s.create_run(config_hash="abc123", algo="dr", env="cartpole", seed=0, steps=1, config={},
+                     params={}, provenance={})
+    b = s.create_run(config_hash="abd999", algo="dr", env="cartpole", seed=1, steps=1, config={},
+                     params={}, provenance={})
+    s.set_tags(a, {"arm": "old_1"})
+    s.set_tags(b, {"arm": "oldX1"})
+    assert s.get_run("%") is None and s.get_run("ab_") is None and s.get_run("abc").id == a
+    assert [r.id for r in s.list_runs(tag="arm=%*")] == []
+    assert [r.id for r in s.list_runs(tag="arm=old_*")] == [a]  # "_" is a character, not "any one"
+    assert [r.id for r in s.list_runs(tag="arm=old*")] == [a, b]
+    s.close()

@@ -29,5 +29,12 @@ MAX_THREADS = 256
 """Torch threads per run."""
 MAX_UPDATES_PER_STEP = 1_000
 """SAC gradient steps per environment step (Table 4: 1)."""
+TAG_KEY_CHARS = 64
+"""Characters of a tag key (``tags.key``, VARCHAR(64)): checked before writing, so SQLite (which does not
+enforce a VARCHAR length) and PostgreSQL (which refuses) take the same tags."""
+TAG_VALUE_CHARS = 255
+"""Characters of a tag value (``tags.value``, VARCHAR(255))."""
+TASK_NAME_CHARS = 32
+"""Characters of a task's name (``runs.env``, VARCHAR(32))."""
 MAX_WIDTH = 65_536
 """A hidden layer's width or a batch size (Table 3: 256)."""

@@ -7,6 +7,7 @@ import statistics
 
 import torch
 import typer
+from rich.text import Text
 
 from .. import bench
 from ..algos import ALGOS
@@ -42,7 +43,8 @@ def bench_cmd(
     require_extra("stable_baselines3", "bench", "bcpo bench (Stable-Baselines3 is its yardstick)")
     t = threads or host_cores()
     torch.set_num_threads(t)
-    say = out.print
+    def say(text: str) -> None:  # our own fixed headings' markup; the values are numbers and names
+        out.print(Text.from_markup(text))
     say(f"torch {torch.__version__}, device {device}, {t} threads on {host_cores()} cores; env {env}, "
         f"algo {algo}; Table 4 protocol, warm-up {bench.WARMUP}, timed {steps} steps after a "
         f"{bench.BURN}-step burn-in, evaluation off")

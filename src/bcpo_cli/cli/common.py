@@ -23,6 +23,7 @@ from rich.text import Text
 from sqlalchemy.engine import make_url
 
 from ..eta import RunClock, format_eta
+from ..limits import TAG_KEY_CHARS, TAG_VALUE_CHARS
 from ..store import (
     ResultStore,
     StoreOpenError,
@@ -32,13 +33,15 @@ from ..store import (
     scrub,
     validate_url,
 )
-from ..training import ARTIFACTS_ENV, resolve_artifacts
+from ..training import ARTIFACTS_ENV, CODE_TAG, resolve_artifacts
 
 DEFAULT_DB = "sqlite:///results.db"
 # Messages are not hard-wrapped when stderr is a pipe or a file (a cron job's log, a test): a line break
 # rich inserted at $COLUMNS would split a message mid-phrase for whoever greps it.
-console = Console(stderr=True, soft_wrap=not sys.stderr.isatty())
-out = Console()
+# markup=False: every string printed is text, whatever it holds ("[/x]" in a tag, a failure reason, a
+# path): rich would read it as markup and crash or drop it.  Styled parts are rich Text objects.
+console = Console(stderr=True, soft_wrap=not sys.stderr.isatty(), markup=False)
+out = Console(markup=False)
 
 DBOption = typer.Option(
     None, "--db",
@@ -92,16 +95,35 @@ def task_filter(env: str | None, store: ResultStore) -> str | None:
     bad_input(f"invalid --env {env!r}; valid: {', '.join([*TASKS, *stored])}, or a task file (.toml)")
 
 
+RESERVED_TAGS = {CODE_TAG: "training writes it (the code that made the run's rows, its provenance)"}
+"""Tags the trainer owns (``training.CODE_TAG``): no command takes them from a user."""
+
+
+def check_tag_key(key: str, option: str) -> None:
+    """Exit 2 unless ``key`` may be given by a user: not one the trainer owns, within the store's length."""
+    if key in RESERVED_TAGS:
+        bad_input(f"{option}: tag {key!r} cannot be set or removed by hand: {RESERVED_TAGS[key]}")
+    if len(key) > TAG_KEY_CHARS:
+        bad_input(f"{option}: tag key {key[:20]!r}... has {len(key)} characters; valid: at most "
+                  f"{TAG_KEY_CHARS}")
+
+
 def parse_tags(items: list[str], option: str = "--tag") -> dict[str, str]:
-    """``KEY=VALUE`` items of ``option`` as a mapping; a malformed item or a repeated key is bad input."""
+    """``KEY=VALUE`` items of ``option`` as a mapping; a malformed item, a repeated key, a key the trainer
+    owns, or a key or value longer than the store holds (on every backend alike) is bad input."""
     out: dict[str, str] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip() or not value.strip():
             bad_input(f"{option} must be KEY=VALUE with both parts non-empty, got {item!r}")
-        if key.strip() in out:
-            bad_input(f"{option} {key.strip()!r} is given twice")
-        out[key.strip()] = value.strip()
+        key, value = key.strip(), value.strip()
+        if key in out:
+            bad_input(f"{option} {key!r} is given twice")
+        check_tag_key(key, option)
+        if len(value) > TAG_VALUE_CHARS:
+            bad_input(f"{option} {key}=...: the value has {len(value)} characters; valid: at most "
+                      f"{TAG_VALUE_CHARS}")
+        out[key] = value
     return out
 
 

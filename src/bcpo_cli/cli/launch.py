@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 import typer
 from rich.table import Table
+from rich.text import Text
 from sqlalchemy.engine import make_url
 
 from .. import executor
@@ -212,7 +213,8 @@ def launch(
                 results = executor.run_local(todo, url, device, n, ui.update, ui.finish,
                                              artifacts=artifacts, threads=opts.threads)
     except KeyboardInterrupt:
-        console.print("[yellow]interrupted[/]: runs marked KILLED; re-run the same command to resume")
+        console.print(Text.assemble(("interrupted", "yellow"),
+                                    ": runs marked KILLED; re-run the same command to resume"))
         raise typer.Exit(130) from None
     _summary(results)
     if any(r.status == "KILLED" for r in results):
@@ -228,5 +230,5 @@ def _summary(results: Sequence[RunResult]) -> None:
     for r in sorted(results, key=lambda r: r.run_id):
         color = {"COMPLETED": "green", "FAILED": "red", "KILLED": "yellow"}.get(r.status, "")
         t.add_row(str(r.run_id), r.algo, r.env, str(r.seed),
-                  f"[{color}]{r.status}[/]" if color else r.status, str(r.steps_done), r.detail)
+                  Text(r.status, style=color), str(r.steps_done), r.detail)
     out.print(t)

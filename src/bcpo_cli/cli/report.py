@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.text import Text
 
 from .. import outputs
 from ..reports.tables import LAST_K
@@ -154,13 +155,14 @@ def report(
                                          band=band, warmup=warmup_snapshots)
             for it in items:
                 if it.message:
-                    console.print(f"[yellow]skipped[/] {it.kind} {it.name}: {it.message}", highlight=False)
+                    console.print(Text.assemble(("skipped", "yellow"), f" {it.kind} {it.name}: {it.message}"),
+                                  highlight=False)
             done = len(items) - sum(bool(i.message) for i in items)
             console.print(f"wrote {done} of {len(items)} outputs and {out_path / 'index.html'}")
             if not done:
                 raise typer.Exit(1)
     except NoData as e:
-        console.print(f"[bold red]Nothing to report:[/] {e}", highlight=False)
+        console.print(Text.assemble(("Nothing to report:", "bold red"), f" {e}"), highlight=False)
         raise typer.Exit(1) from None
     finally:
         store.close()

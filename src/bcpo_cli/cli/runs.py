@@ -10,15 +10,16 @@ from typing import Any
 
 import typer
 from rich.table import Table
+from rich.text import Text
 from sqlalchemy.exc import SQLAlchemyError
 
 from ..eta import StoredProgress, format_eta, stored_progress, training_start
 from ..store import ResultStore, RunRecord
-from ..training import CODE_TAG
 from .common import (
     DBOption,
     algo_filter,
     bad_input,
+    check_tag_key,
     console,
     open_existing_store,
     open_for_reading,
@@ -167,9 +168,6 @@ def show_run(
     out.print(e)
 
 
-RESERVED_TAGS = {CODE_TAG: "training writes it (the code that made the run's rows, its provenance)"}
-
-
 @app.command("tag")
 def tag_runs(
     runs: list[str] = typer.Argument(..., help="Run ids or unique prefixes of config hashes."),
@@ -188,9 +186,8 @@ def tag_runs(
         keys.append(key.strip())
     if not sets and not keys:
         bad_input("nothing to do: give --set KEY=VALUE and/or --remove KEY")
-    for key in [*sets, *keys]:
-        if key in RESERVED_TAGS:
-            bad_input(f"tag {key!r} cannot be set or removed here: {RESERVED_TAGS[key]}")
+    for key in keys:
+        check_tag_key(key, "--remove")
     if both := sorted(set(sets) & set(keys)):
         bad_input(f"--set and --remove both name {', '.join(both)}; valid: each key once")
     if starred := [f"{k}={v}" for k, v in sets.items() if "*" in v]:
@@ -205,8 +202,8 @@ def tag_runs(
     try:
         done = store.retag(list(recs), sets, keys)  # one transaction: all runs or none
     except SQLAlchemyError as e:
-        console.print(f"[red]error:[/red] the database refused the write, so no run was changed: "
-                      f"{getattr(e, 'orig', None) or e}", highlight=False)
+        console.print(Text.assemble(("error:", "red"), " the database refused the write, so no run was "
+                                    f"changed: {getattr(e, 'orig', None) or e}"), highlight=False)
         raise typer.Exit(1) from None
     for rec in recs.values():
         before, gone = done[rec.id]

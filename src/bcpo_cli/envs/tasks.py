@@ -117,6 +117,11 @@ def paper_sizes(obs_dim: int) -> tuple[tuple[int, ...], tuple[int, ...], int]:
     return (256, 256, 256), (512, 512, 128), 30
 
 
+NAME_CHARS = 32
+"""Characters of a task's name: ``runs.env`` is VARCHAR(32), which PostgreSQL enforces and SQLite does not
+(limits.TASK_NAME_CHARS; the envs package imports nothing of ours)."""
+
+
 def check_gym_id(gym_id: str) -> None:
     """Refuse a ``gym_id`` that would run code nobody asked for: gymnasium's ``module:Env-v0`` form
     imports ``module`` (from the working directory, too) before making the env, so a task file, or a task
@@ -205,6 +210,9 @@ def task_from_mapping(raw: Mapping[str, Any], default_name: str) -> TaskSpec:
     name = raw.get("name", default_name)
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_." for c in name):
         raise TaskError(f"name must be 1+ characters of letters, digits, - _ ., got {name!r}")
+    if len(name) > NAME_CHARS:
+        raise TaskError(f"name {name!r} has {len(name)} characters; valid: at most {NAME_CHARS} (the "
+                        "database's task column, on every backend)")
     if name in BUILTIN_NAMES:
         raise TaskError(f"name {name!r} is a built-in task's; choose another (built-in: "
                         f"{', '.join(BUILTIN_NAMES)})")

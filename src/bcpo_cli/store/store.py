@@ -633,7 +633,7 @@ class ResultStore:
             key, _, value = tag.partition("=")
             sub = select(Tag.run_id).where(Tag.key == key)
             if value.endswith("*"):
-                sub = sub.where(Tag.value.startswith(value[:-1]))
+                sub = sub.where(Tag.value.startswith(value[:-1], autoescape=True))  # % and _ are text
             elif value:
                 sub = sub.where(Tag.value == value)
             q = q.where(Run.id.in_(sub))
@@ -659,7 +659,7 @@ class ResultStore:
                     return _record(row)
             if not ref or not ref.isascii():
                 return None
-            rows = c.execute(select(Run).where(Run.config_hash.startswith(ref))).all()
+            rows = c.execute(select(Run).where(Run.config_hash.startswith(ref, autoescape=True))).all()
         return _record(rows[0]) if len(rows) == 1 else None
 
     def params(self, run_id: int) -> dict[str, Any]:
