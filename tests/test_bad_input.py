@@ -447,3 +447,29 @@ def test_tags_and_names_the_store_cannot_hold_alike_on_every_backend(tmp_path, m
     r = CliRunner().invoke(app, [*args, "--db", url])
     assert r.exit_code == 2 and needle in " ".join(r.output.split()), r.output
     assert (tmp_path / "results.db").read_bytes() == before
+
+
+@pytest.mark.parametrize("kind", ["fifo", "loop", "huge"])
+@pytest.mark.parametrize("where", ["config", "task", "sweep"])
+def test_only_regular_files_are_read_as_config_task_or_sweep_files(tmp_path, monkeypatch, kind, where):
+    """A FIFO as --config, a task file or a sweep file blocked the read forever; a link loop was a raw
+    OSError; a file of any size was read whole.  Each is one line, exit 2, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("BCPO_DB", raising=False)
+    f = tmp_path / "f.toml"
+    if kind == "fifo":
+        os.mkfifo(f)
+    elif kind == "loop":
+        (tmp_path / "g.toml").symlink_to(f)
+        f.symlink_to(tmp_path / "g.toml")
+    else:
+        f.write_text("# " + "x" * (2 << 20) + "\n")
+    args = {"config": ["train", "--algo", "dr", "--env", "cartpole", "--config", "f.toml"],
+            "task": ["train", "--algo", "dr", "--env", "f.toml"],
+            "sweep": ["sweep", "run", "f.toml"]}[where]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    r = CliRunner().invoke(app, [*args, "--dry-run"])
+    text = " ".join(r.output.split())
+    want = {"fifo": "not a regular file", "loop": "cannot be read", "huge": "at most 1,048,576"}[kind]
+    assert r.exit_code == 2 and want in text, r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == before

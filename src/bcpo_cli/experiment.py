@@ -12,8 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
 from .algos import ALGOS
 from .config import (
     ConfigError,
@@ -27,6 +25,7 @@ from .config import (
 )
 from .encoders import encoder_shape
 from .envs import TASKS, TaskError, TaskSpec, is_task_file, make_env, resolve_task
+from .envs.tasks import read_toml
 from .limits import MAX_SEED, MAX_SEEDS, MAX_STEPS
 
 
@@ -207,16 +206,7 @@ def load_sweep(path: str | Path) -> Sweep:
     """Read a sweep TOML: top-level ``algos envs seeds steps`` and optional ``[sac] [eval] [env] [algo]``,
     plus ``[algo.<name>]`` tables whose keys apply to that algorithm only (``[algo.bcpo] enc_ratio = 5``)."""
     p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"sweep file {str(p)!r} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(
-            f"sweep file {str(p)!r} is not valid TOML: {e} (each key may appear once)"
-        ) from None
-    except IsADirectoryError:
-        raise ConfigError(f"sweep file {str(p)!r} is a directory; pass a .toml file") from None
+    raw = read_toml(p, "sweep file", ConfigError, " (each key may appear once)")
     top = {k: v for k, v in raw.items() if not isinstance(v, Mapping)}
     sections = {k: v for k, v in raw.items() if isinstance(v, Mapping)}
     unknown = sorted(set(top) - set(_SWEEP_KEYS))

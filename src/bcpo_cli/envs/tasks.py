@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import math
+import stat
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -178,10 +179,24 @@ def _strict(d: Mapping[str, Any], valid: Sequence[str], where: str) -> None:
         raise TaskError(f"{where}: unknown key(s) {unknown}; valid: {', '.join(valid)}")
 
 
-def read_toml(p: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
+TOML_MAX_BYTES = 1 << 20
+"""Largest config, task or sweep file read (1 MiB; the repository's largest is a few KB)."""
+
+
+def read_toml(p: Path, what: str, error: type[ValueError], suffix: str = "") -> dict[str, Any]:
     """The parsed TOML file ``p``, or ``error`` saying in one line why not (``what``: "task file",
-    "config file"): missing, a directory, unreadable, not TOML."""
+    "config file", "sweep file"): missing, a directory, not a regular file (a FIFO would block the read
+    forever, a device never end it), larger than TOML_MAX_BYTES, unreadable (a link loop too), not TOML.
+    ``suffix`` is added to a TOML syntax error's message."""
     try:
+        st = p.stat()  # follows links: a loop is an OSError (ELOOP) here, not a raw traceback later
+        if stat.S_ISDIR(st.st_mode):
+            raise IsADirectoryError
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"{what} {str(p)!r} is not a regular file (a pipe, device or socket); valid: a "
+                        "TOML file")
+        if st.st_size > TOML_MAX_BYTES:
+            raise error(f"{what} {str(p)!r} has {st.st_size:,} bytes; valid: at most {TOML_MAX_BYTES:,}")
         return tomllib.loads(p.read_text())
     except FileNotFoundError:
         raise error(f"{what} {str(p)!r} does not exist") from None
@@ -190,7 +205,7 @@ def read_toml(p: Path, what: str, error: type[ValueError]) -> dict[str, Any]:
     except OSError as e:  # unreadable (permissions, I/O error)
         raise error(f"{what} {str(p)!r} cannot be read ({e.strerror or e})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise error(f"{what} {str(p)!r} is not valid TOML: {e}") from None
+        raise error(f"{what} {str(p)!r} is not valid TOML: {e}{suffix}") from None
 
 
 def load_task_file(path: str | Path) -> TaskSpec:
