@@ -158,7 +158,7 @@ def test_no_data_exits_1_with_a_message(db_url, tmp_path):
     (["--table", "testing", "--stats", "bayes"], "valid: rliable"),
     (["--table", "testing", "--algo", "ppo"], "valid: bcpo"),
     (["--table", "testing", "--env", "mars"], "valid: cartpole"),
-    (["--table", "testing", "--last-k", "0"], "at least 1"),
+    (["--table", "testing", "--last-k", "0"], "--last-k must be >= 1"),
     (["--figure", "stress", "--out", "x.png", "--band", "sd"], "valid: se, range, seeds, ci"),
     (["--table", "testing", "--band", "se"], "--band goes with --figure or --all"),
     (["--figure", "stress", "--out", "x.png", "--warmup-snapshots"], "--warmup-snapshots goes with"),

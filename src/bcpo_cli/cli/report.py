@@ -8,6 +8,7 @@ import typer
 from rich.text import Text
 
 from .. import outputs
+from ..limits import MAX_EPISODES
 from ..reports.tables import LAST_K
 from ..store import ResultStore
 from .common import DBOption, bad_input, console, open_for_reading, out, tag_filter, task_filter
@@ -89,8 +90,8 @@ def report(
             bad_input("--band goes with --figure or --all")
     if warmup_snapshots and not (figure == "embedding" or all_):
         bad_input("--warmup-snapshots goes with --figure embedding or --all")
-    if last_k < 1:
-        bad_input(f"--last-k must be at least 1, got {last_k}")
+    if not 1 <= last_k <= MAX_EPISODES:
+        bad_input(f"--last-k must be >= 1 and <= {MAX_EPISODES:,} (evaluations of a run), got {last_k}")
     tag_filter(tag)
     if figure is not None:
         if out_path is None or out_path.suffix.lower() not in P.SUFFIXES:
