@@ -155,6 +155,8 @@ SWEEP_DOC = st.fixed_dictionaries(
 @example(doc={"sac": {"lr": float("inf")}}, algo="dr")
 @example(doc={"sac": {"batch_size": 10**40}}, algo="dr")
 @example(doc={"algo": {"snapshots": [0.5, 0.5]}}, algo="bcpo")
+@example(doc={"sac": {"buffer_size": float("inf")}}, algo="bcpo")  # found: a raw OverflowError
+@example(doc={"sac": {"gamma": 10**400}}, algo="bcpo")  # found: int too large to convert to float
 def test_config_files(tmp_path, doc, algo):
     check_config(doc, algo, tmp_path)
 
@@ -176,8 +178,10 @@ def test_sweep_files(tmp_path, doc):
 
 
 # -- URLs: never a password shown ------------------------------------------------------------------------
-PASSWORD = st.text(alphabet=string.ascii_letters + string.digits + "@:/?#%&=[]!$'()*+,;~.-_", min_size=4,
-                   max_size=16).filter(lambda s: any(c.isalnum() for c in s))
+# Every password carries "Z7q", so a hit in a message is the password, not a word that contains it ("data"
+# in "database"); around it any character a password may hold, URL-reserved ones included.
+PASSWORD = st.builds(lambda a, b: a + "Z7q" + b, *[st.text(
+    alphabet=string.ascii_letters + string.digits + "@:/?#%&=[]!$'()*+,;~.-_", max_size=8)] * 2)
 URL_FORM = st.sampled_from([
     "postgresql+psycopg://me:{pw}@h/db", "postgresql+psycopg://me:{pw}@h:{port}/db",
     "postgresql+psycopg://h/db?user=me&password={pw}", "postgresql+psycopg://h:{port}/db?password={pw}",
@@ -212,6 +216,8 @@ def check_url(form: str, pw: str, port: str) -> None:
 @given(form=URL_FORM, pw=PASSWORD, port=st.one_of(st.sampled_from(["5432", "99999", "x", ""]), TEXT))
 @example(form="postgresql+psycopg://h:{port}/db?password={pw}", pw="hunter2", port="notaport")
 @example(form="postgresql+psycopg://me:{pw}@x@h/db", pw="s3cret", port="")
+@example(form="postgresql+psycopg://h:{port}/db?password={pw}", pw="@000", port="5432")  # found: shown
+@example(form="postgresql+psycopg://h/db?user=me&password={pw}", pw="&000", port="5432")
 def test_urls(form, pw, port):
     check_url(form, pw, port)
 

@@ -227,6 +227,16 @@ def _check_value(value: Any, where: str) -> None:
             raise ConfigError(f"{where} lists {dup} more than once; give each once")
 
 
+MAX_FLOAT_INT = 10**300
+"""An integer past this is no float a setting could mean (10**400 overflowed the conversion)."""
+
+
+def _short(value: Any) -> str:
+    """A value for a message: a 400-digit integer as its first digits and its length."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
+
+
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     origin = typing.get_origin(hint)
     if origin is tuple:
@@ -244,12 +254,15 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             raise ConfigError(f"{where} must be true or false, got {value!r}")
         return value
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or (isinstance(value, float) and not math.isfinite(value)) or int(value) != value):
+            raise ConfigError(f"{where} must be an integer, got {_short(value)}")
         return int(value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
+            raise ConfigError(f"{where} must be a number, got {_short(value)}")
+        if isinstance(value, int) and abs(value) > MAX_FLOAT_INT:
+            raise ConfigError(f"{where} must be a finite number, got {_short(value)}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):

@@ -83,6 +83,18 @@ def _scheme_only(url: str) -> str:
     return f"{scheme}://{HIDDEN}" if sep else HIDDEN
 
 
+def _ambiguous(url: str) -> bool:
+    """Whether ``url``'s credentials cannot be told from its host: a raw ``@`` anywhere but once before
+    the host (SQLAlchemy splits at the last ``@`` of the whole URL, so one in a password, path or query
+    moves the host into the password and part of the password into the host)."""
+    scheme, _, rest = url.partition("://")
+    cut = re.search(r"[/?#]", rest)
+    netloc, tail = (rest[:cut.start()], rest[cut.start():]) if cut else (rest, "")
+    if scheme.startswith("sqlite"):  # a file path may hold '@'; credentials are refused apart
+        return netloc.count("@") > 1
+    return netloc.count("@") > 1 or "@" in tail
+
+
 def redact(url: str) -> str:
     """``url`` with its password (if any) replaced by ``***``: the only form of a URL ever shown or logged.
     libpq also takes passwords as query parameters (``?password=...``, ``sslpassword``): masked too.  A
@@ -94,8 +106,7 @@ def redact(url: str) -> str:
         u = make_url(url)
     except (ArgumentError, ValueError):
         return _scheme_only(url)
-    netloc = url.partition("://")[2].split("/", 1)[0].split("?", 1)[0]
-    if netloc.count("@") > 1 or (u.get_backend_name() == "sqlite" and (u.username or u.password)):
+    if _ambiguous(url) or (u.get_backend_name() == "sqlite" and (u.username or u.password)):
         return _scheme_only(url)
     secret = {k: "bcpo-masked" for k in u.query if "password" in k.lower()}
     return u.update_query_dict(secret).render_as_string(hide_password=True).replace("bcpo-masked", "***")
@@ -191,10 +202,10 @@ def validate_url(url: str) -> str:
     """Parse ``url`` (SQLAlchemy URL or a bare path, taken as SQLite); raise ``StoreURLError``."""
     if "://" not in url:
         url = f"sqlite:///{url}"
-    if url.partition("://")[2].split("/", 1)[0].split("?", 1)[0].count("@") > 1:
+    if _ambiguous(url):
         raise StoreURLError(
-            f"invalid database URL {redact(url)!r}: its credentials hold a raw '@', so the host cannot be "
-            "told from the password; valid: percent-encode '@' in a user name or password as %40"
+            f"invalid database URL {redact(url)!r}: it holds a raw '@' besides the one before the host, so "
+            "the host cannot be told from the password; valid: percent-encode '@' as %40"
         )
     try:
         u = make_url(url)
