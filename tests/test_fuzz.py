@@ -34,7 +34,10 @@ MARKUP = st.sampled_from(["[/x]", "[v2]", "[bold]b[/bold]", ":smile:", "%", "_",
 TEXT = st.one_of(st.text(max_size=12), MARKUP, st.text(alphabet=string.printable, max_size=40))
 NUMBER = st.one_of(
     st.integers(min_value=-(10**30), max_value=10**30), st.integers(min_value=-3, max_value=600),
-    st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0, 1, -1, 2**31, 2**63, 10**400]),
+    # no subnormals: training sets flush-to-zero for the process (torch.set_flush_denormal), and then
+    # Hypothesis refuses to generate them
+    st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False),
+    st.sampled_from([0, 1, -1, 2**31, 2**63, 10**400]),
 )
 SCALAR = st.one_of(NUMBER, st.booleans(), TEXT)
 VALUE = st.one_of(SCALAR, st.lists(SCALAR, max_size=4))
