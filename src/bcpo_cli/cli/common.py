@@ -58,7 +58,7 @@ ArtifactsOption = typer.Option(
 
 
 _URLS: list[str] = []
-"""Every database URL this command was given (``resolve_db``): their secrets never reach a message."""
+"""The database URL of the command running (``resolve_db``): its secrets never reach a message."""
 
 
 def hide_secrets(text: str) -> str:
@@ -154,8 +154,7 @@ def require_extra(module: str, extra: str, what: str) -> None:
 
 def resolve_db(db: str | None) -> str:
     url = db or os.environ.get("BCPO_DB") or DEFAULT_DB
-    if url not in _URLS:
-        _URLS.append(url)
+    _URLS[:] = [url]  # this command's database: a process running several commands masks only its own
     try:
         return validate_url(url)
     except StoreURLError as e:
