@@ -433,3 +433,19 @@ def test_the_summary_is_the_claims_tables_own(tmp_path, quick_bootstrap):
                for line in lines)
     assert any("Hopper" in line and "vs DR 1 [1, 1] ✓" in line for line in lines)
     store.close()
+
+
+def test_the_summary_and_claims_in_latex_are_plain_ascii(tmp_path, quick_bootstrap):
+    """The summary's marks (✓ ✗ ?) and an unreached multiple (∞) reach pdflatex escaped."""
+    from bcpo_cli.reports import bundle
+    from bcpo_cli.reports import formats as fm
+    from bcpo_cli.reports.data import Selection
+
+    db = tmp_path / "example.db"
+    shutil.copy(EXAMPLE, db)
+    store = ResultStore(f"sqlite:///{db}", migrate=False)
+    for name in ("summary", "claims"):
+        grids, _ = bundle.table_grids(store, name, Selection(), 5)
+        tex = fm.render(grids, "latex")
+        assert tex.isascii(), sorted({c for c in tex if not c.isascii()})
+    store.close()

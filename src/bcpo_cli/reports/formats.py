@@ -364,7 +364,7 @@ LATEX_CHARS: dict[str, str] = {
     "≈": r"$\approx$", "·": r"$\cdot$", "½": r"$\frac{1}{2}$", "↗": r"$\nearrow$", "→": r"$\to$",
     "α": r"$\alpha$", "φ": r"$\phi$", "μ": r"$\mu$", "σ": r"$\sigma$", "Σ": r"$\Sigma$", "√": r"$\surd$",
     "≫": r"$\gg$", "¹": r"$^{1}$", "²": r"$^{2}$", "³": r"$^{3}$", "₁": r"$_{1}$", "₂": r"$_{2}$",
-    "ᵀ": r"$^{\top}$", "✓": r"$\checkmark$",
+    "ᵀ": r"$^{\top}$", "✓": r"$\checkmark$", "✗": r"$\times$", "∞": r"$\infty$", "π": r"$\pi$",
 }
 """Every character of plain text that LaTeX would not print as itself (``~`` is a tie, ``%`` a comment,
 ``_``/``^`` math-only, ``&`` a column, ``#`` a parameter), and the Unicode our texts use, which pdflatex's
