@@ -136,3 +136,11 @@ def test_eval_latent_on_an_algorithm_without_a_code_exits_2(db_url):
     r = _invoke("eval", "--db", db_url, "--latent", "shuffle")
     assert r.exit_code == 2 and "no code to replace" in r.text and "bcpo, mse, pearl" in r.text
     assert ResultStore(db_url).evaluations(1) == before
+
+
+def test_the_reports_latent_modes_are_the_evaluations():
+    """reports.claims keeps its own copy of the modes (reports import no torch/gym code): kept equal."""
+    from bcpo_cli.evaluation import LATENT_MODES
+    from bcpo_cli.reports import claims
+
+    assert claims.LATENT_MODES == LATENT_MODES
