@@ -34,7 +34,7 @@ class Case:
     """Files to create first (name -> text)."""
     db: str = "good"
     """Which database ``{db}`` in ``args`` is: good (a real DB with a run), corrupt, newer, readonly,
-    truncated."""
+    truncated, empty (0 bytes), foreign (another program's SQLite file), older (an older schema)."""
     env: dict[str, str] = field(default_factory=dict)
     links: dict[str, str] = field(default_factory=dict)
     """Symbolic links to create first (name -> target)."""
@@ -302,6 +302,23 @@ CASES = [
          "no database at"),
     Case("mistyped database path (prune)", ("runs", "prune", "--out", "o.db", "--db", "typo.db"),
          "no database at"),
+    # -- a database that is not bcpo's, or not this version's: refused before anything touches it
+    *[Case(f"foreign SQLite file ({' '.join(a[:2])}{' --dry-run' * ('--dry-run' in a)})", a, "is not a bcpo database", db="foreign")
+      for a in (("runs", "list", "--db", "{db}"), ("runs", "tag", "1", "--set", "k=v", "--db", "{db}"),
+                ("eval", "--run", "1", "--db", "{db}"), ("train", *T[1:]),
+                ("train", *T[1:], "--dry-run"), ("report", "--table", "testing", "--db", "{db}"))],
+    *[Case(f"0-byte file ({' '.join(a[:2])})", a, "holds no bcpo results", db="empty")
+      for a in (("runs", "list", "--db", "{db}"), ("runs", "show", "1", "--db", "{db}"),
+                ("runs", "tag", "1", "--set", "k=v", "--db", "{db}"), ("eval", "--run", "1", "--db", "{db}"),
+                ("stress", "--run", "1", "--db", "{db}"), ("runs", "upgrade", "--db", "{db}"))],
+    *[Case(f"database of an older schema ({' '.join(a[:2])})", a, "bcpo runs upgrade --db", db="older")
+      for a in (("runs", "list", "--db", "{db}"), ("runs", "tag", "1", "--set", "k=v", "--db", "{db}"),
+                ("eval", "--run", "1", "--db", "{db}"), ("train", *T[1:]),
+                ("report", "--table", "testing", "--db", "{db}"))],
+    *[Case(f"newer schema ({' '.join(a[:2])})", a, "upgrade bcpo-cli", db="newer")
+      for a in (("report", "--table", "testing", "--db", "{db}"), ("eval", "--run", "1", "--db", "{db}"),
+                ("runs", "prune", "--out", "o.db", "--db", "{db}"),
+                ("runs", "tag", "1", "--set", "k=v", "--db", "{db}"))],
     # -- a password never shown
     Case("password URL of a server that is not running (runs show)", ("runs", "show", "1", "--db", PG_PW),
          "me:***@"),
@@ -312,6 +329,29 @@ def _make_db(kind: str, path: Path) -> None:
     """A real store with one run in it, then damaged as ``kind`` says."""
     if kind == "corrupt":
         path.write_bytes(b"this is not a database\x00" * 100)
+        return
+    if kind == "empty":  # `touch results.db`, or a file made by mktemp
+        path.write_bytes(b"")
+        return
+    if kind == "foreign":  # another program's SQLite file
+        con = sqlite3.connect(path)
+        con.execute("CREATE TABLE notes (id INTEGER PRIMARY KEY, body TEXT)")
+        con.execute("INSERT INTO notes (body) VALUES ('mine')")
+        con.commit()
+        con.close()
+        return
+    if kind == "older":  # written by a bcpo-cli before 0004_run_attempt
+        from sqlalchemy import create_engine, text
+
+        from bcpo_cli.store import migrations
+
+        eng = create_engine(f"sqlite:///{path}")
+        with eng.begin() as c:
+            migrations.migrate(c, stop_before="0004_run_attempt")
+            c.execute(text("INSERT INTO runs (config_hash, algo, env, seed, status, steps, steps_done, "
+                           "config_json, created_at) VALUES ('0123456789abcdef', 'dr', 'cartpole', 0, "
+                           "'COMPLETED', 100, 100, '{}', '2026-01-01 00:00:00')"))
+        eng.dispose()
         return
     store = ResultStore(f"sqlite:///{path}")
     store.create_run(config_hash="0123456789abcdef", algo="dr", env="cartpole", seed=0, steps=100,

@@ -176,9 +176,8 @@ def test_first_open_waits_out_a_lock_sqlite_refuses_at_once(tmp_path):
 
     path = tmp_path / "new.db"
     holder = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
-    holder.execute("CREATE TABLE other (x)")
-    holder.execute("BEGIN IMMEDIATE")
-    holder.execute("INSERT INTO other VALUES (1)")  # a rollback-journal writer, mid-transaction
+    holder.execute("BEGIN IMMEDIATE")  # another bcpo process migrating the file, mid-transaction
+    holder.execute("CREATE TABLE schema_migrations (name VARCHAR(128) PRIMARY KEY, applied_at TIMESTAMP)")
     released = threading.Event()
 
     def release() -> None:
@@ -502,3 +501,64 @@ def test_selectors_never_feed_like_wildcards(db_url):
     assert [r.id for r in s.list_runs(tag="arm=old_*")] == [a]  # "_" is a character, not "any one"
     assert [r.id for r in s.list_runs(tag="arm=old*")] == [a, b]
     s.close()
+
+
+def test_only_runs_upgrade_migrates_an_older_database(db_url):
+    """A database an older bcpo-cli wrote is refused by every other command (reads included: `runs list`
+    used to migrate it as a side effect) and migrated by `bcpo runs upgrade`, keeping its runs."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from bcpo_cli.cli import app
+    from bcpo_cli.store import migrations
+
+    eng = create_engine(db_url)
+    with eng.begin() as c:
+        migrations.migrate(c, stop_before="0004_run_attempt")
+        c.execute(text("INSERT INTO runs (config_hash, algo, env, seed, status, steps, steps_done, "
+                       "config_json, created_at) VALUES ('old', 'dr', 'hopper', 0, 'COMPLETED', 10, 10, "
+                       "'{}', '2026-01-01 00:00:00')"))
+    cli = CliRunner()
+    r = cli.invoke(app, ["runs", "list", "--db", db_url])
+    assert r.exit_code == 2 and "needs schema migrations ['0004_run_attempt']" in r.output
+    with eng.connect() as c:
+        assert "attempt" not in {col["name"] for col in inspect(c).get_columns("runs")}
+    r = cli.invoke(app, ["runs", "upgrade", "--db", db_url])
+    assert r.exit_code == 0 and "applied 0004_run_attempt" in r.output, r.output
+    r = cli.invoke(app, ["runs", "upgrade", "--db", db_url])
+    assert r.exit_code == 0 and "up to date" in r.output
+    r = cli.invoke(app, ["runs", "list", "--json", "--db", db_url])
+    assert r.exit_code == 0 and [row["config_hash"] for row in json.loads(r.output)] == ["old"]
+    eng.dispose()
+
+
+def test_a_runs_table_bcpo_did_not_create_is_never_written(db_url):
+    """A database with a ``runs`` table and no bcpo schema is another program's (on a server too, where
+    other tables are fine: a server database is shared); bcpo refuses it instead of adding its schema."""
+    eng = create_engine(db_url)
+    with eng.begin() as c:
+        c.execute(text("CREATE TABLE runs (id INTEGER PRIMARY KEY, owner TEXT)"))
+    with pytest.raises(StoreOpenError, match="is not a bcpo database"):
+        ResultStore(db_url)
+    with eng.connect() as c:
+        assert not inspect(c).has_table("schema_migrations")
+    eng.dispose()
+
+
+def test_other_tables_refuse_a_sqlite_file_but_not_a_server_database(db_url):
+    """A SQLite *file* with other tables is another program's and refused; a server database is shared,
+    so other tables there are fine (only a ``runs`` table bcpo did not create is refused)."""
+    eng = create_engine(db_url)
+    with eng.begin() as c:
+        c.execute(text("CREATE TABLE notes (x INTEGER)"))
+    if db_url.startswith("sqlite"):
+        with pytest.raises(StoreOpenError, match="it holds tables notes and no bcpo schema"):
+            ResultStore(db_url)
+        with eng.connect() as c:
+            assert not inspect(c).has_table("schema_migrations")
+    else:
+        store = ResultStore(db_url)
+        assert store.schema == "current" and store.migrated[0] == "0001_initial"
+        store.close()
+    eng.dispose()

@@ -174,10 +174,17 @@ def resolve_artifacts_dir(option: str | None, url: str) -> Path:
     return root
 
 
-def open_store(db: str | None, *, write: bool = False) -> ResultStore:
-    """Open the store (exit 2 if it is corrupt, unreachable, too new, or read-only when ``write``).
-    A reader never creates a SQLite file (a mistyped path is an error, not an empty database); a writer
-    refuses in-memory SQLite, whose rows would vanish when the command exits."""
+def open_store(db: str | None, *, write: bool = False, create: bool = False, upgrade: bool = False,
+               older: bool = False) -> ResultStore:
+    """Open the store (exit 2 if it is corrupt, unreachable, not bcpo's, too new, or read-only when
+    ``write``).  A reader never writes: it never creates a file (a mistyped path is an error, not an empty
+    database), never switches a file to WAL and never migrates (a database an older bcpo-cli wrote is
+    refused with the command that upgrades it).  A writer refuses in-memory SQLite, whose rows would vanish
+    when the command exits.  A new or empty database (no bcpo tables) is refused unless ``create``: a
+    writer then adds bcpo's schema (train, sweep run), a reader sees ``store.schema == "absent"``.  A
+    database an older bcpo-cli wrote is migrated only with ``upgrade`` (``bcpo runs upgrade``): every other
+    command refuses it, so an upgrade, which older versions cannot read, is never a side effect; a reader
+    built to read older schemas as they are (reports, prune) passes ``older``."""
     url = resolve_db(db)
     path = sqlite_file(url)
     if write and path is None and make_url(url).get_backend_name() == "sqlite":
@@ -188,30 +195,32 @@ def open_store(db: str | None, *, write: bool = False) -> ResultStore:
                   "(only commands that write create one)")
     try:
         heartbeat_limit()  # a malformed $BCPO_STALE_AFTER is bad input too
-        if write or path is None:
-            store = ResultStore(url)
-            if write:
-                store.require_writable()
-            return store
-        # A command that only reads leaves a SQLite file's journal mode alone: switching it to WAL
-        # rewrites the header, so `bcpo runs list --db results.db.example` showed the committed example
-        # as modified.  A file whose schema is behind is still upgraded on open, as before.
-        store = ResultStore(url, migrate=False)
-        if store.pending_migrations():
+        store = ResultStore(url, migrate=False, create=create)  # reads the schema, writes nothing
+        if store.schema == "behind" and not (upgrade or (older and not write)):
             store.close()
-            store = ResultStore(url)
+            bad_input(f"{redact(url)} was written by an older bcpo-cli and needs schema migrations "
+                      f"{store.pending}; upgrade it once with `bcpo runs upgrade --db {redact(url)}` "
+                      "(after which older versions cannot open it)")
+        if write and not store.read_only:
+            store.close()
+            store = ResultStore(url, create=create)  # WAL mode, and the schema of a new database
+        if write:
+            store.require_writable()
+        if store.schema != "absent":
+            store.check_readable()
         return store
     except (StoreURLError, StoreOpenError) as e:
         bad_input(str(e))
 
 
-def open_existing_store(db: str | None) -> ResultStore:
-    """Open a database that must already exist (commands that only read or amend results): a SQLite
-    path that is not there is an input error, not an empty new database."""
+def open_existing_store(db: str | None, *, upgrade: bool = False) -> ResultStore:
+    """Open a database that must already exist and hold bcpo's schema (commands that amend results: eval,
+    stress, runs tag): a SQLite path that is not there, an empty file or a fresh server database is an
+    input error, not a database to create."""
     path = sqlite_file(resolve_db(db))
     if path is not None and not path.is_file():
         bad_input(f"database {str(path)!r} does not exist; pass --db with an existing results database")
-    return open_store(db, write=True)
+    return open_store(db, write=True, create=False, upgrade=upgrade)
 
 
 def sqlite_file(url: str) -> Path | None:
@@ -276,9 +285,8 @@ class RunProgress:
 
 
 def open_for_reading(db: str | None) -> ResultStore:
-    """Open the store read-only in spirit (reports, prune): never create a database file, never migrate."""
-    from sqlalchemy import inspect
-
+    """Open the store read-only in spirit (reports, prune): never create a database file, never migrate;
+    a database of an older schema is read as it is (the reports read what it has)."""
     url = resolve_db(db)
     path = sqlite_file(url)
     if make_url(url).get_backend_name() == "sqlite":
@@ -287,15 +295,7 @@ def open_for_reading(db: str | None) -> ResultStore:
         if not path.is_file():
             bad_input(f"no database at {make_url(url).database!r}; pass --db (a SQLite path or "
                       "SQLAlchemy URL) or set $BCPO_DB")
-    try:
-        store = ResultStore(url, migrate=False)
-        store.check_readable()
-    except StoreOpenError as e:
-        bad_input(str(e))
-    if not inspect(store.engine).has_table("runs"):
-        store.close()
-        bad_input(f"{redact(url)} is not a bcpo result database (no runs table)")
-    return store
+    return open_store(db, older=True)
 
 
 def check_machine_speed() -> None:

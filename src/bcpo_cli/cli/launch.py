@@ -106,7 +106,10 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOp
     """List what ``launch`` would do with each run, writing nothing (a missing SQLite file stays missing),
     after the estimate ``launch`` prints for the runs that would train."""
     path = Path(make_url(url).database or "") if make_url(url).get_backend_name() == "sqlite" else None
-    store = open_store(url) if path is None or (path.name and path.exists()) else None
+    store = open_store(url, create=True) if path is None or (path.name and path.exists()) else None
+    if store is not None and store.schema == "absent":  # an empty file or server database: no runs yet
+        store.close()
+        store = None
     t = Table(title=f"dry run: {len(cfgs)} runs")
     for col in ("algo", "env", "seed", "config_hash", "run", "would"):
         t.add_column(col)
@@ -137,7 +140,7 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOp
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
 
 
-def check_task_identity(cfgs: Sequence[RunConfig], store: ResultStore) -> None:
+def check_task_identity(cfgs: Sequence[RunConfig], store: ResultStore | None) -> None:
     """A task's identity is its content: raise ``ValueError`` if one name would stand for two different
     task specs in ``store`` (a stored run's, or another of ``cfgs``), which the reports would pool into one
     Table 2 cell.  Built-in tasks carry no spec; their names are reserved (a task file cannot take one)."""
@@ -150,7 +153,7 @@ def check_task_identity(cfgs: Sequence[RunConfig], store: ResultStore) -> None:
             raise ValueError(f"two different task files are both named {cfg.env!r}; valid: a task file "
                              "name of its own for each (its `name` key)")
     for name, spec in mine.items():
-        for rec in store.list_runs(env=name):
+        for rec in store.list_runs(env=name) if store is not None else ():
             stored = json.loads(rec.config_json).get("spec")
             if stored != spec:
                 raise ValueError(
@@ -176,7 +179,11 @@ def launch(
             executor.connect_ray(opts.address)
         except executor.ExecutorUnavailable as e:
             bad_input(str(e))
-    store = open_store(url, write=True)
+    try:  # the runs among themselves first: a refusal then leaves a new database file uncreated
+        check_task_identity(cfgs, None)
+    except ValueError as e:
+        bad_input(str(e))
+    store = open_store(url, write=True, create=True)
     try:
         check_task_identity(cfgs, store)
     except ValueError as e:

@@ -14,7 +14,7 @@ from rich.text import Text
 from sqlalchemy.exc import SQLAlchemyError
 
 from ..eta import StoredProgress, format_eta, stored_progress, training_start
-from ..store import ResultStore, RunRecord
+from ..store import ResultStore, RunRecord, redact
 from .common import (
     DBOption,
     algo_filter,
@@ -26,6 +26,7 @@ from .common import (
     open_store,
     out,
     parse_tags,
+    resolve_db,
     tag_filter,
     task_filter,
 )
@@ -318,3 +319,17 @@ def _steps(done: int, total: int) -> str:
     if total < 100_000:
         return f"{done}/{total}"
     return f"{done / 1000:.1f}".removesuffix(".0") + "k/" + f"{total / 1000:.1f}".removesuffix(".0") + "k"
+
+
+@app.command("upgrade")
+def upgrade(db: str | None = DBOption) -> None:
+    """Apply the schema migrations a database written by an older bcpo-cli lacks (commands that only read
+    refuse such a database: an upgrade, which older versions cannot open, is never a side effect)."""
+    store = open_existing_store(db, upgrade=True)
+    done = store.migrated
+    store.close()
+    where = resolve_db(db)
+    if done:
+        out.print(f"upgraded {redact(where)}: applied {', '.join(done)}", highlight=False)
+    else:
+        out.print(f"{redact(where)} is up to date; nothing to do", highlight=False)

@@ -74,10 +74,12 @@ def show_sweep(
     if estimate:
         _show_estimate(path, sweep.configs(), cores, executor, as_json)
         return
-    store = open_store(db)
+    store = open_store(db, create=True)  # an empty database: every cell PENDING
+    if store.schema == "absent":
+        store.close()
     rows = []
     for cfg in sweep.configs():
-        rec = store.find_run(cfg.config_hash())
+        rec = store.find_run(cfg.config_hash()) if store.schema != "absent" else None
         stale = rec.stale_reason() if rec else None
         rows.append({"algo": cfg.algo, "env": cfg.env, "seed": cfg.seed,
                      "config_hash": cfg.config_hash(), "run_id": rec.id if rec else None,

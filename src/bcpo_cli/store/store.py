@@ -309,24 +309,31 @@ class EvalRow:
 class ResultStore:
     """Intention-revealing access to runs, params, metrics, evaluations and artifacts."""
 
-    def __init__(self, url: str, *, migrate: bool = True) -> None:
+    def __init__(self, url: str, *, migrate: bool = True, create: bool = True) -> None:
+        """Open ``url``; with ``migrate``, apply pending migrations (creating the schema in a new or empty
+        database only if ``create``).  Whatever the arguments, a database that holds tables of another
+        program, or that a newer bcpo-cli wrote, is refused (``StoreOpenError``) before anything touches
+        it: ``schema_state`` reads it on a plain connection, which leaves the file's bytes alone."""
         self.url = validate_url(url)
         path = self.sqlite_path
         self.read_only = path is not None and path.exists() and not _writable(path)
         """A SQLite file without write permission: opened read-only, so listing works and writing refuses."""
+        self.schema, self.pending = schema_state(self.url, self.read_only, self._name())
+        """``absent`` (no file, or no tables), ``behind`` (migrations in ``pending``) or ``current``."""
+        if self.schema == "absent" and not create:
+            raise StoreOpenError(f"{self._name()} holds no bcpo results (no bcpo tables); pass --db with "
+                                 "a results database (`bcpo train` creates one)")
+        self.migrated: list[str] = []
+        """The migrations this open applied."""
         # A reader (migrate=False: reports, prune) leaves the file's journal mode alone: switching it to
         # WAL rewrites the header, which would dirty a committed example database just by reading it.
         self.engine: Engine = _make_engine(self.url, self.read_only, wal=migrate)
+        if self.read_only and self.pending:
+            self.engine.dispose()
+            raise StoreOpenError(f"{self._name()} is read-only and needs schema migrations {self.pending}; "
+                                 "make it writable once to upgrade it")
         try:
-            if self.read_only:
-                with self._read() as conn:
-                    pending = migrations.pending(conn)
-                if pending:
-                    raise StoreOpenError(
-                        f"{self._name()} is read-only and needs schema migrations {pending}; "
-                        "make it writable once to upgrade it"
-                    )
-            elif migrate:
+            if migrate and not self.read_only and self.pending:
                 self._migrate()
         except SchemaTooNew as e:
             self.engine.dispose()
@@ -347,7 +354,8 @@ class ResultStore:
                 with self._write() as conn:
                     if conn.dialect.name == "postgresql":  # one migrating process at a time
                         conn.exec_driver_sql("SELECT pg_advisory_xact_lock(2026121410)")
-                    migrations.migrate(conn)
+                    self.migrated = migrations.migrate(conn)
+                self.schema, self.pending = "current", []
                 return
             except OperationalError as e:
                 if "database is locked" not in str(e.orig) or time.monotonic() > deadline:
@@ -374,19 +382,6 @@ class ResultStore:
         if verdict != "ok":
             raise StoreOpenError(f"{self._name()} is not a bcpo database or is corrupt ({verdict}); "
                                  "pass another --db")
-
-    def pending_migrations(self) -> list[str]:
-        """The schema migrations this database still needs (all of them for a new or empty file); raises
-        ``StoreOpenError`` if a newer bcpo-cli wrote it, or it cannot be read."""
-        try:
-            with self._read() as c:
-                if not inspect(c).has_table("schema_migrations"):
-                    return [name for name, _ in migrations.MIGRATIONS]
-                return migrations.pending(c)
-        except SchemaTooNew as e:
-            raise StoreOpenError(f"{self._name()}: {e}") from None
-        except DatabaseError as e:
-            raise StoreOpenError(_open_error(self._name(), e)) from None
 
     def require_writable(self) -> None:
         """Raise ``StoreOpenError`` (before anything is written) if this store cannot be written."""
@@ -775,6 +770,43 @@ def _open_error(name: str, e: DatabaseError) -> str:
     if isinstance(e, OperationalError):
         return f"cannot open {name} ({msg}); check that the server is running and the URL is right"
     return f"cannot use {name} ({msg})"
+
+
+def schema_state(url: str, read_only: bool, name: str) -> tuple[str, list[str]]:
+    """What the database at ``url`` holds, read on a connection that changes nothing (no WAL switch):
+    ``("absent", all)`` for no file or no tables, ``("behind", pending)``, ``("current", [])``.  Raises
+    ``StoreOpenError`` for a database that is not bcpo's: a SQLite file with other tables and no bcpo
+    schema (a file is one program's), a ``schema_migrations`` table of another tool (Rails names one so),
+    a server database with a ``runs`` table bcpo did not create, a newer bcpo-cli's schema, or an
+    unreadable file."""
+    every = [n for n, _ in migrations.MIGRATIONS]
+    u = make_url(url)
+    sqlite = u.get_backend_name() == "sqlite"
+    if sqlite and (u.database in (None, "", ":memory:") or not Path(u.database).expanduser().exists()):
+        return "absent", every
+    engine = _make_engine(url, read_only, wal=False)
+    try:
+        with engine.connect() as c:
+            tables = set(inspect(c).get_table_names())
+            if "schema_migrations" not in tables:
+                ours = tables & {"runs", "params", "metrics", "evaluations", "artifacts", "tags"}
+                if (sqlite and tables) or ours:
+                    shown = ", ".join(sorted(tables)[:5]) + (", …" if len(tables) > 5 else "")
+                    raise StoreOpenError(f"{name} is not a bcpo database (it holds tables {shown} and no bcpo "
+                                         "schema); bcpo never writes into it: pass another --db")
+                return "absent", every
+            cols = {col["name"] for col in inspect(c).get_columns("schema_migrations")}
+            done = set(migrations.applied(c)) if "name" in cols else set()
+            if every[0] not in done:
+                raise StoreOpenError(f"{name} is not a bcpo database (its schema_migrations table is "
+                                     "another program's); bcpo never writes into it: pass another --db")
+            return ("behind", p) if (p := migrations.pending(c)) else ("current", [])
+    except SchemaTooNew as e:
+        raise StoreOpenError(f"{name}: {e}") from None
+    except DatabaseError as e:
+        raise StoreOpenError(_open_error(name, e)) from None
+    finally:
+        engine.dispose()
 
 
 def _make_engine(url: str, read_only: bool = False, wal: bool = True) -> Engine:
