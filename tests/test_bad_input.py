@@ -303,7 +303,8 @@ CASES = [
     Case("mistyped database path (prune)", ("runs", "prune", "--out", "o.db", "--db", "typo.db"),
          "no database at"),
     # -- a database that is not bcpo's, or not this version's: refused before anything touches it
-    *[Case(f"foreign SQLite file ({' '.join(a[:2])}{' --dry-run' * ('--dry-run' in a)})", a, "is not a bcpo database", db="foreign")
+    *[Case(f"foreign SQLite file ({' '.join(a[:2])}{' --dry-run' * ('--dry-run' in a)})", a,
+           "is not a bcpo database", db="foreign")
       for a in (("runs", "list", "--db", "{db}"), ("runs", "tag", "1", "--set", "k=v", "--db", "{db}"),
                 ("eval", "--run", "1", "--db", "{db}"), ("train", *T[1:]),
                 ("train", *T[1:], "--dry-run"), ("report", "--table", "testing", "--db", "{db}"))],

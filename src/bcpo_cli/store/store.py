@@ -792,8 +792,8 @@ def schema_state(url: str, read_only: bool, name: str) -> tuple[str, list[str]]:
                 ours = tables & {"runs", "params", "metrics", "evaluations", "artifacts", "tags"}
                 if (sqlite and tables) or ours:
                     shown = ", ".join(sorted(tables)[:5]) + (", …" if len(tables) > 5 else "")
-                    raise StoreOpenError(f"{name} is not a bcpo database (it holds tables {shown} and no bcpo "
-                                         "schema); bcpo never writes into it: pass another --db")
+                    raise StoreOpenError(f"{name} is not a bcpo database (it holds tables {shown} and no "
+                                         "bcpo schema); bcpo never writes into it: pass another --db")
                 return "absent", every
             cols = {col["name"] for col in inspect(c).get_columns("schema_migrations")}
             done = set(migrations.applied(c)) if "name" in cols else set()
