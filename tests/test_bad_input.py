@@ -226,7 +226,9 @@ CASES = [
     Case("eval of a billion rollouts", ("eval", "--episodes", "1000000000", "--db", "{db}"),
          "--episodes must be >= 1 and <= 10,000"),
     Case("eval grid over the rollout limit", ("eval", "--kappa", "1:2:10000", "--episodes", "1000", "--db",
-                                              "{db}"), "valid: at most 1,000,000"),
+                                              "{db}"), "valid: at most 100,000"),
+    Case("a million stress rollouts", ("stress", "--kappa", "0.1:5.0:10000", "--episodes", "100", "--db",
+                                       "{db}"), "valid: at most 100,000"),
     Case("zero rollouts per kappa", ("stress", "--episodes", "0", "--db", "{db}"), "--episodes must be >= 1"),
     Case("unknown evaluation contexts", ("eval", "--contexts", "moon", "--db", "{db}"),
          "valid: train, test, stress"),
@@ -302,6 +304,20 @@ CASES = [
          "no database at"),
     Case("mistyped database path (prune)", ("runs", "prune", "--out", "o.db", "--db", "typo.db"),
          "no database at"),
+    # -- the memory and work a run implies, checked before anything is written
+    Case("task file whose networks do not fit in memory", (*T[:4], "t.toml", *T[5:]),
+         "would need about", files={"t.toml": 'name = "huge"\n' + HOPPER + TORSO
+                                    + "[sizes]\nhidden = [65536, 65536]\n"}),
+    Case("replay buffer that does not fit in memory (dry run too)",
+         ("train", "--algo", "dr", "--env", "humanoid", "--steps", "100000000", "--config", "c.toml",
+          "--dry-run", "--db", "{db}"), "replay buffer of 100,000,000",
+         files={"c.toml": "[sac]\nbuffer_size = 100000000\n"}),
+    Case("a run of a million core-hours", ("train", "--algo", "bcpo", "--env", "hopper", "--steps",
+                                           "100000000", "--config", "c.toml", "--db", "{db}"),
+         "more than the limit of 1,000,000 a run",
+         files={"c.toml": "[sac]\nupdates_per_step = 1000\n[algo]\nenc_ratio = 1000\n"}),
+    Case("config number beyond any setting's range", (*T, "--config", "c.toml"),
+         "must be a number of magnitude <= 1,000,000", files={"c.toml": "[sac]\nlr = 1e300\n"}),
     # -- a database that is not bcpo's, or not this version's: refused before anything touches it
     *[Case(f"foreign SQLite file ({' '.join(a[:2])}{' --dry-run' * ('--dry-run' in a)})", a,
            "is not a bcpo database", db="foreign")
@@ -315,7 +331,7 @@ CASES = [
     *[Case(f"database of an older schema ({' '.join(a[:2])})", a, "bcpo runs upgrade --db", db="older")
       for a in (("runs", "list", "--db", "{db}"), ("runs", "tag", "1", "--set", "k=v", "--db", "{db}"),
                 ("eval", "--run", "1", "--db", "{db}"), ("train", *T[1:]),
-                ("report", "--table", "testing", "--db", "{db}"))],
+                ("runs", "show", "1", "--db", "{db}"))],
     *[Case(f"newer schema ({' '.join(a[:2])})", a, "upgrade bcpo-cli", db="newer")
       for a in (("report", "--table", "testing", "--db", "{db}"), ("eval", "--run", "1", "--db", "{db}"),
                 ("runs", "prune", "--out", "o.db", "--db", "{db}"),

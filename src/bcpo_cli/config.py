@@ -221,6 +221,15 @@ def _check_value(value: Any, where: str) -> None:
     bad = [x for x in items if isinstance(x, float) and not math.isfinite(x)]
     if bad:
         raise ConfigError(f"{where} must be a finite number, got {bad[0]!r}")
+    # Bounded, whatever the setting (its own __post_init__ then narrows it): enc_ratio = 1e300 passed
+    # `>= 0` and the cost estimate printed a 300-digit number of core-hours.
+    for x in items:
+        if isinstance(x, int) and not isinstance(x, bool) and abs(x) > limits.MAX_SETTING_INT:
+            raise ConfigError(f"{where} must be an integer of magnitude <= {limits.MAX_SETTING_INT:,}, "
+                              f"got {_short(x)}")
+        if isinstance(x, float) and abs(x) > limits.MAX_SETTING_FLOAT:
+            raise ConfigError(f"{where} must be a number of magnitude <= {limits.MAX_SETTING_FLOAT:,.0f}, "
+                              f"got {x!r}")
     if isinstance(value, tuple) and any(isinstance(x, (str, float)) for x in value):
         dup = sorted({x for x in value if value.count(x) > 1}, key=str)
         if dup:

@@ -21,8 +21,9 @@ MAX_EPISODES = 10_000
 """Rollouts of one evaluation, or per kappa of a grid (Table 4: 50; ``bcpo stress``: 5)."""
 MAX_KAPPA_POINTS = 10_000
 """Points of a kappa grid ``A:B:N`` (Fig. 5: 50)."""
-MAX_ROLLOUTS = 1_000_000
-"""Rollouts per run of one post-hoc evaluation (points x rollouts per kappa)."""
+MAX_ROLLOUTS = 100_000
+"""Rollouts per run of one post-hoc evaluation (points x rollouts per kappa; Fig. 5: 50 x 5 = 250, so
+400 times that).  `stress --kappa 0.1:5.0:10000 --episodes 100` asked for 1,000,000."""
 MAX_WORKERS = 256
 """Local worker processes (each is a whole training process)."""
 MAX_THREADS = 256
@@ -38,3 +39,14 @@ TASK_NAME_CHARS = 32
 """Characters of a task's name (``runs.env``, VARCHAR(32))."""
 MAX_WIDTH = 65_536
 """A hidden layer's width or a batch size (Table 3: 256)."""
+MAX_SETTING_INT = MAX_STEPS
+"""Largest integer any config setting takes (a step count, an interval, a buffer size): 100,000,000."""
+MAX_SETTING_FLOAT = 1e6
+"""Largest magnitude of any real-valued config setting (learning rates, weights, context bounds: the paper's
+are <= 10); each setting's own range then narrows it."""
+MAX_RUN_CORE_HOURS = 1_000_000
+"""The estimated core-hours of one run (``cost.run_cpu_seconds``; the paper's largest run is ~100 here):
+a run estimated past it is refused before anything is written."""
+MAX_RUN_MEMORY_FRACTION = 0.9
+"""A run's networks, optimiser state and replay buffer (``cost.run_memory_bytes``) must fit in this share
+of the machine's physical memory."""

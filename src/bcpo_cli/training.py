@@ -209,9 +209,15 @@ def run(
             return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",
                              current.steps_done if current else 0, skip)
         root = artifacts if artifacts is not None else artifacts_root(store)
-        trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress,
-                          attempt=seen.attempt + 1,  # the claim just won: claim_run increments it
-                          code=code_label(code))
+        try:
+            trainer = Trainer(cfg, store, seen.id, root / h, torch.device(device), progress,
+                              attempt=seen.attempt + 1,  # the claim just won: claim_run increments it
+                              code=code_label(code))
+        except Exception as e:  # networks, buffer or env could not be made (memory, a broken task): the
+            # run ends FAILED saying why, instead of staying RUNNING behind a traceback
+            reason = f"could not start: {type(e).__name__}: {_first_line(e)}"
+            store.finish_run(seen.id, "FAILED", reason, attempt=seen.attempt + 1)
+            return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, "FAILED", 0, reason)
         with _StopOnSignal() as stop, CoreShare(threads) as cores:
             trainer.cores = cores
             trainer.stop = stop

@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from ..buffer import Batch, ReplayBuffer, Window
+from .. import limits
 from ..config import NEUTRAL, RunConfig, check
 from ..encoders import WINDOW, Gaussian, WindowEncoder, encoder_shape, flatten_window
 from ..envs import TaskSpec, make_env
@@ -164,7 +165,10 @@ class BCPOConfig:
 
     def __post_init__(self) -> None:
         check(self.enc_batch >= 2 and self.enc_lr > 0, "algo.enc_batch must be >= 2, enc_lr > 0")
-        check(self.enc_ratio >= 0 and self.n_pretrain >= 0, "algo.enc_ratio, n_pretrain must be >= 0")
+        check(0 <= self.enc_ratio <= limits.MAX_UPDATES_PER_STEP and self.n_pretrain >= 0,
+              f"algo.enc_ratio must be in [0, {limits.MAX_UPDATES_PER_STEP:,}], n_pretrain >= 0")
+        check(self.enc_batch <= limits.MAX_WIDTH and self.negatives <= limits.MAX_WIDTH,
+              f"algo.enc_batch and negatives must be <= {limits.MAX_WIDTH:,}")
         check(0 < self.recency <= 1 and self.min_recent >= 1, "algo.recency in (0, 1], min_recent >= 1")
         check(self.beta_start >= 0 and self.beta_end >= 0, "algo.beta_start/end must be >= 0")
         check(self.beta_schedule in BETA_SCHEDULES,

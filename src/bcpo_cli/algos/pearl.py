@@ -74,6 +74,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .. import limits
 from ..buffer import Batch, ReplayBuffer, Window
 from ..config import ConfigError, RunConfig
 from ..encoders import WINDOW, Gaussian, backbone, encoder_shape, kl_to_standard_normal
@@ -176,8 +177,10 @@ class PEARLConfig:
             raise ConfigError("algo.latent, kl_weight >= 0; lr, recent_steps > 0")
         if self.contexts_per_task < 1:
             raise ConfigError("algo.contexts_per_task must be >= 1")
-        if any(h <= 0 for h in self.encoder_hidden):
-            raise ConfigError("algo.encoder_hidden sizes must be > 0")
+        if any(not 0 < h <= limits.MAX_WIDTH for h in self.encoder_hidden):
+            raise ConfigError(f"algo.encoder_hidden sizes must be > 0 and <= {limits.MAX_WIDTH:,}")
+        if self.latent > limits.MAX_WIDTH or self.contexts_per_task > limits.MAX_WIDTH:
+            raise ConfigError(f"algo.latent and contexts_per_task must be <= {limits.MAX_WIDTH:,}")
 
 
 class PEARLAgent(SACAgent):

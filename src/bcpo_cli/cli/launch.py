@@ -14,8 +14,9 @@ from rich.text import Text
 from sqlalchemy.engine import make_url
 
 from .. import executor
-from ..config import RunConfig
+from ..config import ConfigError, RunConfig
 from ..cost import announce
+from ..footprint import check_run_limits
 from ..limits import MAX_SEED, MAX_SEEDS, MAX_THREADS, MAX_WORKERS
 from ..store import ResultStore
 from ..training import RunResult, recorded_checkpoint, register
@@ -171,6 +172,10 @@ def launch(
     device, workers, executor_name = opts.device, opts.workers, opts.executor
     artifacts = resolve_artifacts_dir(opts.artifacts, url)
     check_machine_speed()  # the estimate line's speed (cost.machine_gflops)
+    try:  # memory and core-hours each run implies, against bcpo_cli.limits, before anything is written
+        check_run_limits(cfgs)
+    except ConfigError as e:
+        bad_input(str(e))
     if opts.dry_run:
         dry_run(cfgs, url, artifacts, opts)
         return
