@@ -20,7 +20,8 @@ def test_the_meta_count_is_the_real_agents(algo):
     """The agent built on ``meta`` holds as many values as the one that trains (every algorithm)."""
     cfg = make_run_config(algo, "cartpole", 0, 2000, {"sac": {"hidden": [24, 24]}})
     real = ALGOS[algo].build(cfg, cfg.taskspec, torch.device("cpu"))
-    assert footprint._agent_values(json.dumps(cfg.to_dict(), sort_keys=True)) == footprint._numel(real.state_dict())
+    meta = footprint._agent_values(json.dumps(cfg.to_dict(), sort_keys=True))
+    assert meta == footprint._numel(real.state_dict())
 
 
 def test_replay_bytes_known_answer():

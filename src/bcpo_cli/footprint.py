@@ -118,8 +118,8 @@ def check_work(cfgs: Sequence[RunConfig]) -> None:
         hours = run_cpu_seconds(c, r) / 3600
         if hours > limits.MAX_RUN_CORE_HOURS:
             raise ConfigError(
-                f"run {c.algo}/{c.env} of {c.steps:,} steps is estimated at {hours:.3g} core-hours, more than "
-                f"the limit of {limits.MAX_RUN_CORE_HOURS:,} a run; valid: fewer steps, "
+                f"run {c.algo}/{c.env} of {c.steps:,} steps is estimated at {hours:.3g} core-hours, more "
+                f"than the limit of {limits.MAX_RUN_CORE_HOURS:,} a run; valid: fewer steps, "
                 "sac.updates_per_step or algo.enc_ratio")
 
 

@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..buffer import Batch, ReplayBuffer, Window
 from .. import limits
+from ..buffer import Batch, ReplayBuffer, Window
 from ..config import NEUTRAL, RunConfig, check
 from ..encoders import WINDOW, Gaussian, WindowEncoder, encoder_shape, flatten_window
 from ..envs import TaskSpec, make_env
