@@ -4,6 +4,7 @@ algorithm trains on."""
 
 from __future__ import annotations
 
+import re
 import sys
 import textwrap
 from pathlib import Path
@@ -298,3 +299,50 @@ def test_a_gym_id_with_a_module_part_runs_no_code(tmp_path, monkeypatch):
     with pytest.raises(TaskError, match="names a module to import"):
         make_env(stored)
     assert not (tmp_path / "RAN").exists() and "evilmod" not in sys.modules
+
+
+BROKEN_FACTORIES = {
+    "raises": ("def make(kappa, max_episode_steps):\n    raise RuntimeError('no licence server')\n",
+               "raised RuntimeError when called as factory(kappa=1.0"),
+    "exits": ("import sys\ndef make(kappa, max_episode_steps):\n    sys.exit(0)\n", "raised SystemExit"),
+    "missing-module": (None, "could not be loaded: ModuleNotFoundError"),
+    "import-error": ("import not_installed_anywhere\n", "could not be loaded: ModuleNotFoundError"),
+    "wrong-type": ("def make(kappa, max_episode_steps):\n    return 42\n", "returned int, without"),
+    "discrete": ("import gymnasium as gym\n"
+                 "class E(gym.Env):\n"
+                 "    action_space = gym.spaces.Discrete(2)\n"
+                 "    observation_space = gym.spaces.Box(-1, 1, (3,))\n"
+                 "    context = (1.0,)\n"
+                 "    def set_kappa(self, k): pass\n"
+                 "def make(kappa, max_episode_steps):\n    return E()\n",
+                 "action space Discrete(2); valid: a continuous gymnasium.spaces.Box"),
+    "image-obs": ("import gymnasium as gym\n"
+                  "class E(gym.Env):\n"
+                  "    action_space = gym.spaces.Box(-1, 1, (1,))\n"
+                  "    observation_space = gym.spaces.Box(0, 255, (8, 8, 3))\n"
+                  "    context = (1.0,)\n"
+                  "    def set_kappa(self, k): pass\n"
+                  "def make(kappa, max_episode_steps):\n    return E()\n",
+                  "valid: a one-dimensional gymnasium.spaces.Box"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(BROKEN_FACTORIES))
+def test_a_broken_entry_point_is_a_one_line_task_error(tmp_path, monkeypatch, kind):
+    """Whatever a third party's factory does (raise, sys.exit, fail to import, return the wrong thing, a
+    discrete or image env), bcpo says what is wrong in one TaskError (exit 2 at the CLI), never a
+    traceback and never a silent exit 0."""
+    body, needle = BROKEN_FACTORIES[kind]
+    module = f"broken_{kind.replace('-', '_')}"
+    if body is not None:
+        (tmp_path / f"{module}.py").write_text(body)
+    info = tmp_path / f"{module}-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\n{kind} = {module}:make\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        with pytest.raises(TaskError, match=re.escape(needle)):
+            resolve_task(kind)
+    finally:
+        sys.modules.pop(module, None)

@@ -345,7 +345,11 @@ def load_factory(name: str) -> Callable[..., Any]:
         valid = entry_point_names()
         raise TaskError(f"no {ENTRY_POINT_GROUP} entry point {name!r}; installed: "
                         f"{', '.join(valid) if valid else 'none'}")
-    factory = eps[0].load()
+    try:  # a third party's module: whatever it raises on import (or a sys.exit) is its error, said so
+        factory = eps[0].load()
+    except (Exception, SystemExit) as e:
+        raise TaskError(f"entry point {name!r} ({eps[0].value}) could not be loaded: "
+                        f"{type(e).__name__}: {_one_line(e)}") from None
     if not callable(factory):
         raise TaskError(f"entry point {name!r} ({eps[0].value}) is not callable; it must be a factory "
                         "(kappa, max_episode_steps) -> gymnasium.Env")
@@ -374,12 +378,7 @@ def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | Non
     if spec.builtin == "cartpole":
         return ContextualCartPole(kappa, max_episode_steps=horizon)
     if spec.entry_point:
-        env = load_factory(spec.entry_point)(kappa=kappa, max_episode_steps=horizon)
-        missing = [a for a in ("set_kappa", "context", "reset", "step") if not hasattr(env, a)]
-        if missing:
-            raise TaskError(f"entry point {spec.entry_point!r} returned an env without {missing}; a "
-                            "contextual task needs set_kappa(k) and a context property (docs/tasks.md)")
-        return env
+        return _entry_point_env(spec.entry_point, kappa, horizon)
     if spec.builtin == "pendulum":
         return ScaledPendulum(gym.make("Pendulum-v1", max_episode_steps=horizon,
                                        disable_env_checker=True), kappa)
@@ -403,6 +402,37 @@ def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | Non
             raise TaskError(f"{spec.name} scales no body mass, so env.scaled_bodies does not apply")
         targets = tuple(Target(t.kind, tuple(bodies)) if t.kind == "body_mass" else t for t in targets)
     return ScaledMujocoEnv(base, targets, kappa)
+
+
+def _one_line(e: BaseException) -> str:
+    return (str(e).strip().splitlines() or [""])[0][:300]
+
+
+def _entry_point_env(name: str, kappa: float, horizon: int | None) -> Any:
+    """The env entry point ``name`` makes at ``kappa``, checked to be what training needs: made without
+    raising or exiting, with ``set_kappa``/``context``/``reset``/``step``, a continuous (Box) action space
+    and a flat Box observation space (SAC acts in [-1, 1]^n and its networks take one vector)."""
+    from gymnasium import spaces
+
+    factory = load_factory(name)
+    try:
+        env = factory(kappa=kappa, max_episode_steps=horizon)
+    except (Exception, SystemExit) as e:
+        raise TaskError(f"entry point {name!r} raised {type(e).__name__} when called as "
+                        f"factory(kappa={kappa}, max_episode_steps={horizon}): {_one_line(e)}") from None
+    missing = [a for a in ("set_kappa", "context", "reset", "step", "action_space", "observation_space")
+               if not hasattr(env, a)]
+    if missing:
+        raise TaskError(f"entry point {name!r} returned {type(env).__name__}, without {missing}; a "
+                        "contextual task is a gymnasium.Env with set_kappa(k) and a context property "
+                        "(docs/tasks.md)")
+    if not isinstance(env.action_space, spaces.Box):
+        raise TaskError(f"entry point {name!r}'s env has action space {env.action_space}; valid: a "
+                        "continuous gymnasium.spaces.Box (SAC's actions; a discrete task needs a wrapper)")
+    if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
+        raise TaskError(f"entry point {name!r}'s env has observation space {env.observation_space}; valid: "
+                        "a one-dimensional gymnasium.spaces.Box")
+    return env
 
 
 BUILTIN_NAMES: tuple[str, ...] = ("cartpole", "hopper", "walker2d", "halfcheetah", "ant", "humanoid",
