@@ -94,3 +94,71 @@ def test_full_disk_fails_the_run_with_the_reason_cleans_up_and_resumes(tmp_path,
         filler.unlink()
         again = training.run(cfg, url, artifacts=fs)
         assert again.status == "COMPLETED", again.detail
+
+
+def _main(args: list[str], env: dict[str, str] | None = None, patch: str = "") -> subprocess.CompletedProcess:
+    """The console script (``cli.main``, where an error no command foresaw becomes one line), with
+    ``patch`` run first in the same process."""
+    code = f"import sys\n{patch}\nfrom bcpo_cli.cli import main\nsys.argv = ['bcpo', *{args!r}]\nmain()\n"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, cwd=ROOT)
+
+
+EXAMPLE = ROOT / "results.db.example"
+
+
+@pytest.mark.parametrize("what", ["all", "figure", "prune"])
+def test_an_output_disk_without_room_is_refused_before_anything_is_written(tmp_path, what):
+    """The writability check writes real bytes and asks for the room the command needs: a 0-byte probe
+    was created on a full disk too, and `report --all` then stopped after 29 files."""
+    with _small_fs(tmp_path / "out", "2m") as fs:
+        _fill(fs, leave=256 * 1024)
+        before = sorted(p.name for p in fs.iterdir())
+        args = {"all": ["report", "--all", "--out", str(fs / "rep")],
+                "figure": ["report", "--figure", "stress", "--out", str(fs / "s.png")],
+                "prune": ["runs", "prune", "--out", str(fs / "p.db")]}[what]
+        r = _main([*args, "--db", str(EXAMPLE)])
+        assert r.returncode == 2 and "MB free and this writes up to" in r.stderr, r.stderr
+        assert sorted(p.name for p in fs.iterdir()) == before
+
+
+def test_a_disk_that_fills_during_report_all_is_one_line_and_a_rerun_replaces_the_leftovers(tmp_path):
+    """Past the check (the room asked for is made small here), the disk fills halfway: one line, exit 1,
+    no traceback; the manifest, written first, lists every file, so once space is freed the same command
+    replaces what was left instead of refusing it as someone else's."""
+    with _small_fs(tmp_path / "out", "3m") as fs:
+        filler = _fill(fs, leave=900 * 1024)  # room for the tables, not for every figure
+        out = fs / "rep"
+        args = ["report", "--all", "--out", str(out), "--db", str(EXAMPLE)]
+        small = "import bcpo_cli.outputs as o; o.REPORT_BYTES = 64 * 1024"  # past the check, on 3 MB
+        r = _main(args, patch=small)
+        assert r.returncode == 1, r.stderr
+        assert "No space left on device" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert "a bug in bcpo-cli" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+        listed = (out / ".bcpo-report").read_text()
+        left = [p.name for p in out.iterdir() if p.name != ".bcpo-report"]
+        assert left and all(f"{n}\n" in listed for n in left), (left, listed)
+        assert not [n for n in left if n.endswith(".tmp") or ".tmp." in n]
+        filler.unlink()
+        again = _main(args, patch=small)
+        assert again.returncode == 0, again.stderr
+        assert (out / "index.html").is_file()
+
+
+def test_a_full_database_disk_before_training_fails_the_run_with_the_reason_and_resumes(tmp_path):
+    """Only the database on the full filesystem: its claim cannot be written.  The run's result says so
+    (exit 1, no traceback), nothing is trained, and once space is freed the same command completes it."""
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text("[sac]\nwarmup_steps = 50\nbatch_size = 16\nhidden = [16]\n"
+                    "[eval]\ninterval = 100\nepisodes = 1\n")
+    with _small_fs(tmp_path / "db", "2m") as fs:
+        filler = _fill(fs, leave=200 * 1024)
+        args = ["train", "--algo", "dr", "--env", "cartpole", "--steps", "300", "--config", str(tiny),
+                "--db", f"sqlite:///{fs / 'r.db'}", "--artifacts", str(tmp_path / "art")]
+        r = _main(args, env={"COLUMNS": "200"})
+        assert r.returncode == 1, r.stdout + r.stderr
+        assert "Traceback" not in r.stdout + r.stderr
+        assert "could not be written before training began" in " ".join(r.stdout.split())
+        filler.unlink()
+        again = _main(args, env={"COLUMNS": "200"})
+        assert again.returncode == 0 and "COMPLETED" in again.stdout, again.stdout + again.stderr

@@ -58,31 +58,53 @@ def written_by_us(path: Path) -> bool:
     return b"/Creator (" + MARK.encode() in data[-4096:]
 
 
-def check_writable(directory: Path, option: str = "--out") -> None:
-    """Raise ``OutputRefused`` unless a file can be created in ``directory`` (or, if it does not exist
-    yet, in its nearest existing ancestor): a probe file is created and removed, so a read-only
-    filesystem, a directory without write permission or a full disk is a one-line error before anything
-    is written, not an OSError halfway (issue 22)."""
+PROBE_BYTES = 64 * 1024
+"""Bytes the writability probe really writes (and syncs): an empty probe file was created on a full disk
+too, so `report --all` passed its check and then stopped after 29 files with ENOSPC."""
+FIGURE_BYTES = 4 * 2**20
+"""Room one figure needs (the largest the example's report draws is 0.3 MB)."""
+REPORT_BYTES = 16 * 2**20
+"""Room `report --all` needs (1.8 MB for the example's 42 files; a larger database draws larger figures)."""
+
+
+def free_bytes(directory: Path) -> int:
+    st = os.statvfs(directory)
+    return st.f_bavail * st.f_frsize
+
+
+def check_writable(directory: Path, option: str = "--out", need: int = PROBE_BYTES) -> None:
+    """Raise ``OutputRefused`` unless ``need`` bytes can be written in ``directory`` (or, if it does not
+    exist yet, in its nearest existing ancestor): the filesystem must report that much free, and a probe
+    of real bytes is written, synced and removed, so a read-only filesystem, a directory without write
+    permission or a full disk is a one-line error before anything is written, not an OSError halfway."""
     d = directory
     while not d.exists() and d != d.parent:
         d = d.parent
     probe = d / f".bcpo-write-probe-{secrets.token_hex(4)}"
     try:
         fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
-        os.close(fd)
-        probe.unlink()
+        try:
+            os.write(fd, bytes(min(need, PROBE_BYTES)))
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            probe.unlink(missing_ok=True)
+        free = free_bytes(d)
     except OSError as e:
         raise OutputRefused(f"{option}: cannot write into {str(d)!r} ({e.strerror}); valid: a directory "
-                            "you can write to") from None
+                            "you can write to, with free space") from None
+    if free < need:
+        raise OutputRefused(f"{option}: {str(d)!r} has {free / 1e6:.1f} MB free and this writes up to "
+                            f"{need / 1e6:.1f} MB; valid: free some space or choose another directory")
 
 
 def check(path: Path, *, force: bool, ours: Callable[[Path], bool] = lambda _: False,
-          option: str = "--out") -> None:
+          option: str = "--out", need: int = PROBE_BYTES) -> None:
     """Raise ``OutputRefused`` unless ``path`` may be (re)written: it does not exist, or it is a regular
     file (not a link) that ``ours`` accepts, or ``force`` is given and it is not a directory; and its
-    directory can be written (``check_writable``)."""
+    directory can take ``need`` bytes (``check_writable``)."""
     _check_entry(path, force=force, ours=ours, option=option)
-    check_writable(path.parent, option)
+    check_writable(path.parent, option, need)
 
 
 def _check_entry(path: Path, *, force: bool, ours: Callable[[Path], bool], option: str) -> None:
@@ -101,7 +123,7 @@ def _check_entry(path: Path, *, force: bool, ours: Callable[[Path], bool], optio
                         "(pass --force to replace it)")
 
 
-def check_dir(path: Path, *, force: bool, option: str = "--out") -> None:
+def check_dir(path: Path, *, force: bool, option: str = "--out", need: int = PROBE_BYTES) -> None:
     """Raise ``OutputRefused`` unless ``path`` is (or can be created as) a directory we may write into:
     a symlink to a directory is refused without ``force`` (files would land wherever it points)."""
     if path.is_symlink() and not force:
@@ -109,7 +131,7 @@ def check_dir(path: Path, *, force: bool, option: str = "--out") -> None:
                             "(pass --force to write into the directory it points at)")
     if path.exists() and not path.is_dir():
         raise OutputRefused(f"{option} {str(path)!r} exists and is not a directory; valid: a directory path")
-    check_writable(path, option)
+    check_writable(path, option, need)
 
 
 @contextmanager

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from sqlalchemy.exc import DatabaseError
 
 from . import checkpoint
 from .algos import ALGOS
@@ -197,13 +198,21 @@ def run(
     try:
         h = cfg.config_hash()
         code = provenance(device)  # what trains the run from here: its row records it with the claim
-        seen, skip = _register(cfg, store, device, code=code)
-        # Claim before anything else touches the run (its checkpoint load rewinds the store): a process
-        # that loses the race to another one resuming the same stale run leaves everything as it was.
-        claim = {"host": socket.gethostname(), "pid": os.getpid(),
-                 **{k: code[k] for k in ("git_commit", "git_dirty", "versions", "device")}}
-        if skip is None and not store.claim_run(seen, claim):
-            skip = RUNNING_ELSEWHERE
+        seen: RunRecord | None = None
+        try:
+            seen, skip = _register(cfg, store, device, code=code)
+            # Claim before anything else touches the run (its checkpoint load rewinds the store): a process
+            # that loses the race to another one resuming the same stale run leaves everything as it was.
+            claim = {"host": socket.gethostname(), "pid": os.getpid(),
+                     **{k: code[k] for k in ("git_commit", "git_dirty", "versions", "device")}}
+            if skip is None and not store.claim_run(seen, claim):
+                skip = RUNNING_ELSEWHERE
+        except (DatabaseError, OSError) as e:  # a full disk or a lost server before the run started
+            why = (f"the database could not be written before training began ({_first_line(e)}); nothing "
+                   "was trained and the run keeps its status: free space (or fix the database) and re-run "
+                   "the same command")
+            return RunResult(seen.id if seen else -1, h, cfg.algo, cfg.env, cfg.seed, "FAILED",
+                             seen.steps_done if seen else 0, why)
         if skip:
             current = store.get_run(str(seen.id))
             return RunResult(seen.id, h, cfg.algo, cfg.env, cfg.seed, "SKIPPED",

@@ -59,7 +59,37 @@ def main() -> None:
     except Exception as e:  # SystemExit and KeyboardInterrupt pass (typer's exit codes, Ctrl-C)
         if os.environ.get(TRACEBACK_ENV) == "1":
             raise
+        if (env := environment_failure(e)) is not None:  # the machine's fault, not bcpo's
+            print(f"Error: {hide_secrets(env)}; the command stopped there (every file it finished is "
+                  "whole, a partial one is removed): fix that and re-run it", file=sys.stderr)
+            sys.exit(1)
         first = hide_secrets(str(e).strip().splitlines()[0] if str(e).strip() else "")
         print(f"Error: unexpected {type(e).__name__}: {first} (a bug in bcpo-cli; {TRACEBACK_ENV}=1 shows "
               "the traceback)", file=sys.stderr)
         sys.exit(1)
+
+
+def environment_failure(e: BaseException) -> str | None:
+    """What failed, in one line, if ``e`` is the filesystem's or the database server's refusal (a full
+    disk, a lost mount, a quota) rather than a bug: an ``OSError``, or a database error saying the disk
+    is full or failed; or any error raised while handling one (matplotlib's PDF writer, cut short by
+    ENOSPC, fails again with an AttributeError while closing its file)."""
+    seen: BaseException | None = e
+    for _ in range(8):  # the chain of exceptions that were being handled when this one was raised
+        if seen is None:
+            return None
+        if (found := _environment_failure(seen)) is not None:
+            return found
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def _environment_failure(e: BaseException) -> str | None:
+    if isinstance(e, OSError):
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        return f"{e.strerror or type(e).__name__}{where}"
+    orig = getattr(e, "orig", None)
+    text = str(orig if orig is not None else "").strip().splitlines()
+    if text and any(k in text[0] for k in ("disk is full", "disk I/O error", "No space left")):
+        return f"the database could not be written: {text[0]}"
+    return None

@@ -104,7 +104,7 @@ def report(
         # A figure file is ours when bcpo wrote it (our mark in its metadata), never a database, a
         # document or another program's figure that happens to carry the name.
         if figure is not None and out_path is not None:
-            outputs.check(out_path, force=force, ours=outputs.written_by_us)
+            outputs.check(out_path, force=force, ours=outputs.written_by_us, need=outputs.FIGURE_BYTES)
         if all_ and out_path is not None:
             bundle.check_out_dir(out_path, force)
     except outputs.OutputRefused as e:

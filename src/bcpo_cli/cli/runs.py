@@ -247,6 +247,12 @@ def prune(
     if store.sqlite_path == out_path.parent.resolve() / out_path.name:
         store.close()
         bad_input(f"--out {str(out_path)!r} is the source database; valid: a new file")
+    if (src := store.sqlite_path) is not None:  # the copy is at most the source's size: room for it?
+        try:
+            outputs.check_writable(out_path.parent, "--out", need=src.stat().st_size)
+        except outputs.OutputRefused as e:
+            store.close()
+            bad_input(str(e))
     for key, value in exclude:  # a typo would silently keep the arm it meant to leave out
         known = sorted({store.tags(r.id)[key] for r in store.list_runs(tag=key)})
         if value not in known:  # exact values only: prune matches exactly ("arm=beta*" is no pattern)

@@ -207,7 +207,7 @@ def manifest(out: Path) -> set[str]:
 def check_out_dir(out: Path, force: bool = False) -> None:
     """Raise ``outputs.OutputRefused`` (before anything is written) if ``write_all`` into ``out`` would
     replace a link or a file that a previous ``--all`` did not write, and ``force`` is not given."""
-    outputs.check_dir(out, force=force)
+    outputs.check_dir(out, force=force, need=outputs.REPORT_BYTES)
     if not out.is_dir():
         return
     ours = manifest(out)
@@ -222,6 +222,9 @@ def write_all(store: ResultStore, out: Path, db: str, sel: Selection = Selection
     check_out_dir(out, force)
     out.mkdir(parents=True, exist_ok=True)
     written = manifest(out)
+    # Every file this run may write is listed before the first is written: if the disk fills (or Ctrl-C)
+    # halfway, what was written is still ours, so re-running replaces it instead of refusing it.
+    outputs.write_text(out / MANIFEST, _manifest_text(written | set(targets())))
     items: list[Item] = []
     latex: list[str] = []
     jobs: list[tuple[str, Callable[[], tuple[list[fm.Grid], pd.DataFrame]]]] = [
@@ -266,9 +269,13 @@ def write_all(store: ResultStore, out: Path, db: str, sel: Selection = Selection
         items.append(it)
     outputs.write_text(out / INDEX, index_html(items, db, sel))
     written |= {f for it in items for f in it.files} | {INDEX} | ({LATEX_DOC} if latex else set())
-    outputs.write_text(out / MANIFEST, "# files written by bcpo report --all (replaced by the next one)\n"
-                       + "".join(f"{f}\n" for f in sorted(written)))
+    outputs.write_text(out / MANIFEST, _manifest_text(written))
     return items
+
+
+def _manifest_text(names: set[str]) -> str:
+    return ("# files written by bcpo report --all (replaced by the next one)\n"
+            + "".join(f"{f}\n" for f in sorted(names)))
 
 
 CSS = """body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
