@@ -414,7 +414,7 @@ def test_inner_step_runs_ratio_times_n_rl_on_the_newest_data():
     """Alg. 1's inner step: ceil(enc_ratio * N_rl) encoder steps, every batch from D_rec = the newest
     max(recency * |D|, min_recent) transitions."""
     from bcpo_cli.algos.base import EpisodeInfo
-    _, ag = _agent(enc_ratio=5.0, recency=0.2, min_recent=100, enc_batch=32, diag_interval=10**9)
+    _, ag = _agent(enc_ratio=5.0, recency=0.2, min_recent=100, enc_batch=32, diag_interval=10**8)
     buf = _random_buffer("cartpole", 12, 100)
     assert len(buf) > 2000
     ag.pretrained, ag.next_snap = True, len(ag.snap_steps)
