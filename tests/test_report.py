@@ -493,3 +493,48 @@ def test_seeds_note_is_one_number_when_every_cell_agrees_else_per_column():
     t = table({"cartpole": [5, 5, 0], "hopper": [3, 3, 3], "walker2d": [2, 3, 0]})
     assert fm.seeds_note(t, ["cartpole", "hopper", "walker2d"]) == "CartPole 5, Hopper 3, Walker 2–3"
     assert fm.seeds_note(t, ["walker2d", "cartpole"]) == "Walker 2–3, CartPole 5"
+
+
+@pytest.fixture(scope="module")
+def example_grids():
+    """Every table `bcpo report` prints, computed once from results.db.example."""
+    from bcpo_cli.reports import bundle
+    from bcpo_cli.reports.data import NoData, Selection
+    from bcpo_cli.store import ResultStore
+
+    store = ResultStore(f"sqlite:///{Path(__file__).resolve().parents[1] / 'results.db.example'}",
+                        migrate=False)
+    grids = {}
+    for name in (*bundle.TABLES, *bundle.DIAGNOSTIC_TABLES):
+        try:
+            grids[name] = bundle.table_grids(store, name, Selection(), 5)[0]
+        except NoData:
+            continue
+    grids["rliable"] = bundle.stats_grids(store, "testing", Selection(), 5)[0]
+    store.close()
+    return grids
+
+
+BOX = str.maketrans("", "", "│┃┏┓┗┛━─┡┩╇╋┳┻╈┼╍╌┯┷┠┨└┘┌┐├┤┬┴")
+
+
+@pytest.mark.parametrize("width", [80, 120, 160])
+def test_every_table_of_the_example_is_whole_at_80_120_and_160_columns(example_grids, width):
+    """No cell is cut ("…") or dropped (a zero-width column prints nothing): every word of every cell
+    and label appears, and no line is wider than the terminal."""
+    from rich.console import Console
+
+    assert {"summary", "testing", "claims", "cost"} <= set(example_grids)
+    for name, grids in example_grids.items():
+        c = Console(width=width, record=True, file=io.StringIO())
+        for g in grids:
+            c.print(fm.to_rich(g))
+        text = c.export_text()
+        assert "…" not in text, (name, width, [ln for ln in text.splitlines() if "…" in ln][:3])
+        assert max(map(len, text.splitlines())) <= width, name
+        words = set(text.translate(BOX).split())
+        for g in grids:
+            for lab, cells in g.rows:
+                shown = [fm._marked(g, cell) if g.ranked and cell.rank else cell.text for cell in cells]
+                for w in (lab + " " + " ".join(shown)).split():
+                    assert w in words, (name, width, lab, w)

@@ -13,11 +13,13 @@ import html
 import io
 import math
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import pandas as pd
 from rich.cells import cell_len
 from rich.console import Console, ConsoleOptions, RenderResult
+from rich.padding import Padding
 from rich.table import Table
 from rich.text import Text
 
@@ -55,6 +57,9 @@ class Grid:
     ranked: bool = True
     wrap: bool = False
     """Let rich wrap the value columns (long text cells, e.g. the claims)."""
+    lead: tuple[str, ...] = ()
+    """A ``wrap`` grid printed as records (too wide for the console): the columns its first line shows
+    after the row's key (the claims: verdict, value, n); the others follow, indented."""
 
 
 def _num(x: float) -> str:
@@ -323,7 +328,7 @@ def claims_grid(t: pd.DataFrame) -> Grid:
     return Grid("The paper's claims, measured", "tab:claims",
                 ["Claim", "Task", "The paper, this task", "Statistic (ours)", "n", "Value [95 % CI]",
                  "Threshold", "Verdict", "Detail"],
-                rows, notes, ranked=False, wrap=True)
+                rows, notes, ranked=False, wrap=True, lead=("Verdict", "Value [95 % CI]", "n"))
 
 
 # -- renderers ------------------------------------------------------------------------------------------
@@ -561,10 +566,49 @@ class RichGrid:
             used += w + 3
         return parts
 
+    def natural_width(self) -> int:
+        """Columns the table needs with no cell wrapped (a rich box: 3 a column, plus the last rule)."""
+        g = self.g
+        widths = [max(cell_len(x) for x in [g.header[i], *((lab if i == 0 else cs[i - 1].text)
+                                                           for lab, cs in g.rows)])
+                  for i in range(len(g.header))]
+        return sum(w + 3 for w in widths) + 1
+
+    def records(self) -> Iterator[Text | Padding]:
+        """A ``wrap`` grid too wide for the console, as records: each label once, as a heading; per row, a
+        line with its key and the ``lead`` columns, then the other columns as ``Header: value``, wrapped
+        at the console's width under an indent.  Nothing is cut at any width (the claims at 80 columns
+        showed only the label column)."""
+        g = self.g
+        named = list(zip(g.header[2:], range(1, len(g.header) - 1), strict=True))
+        first = [(h, i) for lead in g.lead for h, i in named if h == lead]
+        rest = [(h, i) for h, i in named if h not in g.lead]
+        last = None
+        for lab, cells in g.rows:
+            if lab != last:
+                yield Text(lab, style="bold")
+                last = lab
+            for cols, indent, key in ((first, 2, cells[0].text), (rest, 6, "")):
+                line = Text()
+                if key:
+                    line.append(key, style="bold")  # the row's key (the claims: the task)
+                for h, i in cols:
+                    text = cells[i].text
+                    if text and text != "—":
+                        line.append(f"{' · ' if line.plain else ''}{h}: ", style="dim")
+                        line.append(text)
+                if line.plain:
+                    yield Padding(line, (0, 0, 0, indent))  # wrapped lines stay under their indent
+
     def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
         g = self.g
-        parts = self.parts(options.max_width)
         yield Text(g.title, style="bold")
+        if g.wrap and self.natural_width() > options.max_width:
+            yield from self.records()
+            for note in _notes(g, "text"):
+                yield Text(note)
+            return
+        parts = self.parts(options.max_width)
         for k, cols in enumerate(parts):
             if len(parts) > 1:
                 names = ", ".join(g.header[i + 1] for i in cols)
