@@ -348,3 +348,32 @@ def test_markup_in_user_strings_is_printed_as_text(tmp_path, monkeypatch, value)
     assert r.exit_code == 0, r.output
     r = invoke("report", "--figure", "eval-curves", "--out", "fig[v2].png")
     assert r.exit_code == 0 and "wrote fig[v2].png" in r.output and (tmp_path / "fig[v2].png").is_file()
+
+
+def _commands(cmd, path=()):
+    """Every leaf command of the click tree under ``cmd``, with its path of names."""
+    subs = getattr(cmd, "commands", None)
+    if not subs:
+        yield path, cmd
+        return
+    for name, sub in subs.items():
+        yield from _commands(sub, (*path, name))
+
+
+def test_no_command_keeps_only_the_last_of_a_repeated_option():
+    """An option that takes one value, given twice, is refused (exit 2) by every command: click kept the
+    last one (`report --env cartpole --env hopper` reported Hopper alone).  Walks the whole CLI."""
+    import typer
+
+    root = typer.main.get_command(app)
+    checked = 0
+    for path, cmd in _commands(root):
+        for p in cmd.params:
+            if (getattr(p, "param_type_name", "") != "option" or p.multiple or p.is_flag or p.count
+                    or p.name == "help"):
+                continue
+            opt = max(p.opts, key=len)
+            r = _invoke(*path, opt, "x", f"{opt}=y")
+            assert r.exit_code == 2 and "given 2 times" in r.output, (path, opt, r.output)
+            checked += 1
+    assert checked > 50  # every command's valued options, not a handful

@@ -8,6 +8,35 @@ import typer
 
 from . import ablate, bench, evaluate, report, runs, sweep, train, window
 
+
+def _refuse_repeated_options(parse_args):  # type: ignore[no-untyped-def]
+    """Click keeps the last value of an option given twice (`report --env cartpole --env hopper` reported
+    Hopper alone, silently): every command refuses a second value of an option that takes one (exit 2).
+    Options that take several (``multiple``) and flags are left alone."""
+    def takes_one(p) -> bool:  # type: ignore[no-untyped-def]  # click's Option, vendored or not
+        return (getattr(p, "param_type_name", "") == "option" and not getattr(p, "multiple", False)
+                and not getattr(p, "is_flag", False) and not getattr(p, "count", False))
+
+    def checked(self, ctx, args):  # type: ignore[no-untyped-def]
+        single = {name: p for p in self.params if takes_one(p) for name in (*p.opts, *p.secondary_opts)}
+        given: dict[str, list[str]] = {}
+        for a in args:
+            if a == "--":
+                break
+            name = a.split("=", 1)[0] if a.startswith("--") else a
+            if name in single:
+                given.setdefault(max(single[name].opts, key=len), []).append(name)
+        for opt, names in given.items():
+            if len(names) > 1:
+                raise typer.BadParameter(f"{opt} given {len(names)} times; valid: once (it takes one "
+                                         "value)", ctx=ctx)
+        return parse_args(self, ctx, args)
+
+    return checked
+
+
+typer.core.TyperCommand.parse_args = _refuse_repeated_options(typer.core.TyperCommand.parse_args)
+
 app = typer.Typer(
     name="bcpo",
     help="Train, store and report contextual-RL experiments (BCPO and its baselines).",
