@@ -289,9 +289,9 @@ def test_training_latex_has_cont_disc_columns(store):
 
 def test_markdown_bolds_the_top_three(store):
     md = fm.to_markdown(fm.results_grid(tables.testing_table(store), "test"))
-    assert "| DR | **400.00 ± 0.03**¹ |" in md
-    assert "**320.00 ± 0.03**²" in md and "**240.00 ± 0.04**³" in md
-    assert "| MSE | 80.00 ± 0.12 | 1.60 ± 6.25† |" in md.replace("**1.60 ± 6.25†**³", "1.60 ± 6.25†")
+    assert "| DR | **400.00¹ ± 0.03** |" in md
+    assert "**320.00² ± 0.03**" in md and "**240.00³ ± 0.04**" in md
+    assert "| MSE | 80.00 ± 0.12 | 1.60 ± 6.25† |" in md.replace("**1.60³ ± 6.25†**", "1.60 ± 6.25†")
 
 
 def _row(text: str, label: str) -> str:
@@ -312,7 +312,7 @@ def test_rank_marks_go_to_the_best_three_per_column_and_never_to_sac(db_url):
     # CartPole: DR, BCPO, RR; Hopper: BCPO, DR, MSE (RR has no COMPLETED Hopper run)
     marks = {"BCPO": "²¹", "DR": "¹²", "RR": "³", "MSE": "³", "SAC": ""}
     for text in (txt, md):
-        assert "400.00 ± 0.03**¹" in md and "400.00 ± 0.03¹" in txt
+        assert "**400.00¹ ± 0.03**" in md and "400.00¹ ± 0.03" in txt  # the mark after the mean
         for label, want in marks.items():
             assert "".join(ch for ch in _row(text, label) if ch in "¹²³") == want, (label, _row(text, label))
     assert txt.count("¹") == 2 + 1 and txt.count("²") == 2 + 1 and txt.count("³") == 2 + 1  # + the key

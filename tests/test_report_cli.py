@@ -46,7 +46,7 @@ def test_csv_and_markdown_and_rich(db):
     r = invoke("--table", "sample-efficiency", "--format", "markdown", "--db", db)
     assert "| DR | 600 (0.86×) | 800 (1.14×) |" in r.stdout
     r = invoke("--table", "testing", "--db", db, "--env", "cartpole")
-    assert r.exit_code == 0 and "320.00 ± 0.03" in r.stdout and "Hopper" not in r.stdout
+    assert r.exit_code == 0 and "320.00² ± 0.03" in r.stdout and "Hopper" not in r.stdout
 
 
 def test_rliable_stats(db):
@@ -108,7 +108,7 @@ def test_all_renders_a_column_for_every_task_with_runs(db_url, tmp_path):
     head = next(ln for ln in md.splitlines() if ln.startswith("| Method"))
     assert [h.strip() for h in head.split("|")[2:-1]] == ["CartPole", "Hopper", "Walker", "Cheetah", "Ant",
                                                           "Humanoid"], head
-    assert "| BCPO (ours) | **80.00 ± 0.12**¹ | **160.00 ± 0.06**¹ | **240.00 ± 0.04**¹ |" in md, md
+    assert "| BCPO (ours) | **80.00¹ ± 0.12** | **160.00¹ ± 0.06** | **240.00¹ ± 0.04** |" in md, md
     vs = invoke("--table", "vs-paper", "--format", "csv", "--db", db_url)
     assert vs.exit_code == 0 and {"walker2d", "humanoid"} <= set(pd.read_csv(io.StringIO(vs.stdout)).env)
     claims = invoke("--table", "claims", "--format", "csv", "--db", db_url)

@@ -344,15 +344,22 @@ def _notes(g: Grid, kind: str) -> list[str]:
     return [RANK_KEY[kind], *g.notes] if g.ranked else list(g.notes)
 
 
+def with_mark(text: str, mark: str) -> str:
+    """``text`` with ``mark`` after its mean, before any ``± spread``: "264.57³ ± 0.11", which
+    "264.57 ± 0.11³" read as 0.11 cubed."""
+    head, sep, tail = text.partition(" ± ")
+    return f"{head}{mark}{sep}{tail}"
+
+
 def _marked(g: Grid, c: Cell) -> str:
-    """A cell's text with its rank mark (¹ ² ³) when the grid ranks."""
-    return c.text + RANK_MARK[c.rank] if g.ranked and c.rank else c.text
+    """A cell's text with its rank mark (¹ ² ³) after the mean when the grid ranks."""
+    return with_mark(c.text, RANK_MARK[c.rank]) if g.ranked and c.rank else c.text
 
 
 def to_markdown(g: Grid) -> str:
     def cell(c: Cell) -> str:
         t = c.text.replace("|", "\\|")
-        return f"**{t}**{RANK_MARK[c.rank]}" if g.ranked and c.rank else t
+        return f"**{with_mark(t, RANK_MARK[c.rank])}**" if g.ranked and c.rank else t
 
     lines = [f"**{g.title}**", "", "| " + " | ".join(g.header) + " |",
              "|" + "|".join([":---"] + [":---:"] * (len(g.header) - 1)) + "|"]
