@@ -538,3 +538,20 @@ def test_every_table_of_the_example_is_whole_at_80_120_and_160_columns(example_g
                 shown = [fm._marked(g, cell) if g.ranked and cell.rank else cell.text for cell in cells]
                 for w in (lab + " " + " ".join(shown)).split():
                     assert w in words, (name, width, lab, w)
+
+
+def test_the_per_run_cost_table_is_sorted_by_task_method_and_seed(example_grids):
+    """Per run, the cost table groups each task's runs by method and seed (sorted by run id, the tasks
+    of the example interleaved: CartPole, Hopper, CartPole, ...)."""
+    per_run = example_grids["cost"][1]
+    labels = [lab for lab, _ in per_run.rows]
+    seen: list[str] = []
+    for lab in labels:  # each (task, method) label forms one block
+        if not seen or seen[-1] != lab:
+            assert lab not in seen, f"{lab} appears in two places"
+            seen.append(lab)
+    tasks = [lab.split(",")[0] for lab in seen]
+    assert tasks == sorted(tasks, key=[fm.env_label(e) for e in fm.PAPER_ENVS].index)
+    for lab in seen:
+        seeds = [int(cells[1].text) for label, cells in per_run.rows if label == lab]
+        assert seeds == sorted(seeds), lab

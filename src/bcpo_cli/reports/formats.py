@@ -782,9 +782,13 @@ def cost_grids(summary: pd.DataFrame, costs: pd.DataFrame) -> list[Grid]:
     per_cell = _plain_grid("Measured cost: per task and algorithm", "tab:cost",
                            ["Task, method", "Runs", "Steps", "Env-steps/s", "Hours per run", "Hours, all"],
                            rows, notes)
+    order_env = {e: i for i, e in enumerate(order_envs(costs.env.unique()))}
+    order_algo = {a: i for i, a in enumerate(order_algos(costs.algo.unique()))}
+    by_cell = costs.assign(_e=costs.env.map(order_env), _a=costs.algo.map(order_algo)).sort_values(
+        ["_e", "_a", "seed", "run_id"])  # by task, method, seed (by run id, the tasks interleaved)
     runs = [(f"{env_label(r.env)}, {algo_label(r.algo)}", [str(r.run_id), str(r.seed), f"{r.steps:,}",
                                                              _g(r.train_sps, ".1f"), _g(r.hours, ".2f")])
-            for r in costs.itertuples()]
+            for r in by_cell.itertuples()]
     per_run = _plain_grid("Measured cost: per run", "tab:cost-runs",
                           ["Task, method", "Run", "Seed", "Steps", "Env-steps/s", "Hours"], runs, [])
     return [per_cell, per_run]
