@@ -555,3 +555,19 @@ def test_the_per_run_cost_table_is_sorted_by_task_method_and_seed(example_grids)
     for lab in seen:
         seeds = [int(cells[1].text) for label, cells in per_run.rows if label == lab]
         assert seeds == sorted(seeds), lab
+
+
+def test_rliable_grid_orders_by_iqm_and_marks_the_pois_that_exclude_one_half():
+    iqm = pd.DataFrame({"algo": ["dr", "bcpo", "rr"], "iqm": [0.4, 0.6, 0.5], "lo": 0.1, "hi": 0.9,
+                        "runs": 3, "tasks": 1})
+    ci = {("bcpo", "dr"): (0.8, 0.6, 0.95), ("dr", "bcpo"): (0.2, 0.05, 0.4),  # sure, both ways
+          ("bcpo", "rr"): (0.6, 0.4, 0.8), ("rr", "bcpo"): (0.4, 0.2, 0.6),    # straddles 0.5
+          ("rr", "dr"): (0.5, 0.5, 0.7), ("dr", "rr"): (0.5, 0.3, 0.5)}        # touches it: not sure
+    poi = pd.DataFrame([{"x": x, "y": y, "poi": v, "lo": lo, "hi": hi} for (x, y), (v, lo, hi) in ci.items()])
+    g_iqm, g_poi = fm.rliable_grids(iqm, poi, ["cartpole"], "test")
+    assert [lab for lab, _ in g_iqm.rows] == ["BCPO (ours)", "RR", "DR"]
+    assert g_poi.header[1:] == ["BCPO (ours)", "RR", "DR"]
+    cell = {(lab, h): c.text for lab, cs in g_poi.rows for h, c in zip(g_poi.header[1:], cs, strict=True)}
+    assert cell[("BCPO (ours)", "DR")] == "0.80 [0.60, 0.95]*" and cell[("DR", "BCPO (ours)")].endswith("]*")
+    assert not cell[("BCPO (ours)", "RR")].endswith("*") and not cell[("RR", "DR")].endswith("*")
+    assert not cell[("DR", "RR")].endswith("*")

@@ -173,7 +173,14 @@ def sample_efficiency_grid(t: pd.DataFrame) -> Grid:
                 "tab:sample-efficiency", header, rows, notes, {0}, ranked=False)
 
 
+SURE = "*"
+"""After a probability of improvement whose 95 % CI excludes 0.5: the only cells that say who is ahead."""
+
+
 def rliable_grids(iqm: pd.DataFrame, poi: pd.DataFrame, tasks: list[str], split: str) -> list[Grid]:
+    """The aggregate (rliable): methods by IQM, highest first, and the PoI matrix in the same order, its
+    cells whose CI excludes 0.5 marked ``SURE``."""
+    iqm = iqm.sort_values("iqm", ascending=False, kind="stable")
     algos = list(iqm.algo)
     rows = [(algo_label(r.algo), [Cell(f"{r.iqm:.3f} [{r.lo:.3f}, {r.hi:.3f}]",
                                        f"${r.iqm:.3f}$ [${r.lo:.3f}$, ${r.hi:.3f}$]"),
@@ -182,7 +189,8 @@ def rliable_grids(iqm: pd.DataFrame, poi: pd.DataFrame, tasks: list[str], split:
     g1 = Grid(f"IQM of min-max normalised {split} return with 95 % stratified-bootstrap CI (rliable)",
               "tab:rliable-iqm", ["Method", "IQM [95 % CI]", "runs per task"], rows,
               [f"Tasks: {tl}. Scores: each run's asymptotic return, min-max normalised per task over "
-               "the selected runs. rliable get_interval_estimates, percentile method, fixed seed."],
+               "the selected runs. rliable get_interval_estimates, percentile method, fixed seed. "
+               "Highest IQM first."],
               ranked=False)
     p = poi.set_index(["x", "y"])
     rows2 = []
@@ -193,13 +201,16 @@ def rliable_grids(iqm: pd.DataFrame, poi: pd.DataFrame, tasks: list[str], split:
                 cells.append(Cell("—", "---"))
             else:
                 r = p.loc[(x, y)]
-                cells.append(Cell(f"{r.poi:.2f} [{r.lo:.2f}, {r.hi:.2f}]",
-                                  f"${r.poi:.2f}$ [${r.lo:.2f}$, ${r.hi:.2f}$]"))
+                sure = SURE if r.lo > 0.5 or r.hi < 0.5 else ""
+                cells.append(Cell(f"{r.poi:.2f} [{r.lo:.2f}, {r.hi:.2f}]{sure}",
+                                  f"${r.poi:.2f}$ [${r.lo:.2f}$, ${r.hi:.2f}$]{'$^*$' if sure else ''}"))
         rows2.append((algo_label(x), cells))
     g2 = Grid("Probability of improvement P(row > column) with 95 % CI (rliable)", "tab:rliable-poi",
               ["P(X > Y)", *[algo_label(a) for a in algos]], rows2,
               ["rliable probability_of_improvement (Mann-Whitney U per task, averaged over tasks), "
-               "stratified independent bootstrap over runs."], ranked=False)
+               f"stratified independent bootstrap over runs. {SURE}: the CI excludes 0.5 (the row is "
+               "measurably ahead of, or behind, the column); methods in the order of their IQM."],
+              ranked=False)
     return [g1, g2]
 
 
