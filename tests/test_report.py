@@ -571,3 +571,12 @@ def test_rliable_grid_orders_by_iqm_and_marks_the_pois_that_exclude_one_half():
     assert cell[("BCPO (ours)", "DR")] == "0.80 [0.60, 0.95]*" and cell[("DR", "BCPO (ours)")].endswith("]*")
     assert not cell[("BCPO (ours)", "RR")].endswith("*") and not cell[("RR", "DR")].endswith("*")
     assert not cell[("DR", "RR")].endswith("*")
+
+
+@pytest.mark.parametrize("width", [80, 100, 120, 160])
+def test_table_6_keeps_its_training_context_columns_together(example_grids, width):
+    g = example_grids["training"][0]
+    cont, disc = g.header.index("Cont.") - 1, g.header.index("Disc.") - 1
+    parts = fm.to_rich(g).parts(width)
+    assert any(cont in p and disc in p for p in parts), parts
+    assert sorted(i for p in parts for i in p) == list(range(len(g.header) - 1))  # every column once

@@ -574,14 +574,25 @@ class RichGrid:
         # a rich box column is its text plus one space each side and a rule: 3 cells, plus the last rule
         if g.wrap or label + 3 + sum(w + 3 for w in widths) + 1 <= width:
             return [list(range(n))]
+        # A header group that fits beside the labels stays in one part (Table 6's Cont./Disc. pair was
+        # split from its partner); a wider one (all the tasks) is split column by column.
+        units: list[list[int]] = []
+        start = 0
+        for _, span in g.groups or [("", n)]:
+            cols = list(range(start, start + span))
+            start += span
+            whole = label + 4 + sum(widths[i] + 3 for i in cols) <= width
+            units += [cols] if whole and g.groups else [[i] for i in cols]
+        units += [[i] for i in range(start, n)]
         parts: list[list[int]] = [[]]
         used = label + 4
-        for i, w in enumerate(widths):
-            if parts[-1] and used + w + 3 > width:
+        for unit in units:
+            w = sum(widths[i] + 3 for i in unit)
+            if parts[-1] and used + w > width:
                 parts.append([])
                 used = label + 4
-            parts[-1].append(i)
-            used += w + 3
+            parts[-1].extend(unit)
+            used += w
         return parts
 
     def natural_width(self) -> int:
