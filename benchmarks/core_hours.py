@@ -62,7 +62,7 @@ def git_commit() -> str | None:
 def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tmp: Path) -> dict[str, Any]:
     load_before = [round(x, 2) for x in os.getloadavg()]
     gemm_before = gemm_gflops(cpu_time=True)
-    over: dict[str, dict[str, Any]] = {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**9}}
+    over: dict[str, dict[str, Any]] = {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**8}}
     if algo == "bcpo":
         over["algo"] = {"enc_ratio": enc_ratio, "n_pretrain": 200}
     cfg = make_run_config(algo, env, 0, warmup + updates, over)

@@ -42,7 +42,7 @@ WARMUP = 3000
 """Table 4's warm-up (uniform random actions, no updates), for both learners."""
 BURN = 1000
 """Learning steps left out of the timed window (the first log step of ours; SB3 the same)."""
-NO_EVAL = {"eval": {"interval": 10**9, "episodes": 1, "splits": []}}
+NO_EVAL = {"eval": {"interval": 10**8, "episodes": 1, "splits": []}}  # the largest interval a setting takes
 
 def bench_config(algo: str, env: str, seed: int, timed_steps: int) -> RunConfig:
     return make_run_config(algo, env, seed, WARMUP + BURN + timed_steps, NO_EVAL)
