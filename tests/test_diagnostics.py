@@ -110,7 +110,8 @@ def _report(db_url: str, table: str, *extra: str):
 
     from bcpo_cli.cli import app
 
-    args = ["report", "--table", table, "--format", "markdown", "--db", db_url, *extra]
+    fmt = [] if "--format" in extra else ["--format", "markdown"]  # an option given twice is refused
+    args = ["report", "--table", table, *fmt, "--db", db_url, *extra]
     return CliRunner().invoke(app, args, env={"COLUMNS": "200"})
 
 
