@@ -241,6 +241,12 @@ def measured_twin(cfg: RunConfig) -> str:
                  or (t.builtin and t.builtin == spec.builtin)), "")
 
 
+def rate_for(cfg: RunConfig, rates: Mapping[tuple[str, str], Rate]) -> Rate | None:
+    """The measured rate of ``cfg``'s (algorithm, task), or of the built-in task it shares a model with
+    (``measured_twin``); None if neither was measured."""
+    return rates.get((cfg.algo, cfg.env)) or rates.get((cfg.algo, measured_twin(cfg)))
+
+
 def estimate(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, *, ray: bool = False,
              rates: dict[tuple[str, str], Rate] | None = None, start: Mapping[str, int] | None = None,
              spare_threads: bool = True) -> Estimate:
@@ -252,7 +258,7 @@ def estimate(cfgs: Sequence[RunConfig], cores: int, workers: int | None = None, 
     start = start or {}
     hours, missing = [], []
     for c in cfgs:
-        r = rates.get((c.algo, c.env)) or rates.get((c.algo, measured_twin(c)))
+        r = rate_for(c, rates)
         if r is None:
             missing.append((c.algo, c.env))
         else:

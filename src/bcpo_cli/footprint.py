@@ -108,11 +108,11 @@ def check_memory(cfgs: Iterable[RunConfig]) -> None:
 def check_work(cfgs: Sequence[RunConfig]) -> None:
     """Raise ``ConfigError`` if one run's estimated core-hours (reference rates, ``cost.run_cpu_seconds``)
     exceed ``limits.MAX_RUN_CORE_HOURS``."""
-    from .cost import load_rates, measured_twin, run_cpu_seconds
+    from .cost import load_rates, rate_for, run_cpu_seconds
 
     rates = load_rates()
     for c in cfgs:
-        r = rates.get((c.algo, c.env)) or rates.get((c.algo, measured_twin(c)))
+        r = rate_for(c, rates)
         if r is None:
             continue
         hours = run_cpu_seconds(c, r) / 3600
