@@ -74,3 +74,19 @@ def test_a_run_that_cannot_be_built_ends_failed_not_running(tmp_path, monkeypatc
     rec = store.list_runs()[0]
     assert rec.status == "FAILED" and "could not start: MemoryError" in rec.failure_reason
     store.close()
+
+
+def test_the_limits_docs_bad_input_quotes_are_the_code_s():
+    """docs/bad-input.md states the bounds in prose; they are these constants, not remembered ones."""
+    from pathlib import Path
+
+    from bcpo_cli import limits, outputs
+
+    doc = " ".join((Path(__file__).resolve().parents[1] / "docs" / "bad-input.md").read_text().split())
+    assert f"magnitude ≤ {limits.MAX_SETTING_INT:,}" in doc
+    assert f"magnitude ≤ {limits.MAX_SETTING_FLOAT:,.0f}" in doc
+    assert f"{limits.MAX_RUN_MEMORY_FRACTION:.0%} of this machine's memory" in doc.replace("90 %", "90%")
+    assert f"under {limits.MAX_RUN_CORE_HOURS:,} core-hours" in doc
+    assert f"a figure {outputs.FIGURE_BYTES // 2**20} MB" in doc
+    assert f"`report --all` {outputs.REPORT_BYTES // 2**20} MB" in doc
+    assert f"writes {outputs.PROBE_BYTES // 1024} KiB" in doc
