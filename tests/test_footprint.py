@@ -83,8 +83,8 @@ def test_the_limits_docs_bad_input_quotes_are_the_code_s():
     from bcpo_cli import limits, outputs
 
     doc = " ".join((Path(__file__).resolve().parents[1] / "docs" / "bad-input.md").read_text().split())
-    assert f"magnitude ≤ {limits.MAX_SETTING_INT:,}" in doc
-    assert f"magnitude ≤ {limits.MAX_SETTING_FLOAT:,.0f}" in doc
+    assert f"integer of magnitude ≤ {limits.MAX_SETTING_INT:,} " in doc
+    assert f"real of magnitude ≤ {limits.MAX_SETTING_FLOAT:,.0f} " in doc
     assert f"{limits.MAX_RUN_MEMORY_FRACTION:.0%} of this machine's memory" in doc.replace("90 %", "90%")
     assert f"under {limits.MAX_RUN_CORE_HOURS:,} core-hours" in doc
     assert f"a figure {outputs.FIGURE_BYTES // 2**20} MB" in doc
