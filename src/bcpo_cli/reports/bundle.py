@@ -172,12 +172,14 @@ def figure(store: ResultStore, name: str, sel: Selection, band: str | None = Non
     b = band or F.FIGURE_BANDS.get(name, "se")
     if name == "eval-curves":
         return P.plot_curves(F.curve_bands(store, "test", sel, b), "test",
-                             "Evaluation performance: test return vs. training steps (Fig. 4)"), ""
+                             "Evaluation performance: test return vs. training steps (Fig. 4)",
+                             notes=C.panel_notes(store, "test", sel)), ""
     if name == "train-curves":
         return P.plot_curves(F.curve_bands(store, "train", sel, b), "train",
-                             "Training performance: training-context return vs. steps (Fig. 8)"), ""
+                             "Training performance: training-context return vs. steps (Fig. 8)",
+                             notes=C.panel_notes(store, "train", sel)), ""
     if name == "stress":
-        return P.plot_stress(F.stress_bands(store, sel, b)), ""
+        return P.plot_stress(F.stress_bands(store, sel, b), notes=C.panel_notes(store, "stress", sel)), ""
     if name == "beta":
         return P.plot_beta(*F.beta_frames(store, sel, b)), ""
     if name == "embedding":

@@ -614,3 +614,54 @@ def summary(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -
     beta = metric_frame(store, runs[runs.algo == "bcpo"], "ib/beta")
     t.attrs["beta_end"] = float(beta.groupby("run_id").value.last().max()) if not beta.empty else np.nan
     return t
+
+
+# -- the figures' panel notes ---------------------------------------------------------------------------
+NOTE_COLUMNS = ["env", "rival", "text", "verdict"]
+VERDICT_MARK = {"holds": "✓", "does not hold": "✗", "not resolved": "?", "no data": ""}
+"""The mark of a verdict on a figure (the summary's marks)."""
+
+
+def _poi_note(by: dict[str, np.ndarray]) -> tuple[str, str]:
+    c = _comparison(by, "bcpo", "dr")
+    if c["verdict"] == "no data":
+        return "", "no data"
+    return f"P(BCPO > DR) {_fmt(c['value'], c['lo'], c['hi'])} {VERDICT_MARK[c['verdict']]}", c["verdict"]
+
+
+def panel_notes(store: ResultStore, split: str, sel: Selection = Selection(),
+                k: int = LAST_K) -> pd.DataFrame:
+    """What a figure's panel says is significant, one row per task (``NOTE_COLUMNS``): the ``text`` for
+    its panel, its ``verdict``, and the ``rival`` to draw bold beside BCPO and DR (the other contextual
+    method with the highest seed mean on Table 2's asymptotic test return, as in ``summary``).
+
+    ``split`` "test" (Fig. 4): P(BCPO > DR) on the asymptotic test return with its 95 % CI, the claim
+    bcpo-ahead-of-dr of the claims table; "train" (Fig. 8): the same on the training-context return
+    (Table 6); "stress" (Fig. 5): the claim bcpo-graceful-stress, BCPO's boundary retention.  Every
+    verdict is gated by MIN_RUNS as in the tables, so a figure never says more than they do."""
+    runs = completed(load_runs(store, sel))
+    if runs.empty:
+        return pd.DataFrame(columns=NOTE_COLUMNS)
+    test = asymptotic_returns(curves(store, runs, "test"), k)
+    envs = order_envs(runs.env)
+    graceful: dict[str, dict] = {}
+    if split == "stress":
+        stress = evaluation_rows(store, runs, "stress")
+        if not stress.empty:
+            stress = stress.groupby(["run_id", "algo", "env", "seed", "kappa"],
+                                    as_index=False).episode_return.mean()
+            graceful = {r["env"]: r for r in bcpo_graceful_stress(stress, envs)}
+    scores = asymptotic_returns(curves(store, runs, "train"), k) if split == "train" else test
+    rows = []
+    for env in envs:
+        means = {a: float(np.mean(v)) for a, v in _by_algo(test, env).items() if a not in ("bcpo", "sac")}
+        rival = max(means, key=means.get) if means else None  # type: ignore[arg-type]
+        if split == "stress":
+            r = graceful.get(env)
+            text, v = ("", "no data") if r is None or r["verdict"] == "no data" else (
+                f"BCPO retention {_fmt(r['value'], r['lo'], r['hi'])} {VERDICT_MARK[r['verdict']]}",
+                r["verdict"])
+        else:
+            text, v = _poi_note(_by_algo(scores, env))
+        rows.append({"env": env, "rival": rival, "text": text, "verdict": v})
+    return pd.DataFrame(rows, columns=NOTE_COLUMNS)

@@ -50,6 +50,13 @@ RETURN_BOUNDS: dict[str, tuple[float, float]] = {
 """Attainable episode return per task where the task bounds it (CartPole: reward in [0, 1] per step)."""
 
 
+def se_coverage(n: int) -> float:
+    """The confidence of a ± 1 SE band of a mean of ``n`` seeds, read as a Student-t interval
+    (2 F_t(1; n - 1) - 1): 50 % at 2 seeds, 58 % at 3, 63 % at 5, 68 % as n grows.  A figure's title
+    gives it so that a reader does not take ± 1 SE at 2-3 seeds for a 95 % interval."""
+    return float(2 * st.t.cdf(1.0, n - 1) - 1) if n >= 2 else float("nan")
+
+
 class Bounds(NamedTuple):
     lo: float
     hi: float

@@ -16,14 +16,15 @@ import matplotlib as mpl
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch
-from matplotlib.ticker import EngFormatter
+from matplotlib.ticker import EngFormatter, MaxNLocator
 
 from .. import outputs
 from ..ablation import BETA_VARIANTS, DEFAULT_BETA_VARIANT
 from ..envs import STRESS_RANGE, TRAIN_RANGE
 from .data import algo_label, env_label, order_algos, order_envs
-from .figures import BANDS, bounds, nominal_progress, project_2d, variant_label
+from .figures import BANDS, bounds, nominal_progress, project_2d, se_coverage, variant_label
 
 TEXT_WIDTH = 6.75
 """Inches: the paper's full text width (Figs. 4, 5, 8 span it); panels are a third of it."""
@@ -43,14 +44,21 @@ ALGO_DASHES: dict[str, object] = {
 drawn thicker, on top), each baseline its own dash pattern."""
 EMPHASIS = {"linewidth": 2.0, "zorder": 5}
 """The emphasised line (BCPO; Fig. 6's default schedule): thicker and drawn over the others."""
+NORMAL = {"linewidth": 1.0, "zorder": 3}
+"""Every other line."""
+FAINT = {"linewidth": 0.6, "alpha": 0.45, "zorder": 2}
+"""A method drawn for context only, in a panel of more than BOLD_ABOVE methods."""
+BOLD_ABOVE = 5
+"""A panel drawing more methods than this draws BCPO, DR and the best rival bold, the rest faint."""
 P = ParamSpec("P")
 R = TypeVar("R")
 _SPARE = ("#bcbd22", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173")
 RC = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7, "ytick.labelsize": 7,
       "legend.fontsize": 7, "axes.spines.top": False, "axes.spines.right": False}
 # Fig. 6(a): static weights red, monotonic schedules green (the paper's caption).
-_STATIC = ("#fcae91", "#fb6a4a", "#cb181d")
-_LINEAR = ("#00441b", "#41ab5d", "#a1d99b")  # the default (first: Table 5's 1e-4 -> 0.1) darkest
+# No pale tint: every schedule is a line a reader must find (β = 0.1 was the faintest and second best).
+_STATIC = ("#ef3b2c", "#a50f15", "#fc8d59")
+_LINEAR = ("#00441b", "#41ab5d", "#78c679")  # the default (first: Table 5's 1e-4 -> 0.1) darkest
 
 
 def algo_color(algo: str) -> str:
@@ -104,13 +112,17 @@ def algo_dashes(algo: str) -> object:
 
 
 def _band(ax, x, g: pd.DataFrame, color: str, label: str, linestyle: object = "-",
-          emphasis: bool = False) -> None:
+          emphasis: bool = False, faint: bool = False) -> None:
     """The seed mean of one series with its band (figures.BANDS): shading between ``lo`` and ``hi``, or,
-    for ``seeds``, each seed's own curve thin beside the mean."""
-    style = EMPHASIS if emphasis else {"linewidth": 1.0, "zorder": 3}
+    for ``seeds``, each seed's own curve thin beside the mean.  ``emphasis``: thick and on top (BCPO);
+    ``faint``: thin and pale, without its band (the methods besides BCPO, DR and the best rival in a
+    crowded panel, ``BOLD_ABOVE``)."""
+    style = EMPHASIS if emphasis else FAINT if faint else NORMAL
     # markers only where a series is too short to read as a line (a run evaluated once or twice)
     ax.plot(x, g["mean"], color=color, label=label, marker="o" if len(g) < 3 else None, markersize=3,
             linestyle=linestyle, **style)
+    if faint:
+        return
     if "band" in g and (g.band == "seeds").all() and (g.n > 1).all():
         for k in range(int(g.n.iloc[0])):
             ax.plot(x, [v[k] for v in g.seeds], color=color, linewidth=0.4, alpha=0.6,
@@ -118,6 +130,43 @@ def _band(ax, x, g: pd.DataFrame, color: str, label: str, linestyle: object = "-
     elif g.lo.notna().any():
         ax.fill_between(x, g.lo.astype(float), g.hi.astype(float), color=color, linewidth=0,
                         alpha=0.25 if emphasis else 0.12, zorder=style["zorder"] - 1)
+
+
+def bold_methods(algos: list[str], rival: str | None) -> set[str] | None:
+    """The methods a panel draws at full weight: all of them up to BOLD_ABOVE, else BCPO, DR and the
+    best rival (``None``: all)."""
+    if len(algos) <= BOLD_ABOVE:
+        return None
+    return {"bcpo", "dr"} | ({rival} if rival else set())
+
+
+OWN_METHODS = 3
+"""A panel drawing only some of the legend's methods names them in its title, up to this many (more
+get a legend of their own in the panel)."""
+
+
+def _panel_notes(axes: list, envs: list[str], notes: dict[str, str], labels: list[str]) -> None:
+    """Each panel's significance note (claims.panel_notes) as its title's second line, where it hides no
+    data; a panel drawing only some of the figure legend's ``labels`` names its own methods (a legend
+    lists only what its panel draws): in its title, or in a legend of its own."""
+    for ax, env in zip(axes, envs, strict=True):
+        h, lab = ax.get_legend_handles_labels()
+        title = ax.get_title()
+        if set(lab) != set(labels):
+            if len(lab) <= OWN_METHODS:
+                title += "\n" + ", ".join(x.removesuffix(" (ours)") for x in lab) + " only"
+            else:
+                ax.legend(h, lab, loc="best", fontsize=5.5, framealpha=0.6, edgecolor="none")
+        note = notes.get(env, "")
+        ax.set_title(f"{title}\n{note}" if note else title, fontsize=7 if note else None)
+
+
+def _note_key(notes: dict[str, str]) -> str:
+    """The title's line that reads the panels' notes."""
+    if not any(notes.values()):
+        return ""
+    return ("; under each panel's title: the claims table's verdict (✓ holds, ✗ does not, ? not resolved: "
+            "the 95 % CI straddles its threshold or a side has fewer than 3 runs)")
 
 
 def _legend(fig: Figure, handles: list, labels: list[str], ncol: int | None = None) -> None:
@@ -140,14 +189,19 @@ def band_note(b: pd.DataFrame) -> str:
     if (b.n <= 1).all():
         return "line: the one seed (no band)"
     note = f"line: seed mean; {'' if kind == 'seeds' else 'shading: '}{BANDS[kind]}"
+    if kind == "se":  # what ± 1 SE means at the seed counts drawn
+        ns = sorted({int(x) for x in b.n if x > 1})
+        note += (f" (≈ {'/'.join(f'{100 * se_coverage(n):.0f}' for n in ns)} % intervals at "
+                 f"{'/'.join(map(str, ns))} seeds)")
     if kind == "seeds":
         return note
     lim = bounds(b)
     clips = [f"[{lim[e].lo:g}, {lim[e].hi:g}] on {env_label(e)}" for e in order_envs(lim)
              if lim[e].source == "task"]
     observed = [env_label(e) for e in order_envs(lim) if lim[e].source == "observed"]
-    parts = clips + ([f"the seeds' extremes on {', '.join(observed)}"] if observed else [])
-    return note + (f", clipped to {'; '.join(parts)}" if parts else "")
+    rest = "elsewhere" if clips else "on every panel"
+    parts = clips + ([f"the seeds' extremes {rest}"] if observed else [])
+    return note + (f", clipped to {', '.join(parts)}" if parts else "")
 
 
 def _suptitle(fig: Figure, text: str, fontsize: float = 8) -> None:
@@ -161,23 +215,47 @@ def _panel_title(ax, text: str, b: pd.DataFrame) -> None:
     ax.set_title(f"{text} ({seeds})" if seeds else text)
 
 
+def _notes(notes: pd.DataFrame | None) -> tuple[dict[str, str], dict[str, str | None]]:
+    """(text per task, best rival per task) of claims.panel_notes (empty without notes)."""
+    if notes is None or notes.empty:
+        return {}, {}
+    return dict(zip(notes.env, notes.text, strict=True)), dict(zip(notes.env, notes.rival, strict=True))
+
+
+def _methods(ax, bands: pd.DataFrame, env: str, x: str, rival: str | None) -> None:
+    """Every method's band on one panel: BCPO emphasised; in a crowded panel only BCPO, DR and the best
+    rival at full weight (bold_methods)."""
+    algos = [a for a in order_algos(bands.algo) if not bands[(bands.algo == a) & (bands.env == env)].empty]
+    bold = bold_methods(algos, rival)
+    for algo in algos:
+        g = bands[(bands.algo == algo) & (bands.env == env)]
+        _band(ax, g[x], g, algo_color(algo), algo_label(algo), algo_dashes(algo), algo == "bcpo",
+              faint=bold is not None and algo not in bold)
+
+
+def _crowd_note(bands: pd.DataFrame) -> str:
+    crowded = any(bands[bands.env == e].algo.nunique() > BOLD_ABOVE for e in bands.env.unique())
+    return (f"; over {BOLD_ABOVE} methods: BCPO, DR and the best rival bold" if crowded else "")
+
+
 @_rc
 def plot_curves(bands: pd.DataFrame, split: str, title: str | None = None,
-                ylabel: str | None = None) -> Figure:
-    """Figs. 4 / 8 / 3: return against env steps, seed mean with 95 % CI band, one panel per task."""
+                ylabel: str | None = None, notes: pd.DataFrame | None = None) -> Figure:
+    """Figs. 4 / 8 / 3: return against env steps, seed mean with its band, one panel per task; each
+    panel's corner gives what ``notes`` (claims.panel_notes) says is significant there."""
     envs = order_envs(bands.env)
     fig, axes = _figure(len(envs))
     ylabel = ylabel or {"test": "Test return", "train": "Training-context return"}[split]
+    text, rival = _notes(notes)
     for ax, env in zip(axes, envs, strict=True):
-        for algo in order_algos(bands.algo):
-            g = bands[(bands.algo == algo) & (bands.env == env)]
-            if not g.empty:
-                _band(ax, g.step, g, algo_color(algo), algo_label(algo), algo_dashes(algo), algo == "bcpo")
+        _methods(ax, bands, env, "step", rival.get(env))
         _panel_title(ax, env_label(env), bands[bands.env == env])
         _style(ax, "Environment steps", ylabel)
     handles, labels = _unique_handles(axes)
     _legend(fig, handles, labels)
-    _suptitle(fig, f"{title or ylabel + ' vs. training steps'}\n{band_note(bands)}")
+    _panel_notes(axes, envs, text, labels)
+    _suptitle(fig, f"{title or ylabel + ' vs. training steps'}\n{band_note(bands)}{_crowd_note(bands)}"
+              f"{_note_key(text)}")
     return fig
 
 
@@ -190,53 +268,85 @@ def _ranges(g: pd.DataFrame) -> tuple[tuple[float, float], tuple[float, float]]:
     return TRAIN_RANGE, STRESS_RANGE
 
 
+TRAIN_SHADE = {"color": "0.88", "linewidth": 0}
+"""Fig. 5's training interval: neutral grey, so no method's colour is lost on it."""
+OOD_SHADE = {"facecolor": "none", "edgecolor": "0.85", "hatch": "//", "linewidth": 0}
+"""Fig. 5's OOD regime: hatched, no colour of its own."""
+
+
+def stress_ticks(train: tuple[float, float], stress: tuple[float, float]) -> list[float]:
+    """Fig. 5's x ticks: the ends of the training interval and of the stress range, and κ = 1 (nominal)
+    where it stands clear of them (at least a tenth of the range away)."""
+    ticks = sorted({stress[0], train[0], train[1], stress[1]})
+    gap = 0.1 * (stress[1] - stress[0])
+    if stress[0] < 1 < stress[1] and all(abs(1 - t) >= gap for t in ticks):
+        ticks = sorted([*ticks, 1.0])
+    return ticks
+
+
 @_rc
-def plot_stress(bands: pd.DataFrame) -> Figure:
-    """Fig. 5: return against κ; training interval shaded blue, the OOD regime orange."""
+def plot_stress(bands: pd.DataFrame, notes: pd.DataFrame | None = None) -> Figure:
+    """Fig. 5: return against κ; training interval shaded grey, the OOD regime hatched; each panel's
+    corner gives the boundary-retention claim (``notes``, claims.panel_notes)."""
     envs = order_envs(bands.env)
     fig, axes = _figure(len(envs))
     ranges = {env: _ranges(bands[bands.env == env]) for env in envs}
+    text, rival = _notes(notes)
     for ax, env in zip(axes, envs, strict=True):
         (t_lo, t_hi), (lo, hi) = ranges[env]
-        ax.axvspan(lo, t_lo, color="tab:orange", alpha=0.12, linewidth=0)
-        ax.axvspan(t_hi, hi, color="tab:orange", alpha=0.12, linewidth=0)
-        ax.axvspan(t_lo, t_hi, color="tab:blue", alpha=0.15, linewidth=0)
-        for algo in order_algos(bands.algo):
-            g = bands[(bands.algo == algo) & (bands.env == env)]
-            if not g.empty:
-                _band(ax, g.kappa, g, algo_color(algo), algo_label(algo), algo_dashes(algo), algo == "bcpo")
+        ax.axvspan(lo, t_lo, **OOD_SHADE)
+        ax.axvspan(t_hi, hi, **OOD_SHADE)
+        ax.axvspan(t_lo, t_hi, **TRAIN_SHADE)
+        _methods(ax, bands, env, "kappa", rival.get(env))
         ax.set_xlim(lo, hi)
+        ax.set_xticks(stress_ticks((t_lo, t_hi), (lo, hi)))
+        ax.xaxis.set_major_formatter(lambda v, _: f"{v:g}")
         _panel_title(ax, env_label(env), bands[bands.env == env])
         _style(ax, "Context scale κ", "Return", steps=False)
     handles, labels = _unique_handles(axes)
-    handles += [Patch(color="tab:blue", alpha=0.3), Patch(color="tab:orange", alpha=0.25)]
+    _panel_notes(axes, envs, text, labels)
+    handles += [Patch(**TRAIN_SHADE), Patch(**OOD_SHADE)]
     if len(set(ranges.values())) == 1:
         (t_lo, t_hi), (lo, hi) = next(iter(ranges.values()))
-        labels += [f"training interval [{t_lo:.2f}, {t_hi:.1f}]", f"OOD regime [{lo:.1f}, {hi:.1f}]"]
+        labels += [f"training interval [{t_lo:g}, {t_hi:g}]", f"OOD regime [{lo:g}, {hi:g}]"]
     else:  # tasks with ranges of their own (task files): each panel shades its task's
         labels += ["training interval (each task's)", "OOD regime (each task's)"]
     _legend(fig, handles, labels, ncol=min(len(labels), 6))
-    _suptitle(fig, f"Stress test (Fig. 5): return vs. κ of the final policy\n{band_note(bands)}")
+    _suptitle(fig, f"Stress test (Fig. 5): return vs. κ of the final policy\n{band_note(bands)}"
+              f"{_crowd_note(bands)}{_note_key(text)}")
     return fig
+
+
+VARIANT_DASHES: dict[str, object] = {
+    "static-0.1": (0, (5, 1.5)), "static-0.5": (0, (2, 1)), "static-1.0": (0, (6, 1.5, 1, 1.5)),
+    "linear-1e-4-0.5": (0, (3, 1, 1, 1)), "linear-1e-4-1.0": (0, (1, 1)),
+}
+"""Fig. 6: each schedule's own line, the same in (a), (b) and the legend; the default solid."""
+
+
+def variant_style(name: str) -> dict:
+    """Colour, dashes and weight of one β schedule in every panel of Fig. 6 and in its legend."""
+    default = name == DEFAULT_BETA_VARIANT
+    dashes = "-" if default else VARIANT_DASHES.get(name, (0, (4, 1.5)))
+    return {"color": variant_color(name), "linestyle": dashes, **(EMPHASIS if default else NORMAL)}
 
 
 @_rc
 def plot_beta(schedules: pd.DataFrame, returns: pd.DataFrame) -> Figure:
     """Fig. 6: (a) the β schedules from step 0, (b) test return per schedule (one panel per task); the
-    default schedule (Table 5's) drawn thick, solid and on top, the others thinner and dashed."""
+    default schedule (Table 5's) drawn thick, solid and on top, each other its own dash pattern, the
+    same in every panel and in the legend."""
     envs = order_envs(returns.env) if not returns.empty else []
     fig, axes = _figure(1 + len(envs))
     order = [v.name for v in BETA_VARIANTS]
     names = sorted(schedules.variant.unique(), key=lambda n: order.index(n) if n in order else 99)
     ax = axes[0]
     for name in names:
-        default = name == DEFAULT_BETA_VARIANT
         mine = schedules[schedules.variant == name]
         for source in [x for x in ("stored ib/beta", "definition") if x in set(mine.source)]:
-            seg = mine[mine.source == source]  # the stored line first: it is the legend's handle
-            ax.plot(seg.step, seg.beta, color=variant_color(name), label=variant_label(name),
-                    linestyle="-" if source == "stored ib/beta" else (0, (2, 1.5)),
-                    **(EMPHASIS if default else {"linewidth": 1.0, "zorder": 3}))
+            seg = mine[mine.source == source]
+            ax.plot(seg.step, seg.beta, **variant_style(name),
+                    alpha=1.0 if source == "stored ib/beta" else 0.4)
     ax.set_xlim(left=0)
     ax.set_title("(a) β schedules")
     _style(ax, "Environment steps", "IB weight β")
@@ -244,20 +354,32 @@ def plot_beta(schedules: pd.DataFrame, returns: pd.DataFrame) -> Figure:
         for name in names:
             g = returns[(returns.variant == name) & (returns.env == env)]
             if not g.empty:
-                default = name == DEFAULT_BETA_VARIANT
-                _band(ax, g.step, g, variant_color(name), variant_label(name),
-                      "-" if default else (0, (4, 1.5)), default)
+                st = variant_style(name)
+                _band(ax, g.step, g, st["color"], variant_label(name), st["linestyle"],
+                      name == DEFAULT_BETA_VARIANT)
         _panel_title(ax, f"(b) test return, {env_label(env)}", returns[returns.env == env])
         _style(ax, "Environment steps", "Test return")
-    handles, labels = _unique_handles(axes)
-    _legend(fig, handles, labels, ncol=3)
+    # proxies drawn as the lines are, so the legend shows each schedule's own dashes and weight
+    handles = [Line2D([], [], **variant_style(n)) for n in names]
+    _legend(fig, handles, [variant_label(n) for n in names], ncol=3)
     src = set(schedules.source)
-    note = "solid: stored ib/beta" if src == {"stored ib/beta"} else (
-        "dotted: schedule definition (no stored ib/beta)" if src == {"definition"} else
-        "solid: stored ib/beta, dotted: its definition where none was stored")
+    note = "stored ib/beta" if src == {"stored ib/beta"} else (
+        "faded: the schedule's definition (no stored ib/beta)" if src == {"definition"} else
+        "full colour: stored ib/beta; faded: its definition where none was stored")
     seeds = f"; (b) {band_note(returns)}" if not returns.empty else ""
     _suptitle(fig, f"Ablation on the IB weight β (Fig. 6), the default schedule bold\n(a) {note}{seeds}")
     return fig
+
+
+def ellipse_extent(ellipses: list[tuple[np.ndarray, np.ndarray]], margin: float = 0.08
+                   ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The x and y limits that hold every 95 % ellipse (mean, 2 × 2 covariance) drawn by ``_ellipse``,
+    with ``margin`` of the span on each side: the bounding box of an ellipse is its mean ± r·sqrt(Σ_ii)."""
+    r = math.sqrt(5.991)
+    lo = np.min([m - r * np.sqrt(np.clip(np.diag(c), 0, None)) for m, c in ellipses], axis=0)
+    hi = np.max([m + r * np.sqrt(np.clip(np.diag(c), 0, None)) for m, c in ellipses], axis=0)
+    pad = margin * np.maximum(hi - lo, 1e-6)
+    return (float(lo[0] - pad[0]), float(hi[0] + pad[0])), (float(lo[1] - pad[1]), float(hi[1] + pad[1]))
 
 
 def _ellipse(ax, mean, cov, color, filled: bool) -> None:
@@ -282,7 +404,7 @@ def plot_embedding(frame: pd.DataFrame, info: dict) -> tuple[Figure, str]:
     signs (figures.project_2d).  Returns the figure and its caption."""
     steps = sorted(frame.step.unique())
     # the paper's five progress points side by side; fewer stored snapshots keep the panel size
-    fig, axes = _figure(max(len(steps), 3), ncols=min(max(len(steps), 3), 5), height=1.55)
+    fig, axes = _figure(max(len(steps), 3), ncols=min(max(len(steps), 3), 5), height=2.3)
     for ax in axes[len(steps):]:
         ax.set_visible(False)
     axes = axes[:len(steps)]
@@ -297,14 +419,21 @@ def plot_embedding(frame: pd.DataFrame, info: dict) -> tuple[Figure, str]:
         covs = np.stack(g["cov"])
         mu, cov, prev = project_2d(np.stack(g["mean"]), covs, prev)
         psig = np.einsum("ij,njk,lk->nil", prev, sig, prev) if info["dim"] > 2 else sig
+        drawn = []
         for m, c, cs, k, ok in zip(mu, cov, psig, g.kappa, g["sigma"].map(lambda v: np.isfinite(v).all()),
                                    strict=True):
             _ellipse(ax, m, c, colors[k], filled=True)
+            drawn.append((m, c))
             if ok:
                 _ellipse(ax, m, cs, colors[k], filled=False)
+                drawn.append((m, cs))
             ax.plot(*m, "o", color=colors[k], markersize=2.5, label=f"κ = {k:.2f}")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.autoscale_view()
+        (x0, x1), (y0, y1) = ellipse_extent(drawn)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal", adjustable="box")  # zoomed to the data; the box, not the limits, gives way
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.yaxis.set_major_locator(MaxNLocator(4))
         pct = 100 * nominal_progress(int(step), info["steps"], info.get("snapshots", ()))
         before = "\nbefore training" if bool(g.before_training.iloc[0]) else ""
         ax.set_title(f"progress {pct:.0f} %\n(step {step:,}){before}")
@@ -330,13 +459,17 @@ def plot_embedding(frame: pd.DataFrame, info: dict) -> tuple[Figure, str]:
             "left out." if not frame.before_training.any() else
             f" Panels marked 'before training' lie within the {info['warmup_steps']:,}-step warm-up, "
             "before the encoder's first update.")
+    warm_short = (f"snapshots in the {info['warmup_steps']:,}-step warm-up (untrained encoder) left out"
+                  if not frame.before_training.any() else
+                  f"panels marked 'before training' lie in the {info['warmup_steps']:,}-step warm-up, "
+                  "before the encoder's first update")
     caption = (f"Latent context distribution during BCPO training on {env_label(info['env'])} "
                f"(run {info['run_id']}, seed {info['seed']}), per training context: its mean; {what}."
                + proj + warm)
     _suptitle(fig, f"Embedding (Fig. 7): latent context distribution, BCPO on {env_label(info['env'])} "
               f"(run {info['run_id']}, seed {info['seed']}), per training context\n{what}"
               + ("" if info["dim"] <= 2 else f"; z is {info['dim']}-D: projected on each snapshot's "
-                 "top two principal axes, signs kept from panel to panel"), fontsize=6.5)
+                 "top two principal axes, signs kept from panel to panel") + f"; {warm_short}", fontsize=6.5)
     return fig, caption
 
 
