@@ -116,7 +116,8 @@ def _rank(store, algo: str, env: str, split: str, arm: str = "") -> str:
     t = results_table(store, split, Selection(arm=arm or None))
     row = t[(t.algo == algo) & (t.env == env)]
     if row.empty or row["rank"].isna().all():
-        raise SystemExit(f"{algo}/{env} has no rank in the {split} table (a reference row, or no runs)")
+        raise SystemExit(f"{algo}/{env} has no rank in the {split} table (a reference row, no runs, or "
+                         "too few methods with 3+ runs to rank the column)")
     return f"{int(row['rank'].iloc[0])} of {int(((t.env == env) & t['rank'].notna()).sum())}"
 
 

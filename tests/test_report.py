@@ -54,6 +54,19 @@ def test_testing_table_mean_cov_rank(store):
     assert list(dict.fromkeys(t.algo)) == ["bcpo", "dr", "rr", "mse", "sac"]
 
 
+def test_a_column_is_ranked_only_with_three_methods_of_three_runs():
+    """tables.rank_cells: 3 ranked methods with 3 runs each rank their column; one at 2 runs (or SAC's
+    reference row as the third) leaves it unranked; a 2-run cell of a ranked column keeps its rank."""
+    def frame(ns, contexts=("continuous",) * 4):
+        k = len(ns)
+        return pd.DataFrame({"env": "hopper", "algo": list("abcd")[:k], "mean": [4.0, 3.0, 2.0, 1.0][:k],
+                             "n": ns, "context": list(contexts)[:k]})
+    assert tables.rank_cells(frame([3, 3, 3])).tolist() == [1, 2, 3]
+    assert tables.rank_cells(frame([3, 3, 2])).isna().all()
+    assert tables.rank_cells(frame([3, 3, 3], ("continuous", "continuous", "fixed"))).isna().all()
+    assert tables.rank_cells(frame([3, 3, 3, 2])).tolist() == [1, 2, 3, 4]
+
+
 def test_main_runs_exclude_ablation_variants_unless_tagged(store):
     assert cell(tables.testing_table(store), "bcpo", "cartpole").n == 3  # not the 2 + 2 static-β runs
     t = tables.testing_table(store, Selection(tag="ablation=beta:static-0.1"))
@@ -227,14 +240,52 @@ def test_latex_escapes_every_special_character():
         r"$\kappa$ $\in$ [0.5, 2.5] $\pm$ $^\dagger$ --- $\beta$ $\geq$ 1")
 
 
-def test_latex_resizes_only_a_table_wider_than_the_text(store):
-    two = fm.to_latex(fm.results_grid(tables.testing_table(store), "test"))  # CartPole and Hopper
-    assert "\\resizebox" not in two and "graphicx" not in two
-    cells = [fm.Cell("1234.56 ± 0.12", "$1234.56\\!\\pm\\!0.12$")] * 6
-    six = fm.Grid("t", "tab:t", ["Method", *"ABCDEF"], [("BCPO (ours)", cells)])
-    assert "\\resizebox{\\textwidth}{!}{" in fm.to_latex(six)
-    assert fm.latex_width_pt(six) > fm.TEXT_WIDTH_PT > fm.latex_width_pt(fm.results_grid(
-        tables.testing_table(store), "test"))
+def _cells_grid(n: int, text: str = "1234.56 ± 0.12") -> fm.Grid:
+    cells = [fm.Cell(text, "$" + text.replace(" ± ", "\\!\\pm\\!") + "$")] * n
+    return fm.Grid("t", "tab:t", ["Method", *"ABCDEF"[:n]], [("BCPO (ours)", cells)])
+
+
+def test_latex_takes_the_largest_type_that_fits_and_never_shrinks_below_8_pt(store):
+    """Known answers of formats.latex_layout (5 / 4.5 / 4 pt a character at 10 / 9 / 8 pt, 12 pt between
+    columns, a 345 pt line): the label "BCPO (ours)" is 11 characters.  3 cells of 14: 5 x 53 + 36 = 301
+    fits at 10 pt; 4 cells of 13: 363 at 10 pt, 331.5 at 9 pt (\\small); 4 of 14: 349.5 at 9 pt, 316 at
+    8 pt (\\footnotesize); 6 of 14: 452 at 8 pt, so two tables of three, never a \\resizebox."""
+    assert fm.latex_layout(fm.results_grid(tables.testing_table(store), "test")) == ("", [[0, 1]])
+    assert fm.latex_layout(_cells_grid(3)) == ("", [[0, 1, 2]])
+    assert fm.latex_layout(_cells_grid(4, "1234.56 ± 0.1")) == ("\\small", [[0, 1, 2, 3]])
+    assert fm.latex_layout(_cells_grid(4)) == ("\\footnotesize", [[0, 1, 2, 3]])
+    assert fm.latex_layout(_cells_grid(6)) == ("\\footnotesize", [[0, 1, 2], [3, 4, 5]])
+    six = fm.to_latex(_cells_grid(6))
+    assert "\\resizebox" not in six and six.count("\\begin{tabular}") == 2
+    first, second = six.split("\\begin{tabular}")[1:]
+    assert "& A & B & C \\\\" in first and "& D & E & F \\\\" in second
+
+
+def test_a_table_split_in_parts_keeps_a_group_whole_and_drops_rows_empty_in_a_part():
+    """Table 6's Cont./Disc. pair stays in one part; a row with nothing in a part is left out of it,
+    unless it has nothing anywhere (then the first part keeps it)."""
+    na = fm.Cell("N/A", "N/A")
+    v = fm.Cell("1234.56 ± 0.12", "$1234.56$")
+    g = fm.Grid("t", "tab:t", ["Method", *"ABCD", "Cont.", "Disc."],
+                [("BCPO (ours)", [v] * 4 + [fm.Cell("✓", "x")] * 2), ("RR", [v, v, na, na, na, na]),
+                 ("none", [na] * 6)], groups=[("Average Return", 4), ("Training Context", 2)],
+                rules_after={0})
+    parts = fm.pack_columns([60.0] * 4 + [20.0, 20.0], 40.0, 200.0, g.groups)
+    assert parts == [[0, 1], [2, 3, 4, 5]]
+    first, second = fm.part_grids(g, parts)
+    assert [lab for lab, _ in first.rows] == ["BCPO (ours)", "RR", "none"]
+    assert [lab for lab, _ in second.rows] == ["BCPO (ours)"]
+    assert second.groups == [("Average Return", 2), ("Training Context", 2)]
+    assert first.rules_after == {0} and second.rules_after == {0}
+
+
+def test_balanced_parts_known_answers():
+    """The fewest parts, evened: six equal tasks in 3 + 3 (the greedy packing gave 5 + 1); a unit too
+    wide for any part stands alone."""
+    six = [[i] for i in range(6)]
+    assert fm._balanced([13.0] * 6, six, 70.0) == [[0, 1, 2], [3, 4, 5]]
+    assert fm._balanced([13.0] * 6, six, 27.0) == [[0, 1], [2, 3], [4, 5]]
+    assert fm._balanced([50.0, 10.0, 10.0], [[0], [1], [2]], 40.0) == [[0], [1, 2]]
 
 
 def _wrap_grid(*columns: str) -> fm.Grid:
@@ -254,14 +305,44 @@ def test_wrap_columns_share_the_line_and_hold_their_longest_word():
     assert fits and "p{0.510\\linewidth}" in spec and spec.endswith("p{0.379\\linewidth}"), spec
 
 
-def test_a_wrap_table_takes_the_largest_type_whose_columns_hold_their_words():
-    """Three columns each holding one unbreakable word: 26 characters fit at \\scriptsize (3.5 pt: 3 x
-    0.290 = 0.870 of the 0.884 left) but not at \\footnotesize (3 x 0.332 = 0.995 > 0.877); 30 characters
-    need \\tiny; short words stay at \\footnotesize."""
-    assert fm.to_latex(_wrap_grid(*["word " * 4] * 3)).count("{\\footnotesize") == 1
-    assert "{\\scriptsize" in fm.to_latex(_wrap_grid(*["w" * 26] * 3))
-    assert "{\\tiny" in fm.to_latex(_wrap_grid(*["w" * 30] * 3))
+def test_a_wrap_table_is_set_in_8_pt_on_a_landscape_page_when_a_portrait_line_is_too_narrow():
+    """Three columns of one unbreakable word: 26 characters do not fit a portrait line at 8 pt
+    (3 x 0.332 = 0.995 > 0.877 of it) and go to a landscape page (550 pt); short words stay portrait;
+    no size below \\footnotesize is ever used."""
+    short = fm.to_latex(_wrap_grid(*["word " * 4] * 3))
+    assert short.count("{\\footnotesize") == 1 and "landscape" not in short
+    wide = fm.to_latex(_wrap_grid(*["w" * 26] * 3))
+    assert "\\begin{landscape}" in wide and "{\\footnotesize" in wide
     assert not fm._wrap_spec(_wrap_grid(*["w" * 26] * 3), 4.0)[1]
+    assert fm._wrap_spec(_wrap_grid(*["w" * 26] * 3), 4.0, fm.TEXT_HEIGHT_PT)[1]
+    for tex in (short, wide):
+        assert "\\scriptsize" not in tex and "\\tiny" not in tex
+
+
+def test_latex_keeps_a_double_hyphen_an_option_and_ends_a_question_without_a_stop():
+    assert fm._latex_escape("--table claims") == "-{}-table claims"
+    tex = fm.to_latex(fm.Grid("Is it?", "tab:t", ["Method", "A"], [("x", [fm.Cell("1", "1")])]))
+    assert "\\caption{Is it? " in tex
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-base)")
+def test_the_examples_tables_tex_compiles_in_8_pt_or_more_and_nothing_overflows(tmp_path):
+    """Every table of results.db.example (six tasks, the claims' long text) in pdflatex: no overfull box,
+    no float too large, no type below 8 pt and no shrinking."""
+    store = ResultStore(f"sqlite:///{Path(__file__).resolve().parents[1] / 'results.db.example'}",
+                        migrate=False)
+    try:
+        bundle.write_all(store, tmp_path, "sqlite:///x.db")
+    finally:
+        store.close()
+    tex = (tmp_path / "tables.tex").read_text(encoding="utf-8")
+    for small in ("\\scriptsize", "\\tiny", "\\resizebox", "\\scalebox"):
+        assert small not in tex, small
+    r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "tables.tex"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    log = (tmp_path / "tables.log").read_text(encoding="latin-1")
+    assert r.returncode == 0, log[-3000:]
+    assert "Overfull \\hbox" not in log and "Float too large" not in log, log[-3000:]
 
 
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-base)")
@@ -535,7 +616,9 @@ def test_every_table_of_the_example_is_whole_at_80_120_and_160_columns(example_g
         words = set(text.translate(BOX).split())
         for g in grids:
             for lab, cells in g.rows:
-                shown = [fm._marked(g, cell) if g.ranked and cell.rank else cell.text for cell in cells]
+                # an empty cell (N/A) may be left out with its row in a part that has nothing else
+                shown = [fm._marked(g, cell) if g.ranked and cell.rank else cell.text for cell in cells
+                         if cell.text not in fm.EMPTY]
                 for w in (lab + " " + " ".join(shown)).split():
                     assert w in words, (name, width, lab, w)
 

@@ -108,7 +108,9 @@ def test_all_renders_a_column_for_every_task_with_runs(db_url, tmp_path):
     head = next(ln for ln in md.splitlines() if ln.startswith("| Method"))
     assert [h.strip() for h in head.split("|")[2:-1]] == ["CartPole", "Hopper", "Walker", "Cheetah", "Ant",
                                                           "Humanoid"], head
-    assert "| BCPO (ours) | **80.00¹ ± 0.12** | **160.00¹ ± 0.06** | **240.00¹ ± 0.04** |" in md, md
+    # two methods a column: too few to rank (tables.RANK_MIN_METHODS), so no cell is marked
+    assert "| BCPO (ours) | 80.00 ± 0.12 | 160.00 ± 0.06 | 240.00 ± 0.04 |" in md, md
+    assert "Not ranked: CartPole, Hopper, Walker, Cheetah, Ant, Humanoid" in md
     vs = invoke("--table", "vs-paper", "--format", "csv", "--db", db_url)
     assert vs.exit_code == 0 and {"walker2d", "humanoid"} <= set(pd.read_csv(io.StringIO(vs.stdout)).env)
     claims = invoke("--table", "claims", "--format", "csv", "--db", db_url)

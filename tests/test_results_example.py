@@ -229,7 +229,9 @@ def test_results_page_inline_kinds_known_answers(tmp_path, monkeypatch):
     assert mod.value(store, "asym bcpo cartpole test") == "220.0"  # (40 + 400) / 2
     assert mod.value(store, "asym-se bcpo cartpole test") == "220.0 ± 180.0"  # sd 254.6 / sqrt 2
     assert mod.value(store, "per-run bcpo cartpole test") == "40, 400"
-    assert mod.value(store, "rank bcpo cartpole test") == "1 of 1"
+    # one method a column is not ranked (tables.RANK_MIN_METHODS): the page cannot quote a rank
+    with pytest.raises(SystemExit, match="has no rank"):
+        mod.value(store, "rank bcpo cartpole test")
     assert mod.value(store, "curve bcpo cartpole test 2000") == "110"
     assert mod.value(store, "last bcpo cartpole time/encoder_share") == "0.375"  # (0.25 + 0.5) / 2
     assert mod.value(store, "asym bcpo cartpole test other") == "7.0"

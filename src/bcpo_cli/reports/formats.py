@@ -14,7 +14,7 @@ import io
 import math
 import re
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import pandas as pd
 from rich.cells import cell_len
@@ -24,7 +24,7 @@ from rich.table import Table
 from rich.text import Text
 
 from .data import PAPER_ENVS, algo_label, env_label, order_algos, order_envs
-from .tables import FIXED_ALGOS, LAST_K, NEAR_ZERO, REFERENCE, THRESHOLD
+from .tables import FIXED_ALGOS, LAST_K, NEAR_ZERO, RANK_MIN_METHODS, RANK_MIN_RUNS, REFERENCE, THRESHOLD
 
 FORMATS = ("rich", "markdown", "latex", "csv")
 LATEX_SHADE = {1: "RoyalBlue!25", 2: "RoyalBlue!15", 3: "RoyalBlue!7"}
@@ -73,8 +73,10 @@ def _value_cell(r: pd.Series) -> Cell:
     flag, tflag = (FLAG, "^\\dagger") if r.near_zero else ("", "")
     if r.n == 1:
         return Cell(f"{_num(r['mean'])} (n=1){flag}", f"${_num(r['mean'])}{tflag}$ ($n{{=}}1$)", rank)
-    return Cell(f"{_num(r['mean'])} ± {_num(r['cov'])}{flag}",
-                f"${_num(r['mean'])}\\!\\pm\\!{_num(r['cov'])}{tflag}$", rank)
+    few = r.n < RANK_MIN_RUNS  # too few runs for a rank: the cell says how many
+    text, latex = (f" (n={r.n})", f" ($n{{=}}{r.n}$)") if few else ("", "")
+    return Cell(f"{_num(r['mean'])} ± {_num(r['cov'])}{flag}{text}",
+                f"${_num(r['mean'])}\\!\\pm\\!{_num(r['cov'])}{tflag}${latex}", rank)
 
 
 def seeds_note(t: pd.DataFrame, envs: list[str]) -> str:
@@ -114,6 +116,10 @@ def results_grid(t: pd.DataFrame, split: str, k: int = LAST_K) -> Grid:
     for a in [a for a in algos if a in FIXED_ALGOS]:
         notes.append(f"{algo_label(a)} trains on the default task κ = 1 alone: a reference row, "
                      "not ranked.")
+    unranked = [env_label(e) for e in envs if t[(t.env == e)]["rank"].isna().all()]
+    if unranked:
+        notes.append(f"Not ranked: {', '.join(unranked)} (fewer than {RANK_MIN_METHODS} methods with "
+                     f"{RANK_MIN_RUNS}+ runs each); (n=k): a cell of only k runs.")
     if train:
         notes.append("Training context: Cont. = continuous κ ∈ [0.75, 2.0], Disc. = the discrete set "
                      "(8 values CartPole, 4 others); SAC trains on κ = 1 only.")
@@ -352,7 +358,8 @@ RANK_KEY = {
 
 
 def _notes(g: Grid, kind: str) -> list[str]:
-    return [RANK_KEY[kind], *g.notes] if g.ranked else list(g.notes)
+    marked = g.ranked and any(c.rank for _, cells in g.rows for c in cells)
+    return [RANK_KEY[kind], *g.notes] if marked else list(g.notes)
 
 
 def with_mark(text: str, mark: str) -> str:
@@ -395,8 +402,10 @@ default fonts lack."""
 
 
 def _latex_escape(s: str) -> str:
-    """Plain text as LaTeX, one character at a time (so an escape is never escaped again)."""
-    return "".join(LATEX_CHARS.get(ch, ch) for ch in s)
+    """Plain text as LaTeX, one character at a time (so an escape is never escaped again); a hyphen
+    before a hyphen is kept apart (``--table`` is an option, not an en dash)."""
+    return "".join(LATEX_CHARS.get(ch, ch) + ("{}" if ch == "-" and s[i + 1:i + 2] == "-" else "")
+                   for i, ch in enumerate(s))
 
 
 def _bold(latex: str) -> str:
@@ -421,6 +430,98 @@ def _col_chars(g: Grid) -> list[int]:
         for i in range(len(g.header) - 1)]
 
 
+EMPTY = ("N/A", "—", "")
+"""Cells that say only that there is nothing to show."""
+
+
+def sub_grid(g: Grid, cols: list[int], keep_empty: bool = True) -> Grid:
+    """``g`` with only the value columns ``cols`` (a part of a table split by width): its header groups
+    cut to the columns the part holds, and, unless ``keep_empty``, without the rows whose cells are all
+    empty (``EMPTY``) in this part (vs-paper's tasks without the paper's or our numbers)."""
+    keep = [r for r, (_, cells) in enumerate(g.rows)
+            if keep_empty or any(cells[i].text not in EMPTY for i in cols)]
+    groups, start = [], 0
+    for text, span in g.groups:
+        inside = [i for i in cols if start <= i < start + span]
+        if inside:
+            groups.append((text, len(inside)))
+        start += span
+    return replace(g, header=[g.header[0], *(g.header[i + 1] for i in cols)],
+                   rows=[(g.rows[r][0], [g.rows[r][1][i] for i in cols]) for r in keep],
+                   rules_after={k for k, r in enumerate(keep) if r in g.rules_after}, groups=groups)
+
+
+def part_grids(g: Grid, parts: list[list[int]]) -> list[Grid]:
+    """The sub-grids of a table split into ``parts``: a row empty in a part is left out of it, unless it
+    is empty in every part (then the first part keeps it, so that every row is shown once)."""
+    if len(parts) == 1:
+        return [g]
+    out = [sub_grid(g, cols, keep_empty=False) for cols in parts]
+    shown = {lab for sg in out for lab, _ in sg.rows}
+    if any(lab not in shown for lab, _ in g.rows):
+        out[0] = sub_grid(g, parts[0], keep_empty=True)
+        empty_elsewhere = {lab for lab, _ in g.rows if lab not in shown}
+        keep = [k for k, (lab, cells) in enumerate(out[0].rows)
+                if lab in empty_elsewhere or any(c.text not in EMPTY for c in cells)]
+        out[0] = replace(out[0], rows=[out[0].rows[k] for k in keep],
+                         rules_after={j for j, k in enumerate(keep) if k in out[0].rules_after})
+    return out
+
+
+def pack_columns(widths: list[float], base: float, limit: float,
+                 groups: list[tuple[str, int]]) -> list[list[int]]:
+    """Value columns in consecutive parts whose ``base`` (the label column) plus column ``widths`` fit
+    ``limit``: one part when all fit; a header group that fits beside the labels stays in one part
+    (Table 6's Cont./Disc. pair), a wider one (all the tasks) is split column by column."""
+    n = len(widths)
+    if base + sum(widths) <= limit:
+        return [list(range(n))]
+    units: list[list[int]] = []
+    start = 0
+    for _, span in groups or [("", n)]:
+        cols = list(range(start, start + span))
+        start += span
+        whole = base + sum(widths[i] for i in cols) <= limit
+        units += [cols] if whole and groups else [[i] for i in cols]
+    units += [[i] for i in range(start, n)]
+    return _balanced([sum(widths[i] for i in u) for u in units], units, limit - base)
+
+
+def _balanced(uw: list[float], units: list[list[int]], cap: float) -> list[list[int]]:
+    """``units`` (of widths ``uw``) in as few consecutive parts as fit ``cap`` each (a unit wider than
+    ``cap`` alone is a part of its own), split as evenly as those allow: the widest part is as narrow as
+    it can be (six tasks in 3 + 3, not 5 + 1)."""
+    k, used = 1, 0.0
+    for j, w in enumerate(uw):  # greedy: the fewest parts
+        if j and used + w > cap:
+            k, used = k + 1, 0.0
+        used += w
+    n = len(uw)
+    pre = [0.0]
+    for w in uw:
+        pre.append(pre[-1] + w)
+    inf = float("inf")
+    # best[m][j]: the least widest part of the first j units in m parts; cut[m][j]: where the last begins
+    best = [[inf] * (n + 1) for _ in range(k + 1)]
+    cut = [[0] * (n + 1) for _ in range(k + 1)]
+    best[0][0] = 0.0
+    for m in range(1, k + 1):
+        for j in range(1, n + 1):
+            for i in range(m - 1, j):
+                w = pre[j] - pre[i]
+                if w > cap and j - i > 1:
+                    continue
+                cand = max(best[m - 1][i], w)
+                if cand < best[m][j]:
+                    best[m][j], cut[m][j] = cand, i
+    parts, j = [], n
+    for m in range(k, 0, -1):
+        i = cut[m][j]
+        parts.append([c for u in units[i:j] for c in u])
+        j = i
+    return parts[::-1]
+
+
 def latex_width_pt(g: Grid) -> float:
     """Estimated natural width of a grid's tabular in points (used to shrink only a table that is wider
     than the text: ``\resizebox`` would blow a narrow one up to the full width)."""
@@ -428,7 +529,7 @@ def latex_width_pt(g: Grid) -> float:
     return CHAR_PT * sum(chars) + COLSEP_PT * (len(chars) - 1)
 
 
-def _wrap_spec(g: Grid, char_pt: float = WRAP_CHAR_PT) -> tuple[str, bool]:
+def _wrap_spec(g: Grid, char_pt: float = WRAP_CHAR_PT, line_pt: float = TEXT_WIDTH_PT) -> tuple[str, bool]:
     """Column spec of a ``wrap`` grid's longtable at ``char_pt`` points a character, and whether it fits
     the line: short columns ``l``; the long ones ``p`` columns that share what is left of the line by their
     text (between 24 characters' share and 40's), each at least as wide as its longest word (a ``p``
@@ -436,10 +537,10 @@ def _wrap_spec(g: Grid, char_pt: float = WRAP_CHAR_PT) -> tuple[str, bool]:
     chars = _col_chars(g)
     long = {i: min(max(c, 24), 40) for i, c in enumerate(chars) if c > WRAP_MIN_CHARS}
     fixed = sum(char_pt * c for i, c in enumerate(chars) if i not in long)
-    free = 0.97 - (fixed + 2 * WRAP_COLSEP_PT * (len(chars) - 1)) / TEXT_WIDTH_PT  # 3 %: estimate's slack
+    free = 0.97 - (fixed + 2 * WRAP_COLSEP_PT * (len(chars) - 1)) / line_pt  # 3 %: estimate's slack
     texts = [[g.header[0], *(lab for lab, _ in g.rows)]] + [
         [g.header[i + 1], *(cs[i].text for _, cs in g.rows)] for i in range(len(g.header) - 1)]
-    floor = {i: 1.1 * char_pt * max(len(w) for s in texts[i] for w in s.split()) / TEXT_WIDTH_PT
+    floor = {i: 1.1 * char_pt * max(len(w) for s in texts[i] for w in s.split()) / line_pt
              for i in long}
     held: dict[int, float] = {}  # columns at their floor; the others share what they leave
     while True:
@@ -455,9 +556,26 @@ def _wrap_spec(g: Grid, char_pt: float = WRAP_CHAR_PT) -> tuple[str, bool]:
     return spec, sum(share.values()) <= free + 1e-9
 
 
-WRAP_SIZES = (("\\footnotesize", WRAP_CHAR_PT), ("\\scriptsize", 3.5), ("\\tiny", 2.8))
-"""Type sizes a ``wrap`` grid tries, largest first, with their points a character: the first whose
-columns fit the line (more columns, such as the claims' paper column, need smaller type)."""
+LATEX_SIZES = (("", CHAR_PT), ("\\small", 4.5), ("\\footnotesize", WRAP_CHAR_PT))
+"""Type sizes a table tries, largest first (10, 9 and 8 pt), with their points a character; nothing
+smaller: a table too wide at 8 pt is split into parts of whole columns, never shrunk."""
+TEXT_HEIGHT_PT = 550.0
+"""``\textheight`` of a 10 pt ``article``: the line of a landscape page, where a ``wrap`` grid too wide
+for a portrait line at 8 pt is set (the claims)."""
+
+
+def latex_layout(g: Grid) -> tuple[str, list[list[int]]]:
+    """The type size of a (non-``wrap``) grid's tabular and its parts: the largest size of LATEX_SIZES at
+    which it fits the text width, in one part; else 8 pt, in parts of whole columns that each fit
+    (pack_columns: the six tasks of Table 2 in two tables of three)."""
+    chars = _col_chars(g)
+    n = len(chars) - 1
+    for size, char_pt in LATEX_SIZES:
+        if char_pt * sum(chars) + COLSEP_PT * n <= TEXT_WIDTH_PT:
+            return size, [list(range(n))]
+    size, char_pt = LATEX_SIZES[-1]
+    return size, pack_columns([char_pt * c + COLSEP_PT for c in chars[1:]], char_pt * chars[0],
+                              TEXT_WIDTH_PT, g.groups)
 
 
 def _latex_rows(g: Grid) -> tuple[list[str], list[str]]:
@@ -490,34 +608,44 @@ def _latex_rows(g: Grid) -> tuple[list[str], list[str]]:
 
 
 def to_latex(g: Grid) -> str:
-    """A booktabs table like the paper's.  A table wider than the text (estimated, latex_width_pt) is
-    shrunk to it with ``\resizebox``; a narrower one keeps its natural size.  A ``wrap`` grid (the claims:
-    long text) is a ``longtable`` in small type whose long columns wrap, so it breaks across pages."""
-    n = len(g.header)
-    caption = f"\\caption{{{_latex_escape(g.title)}. {_latex_escape(' '.join(_notes(g, 'latex')))}}}"
-    head, body = _latex_rows(g)
+    """A booktabs table like the paper's, never in type below 8 pt: at the largest size that fits the
+    text width (latex_layout), else in parts of whole columns stacked in one float, each part without
+    the rows it has nothing for.  A ``wrap`` grid (the claims: long text) is a ``longtable`` in 8 pt whose
+    long columns wrap, so it breaks across pages; on a landscape page when a portrait line is too
+    narrow for its columns."""
+    stop = "" if g.title.endswith(("?", ".", "!")) else "."
+    caption = f"\\caption{{{_latex_escape(g.title)}{stop} {_latex_escape(' '.join(_notes(g, 'latex')))}}}"
     packages = ["booktabs", "[table,dvipsnames]{xcolor}"]
-    wide = not g.wrap and latex_width_pt(g) > TEXT_WIDTH_PT
-    packages += ["longtable", "array"] if g.wrap else ["graphicx"] if wide else []
+    packages += ["longtable", "array"] if g.wrap else []
     if any("checkmark" in c.latex for _, cs in g.rows for c in cs):
         packages.append("amssymb")
-    needs = ", ".join(f"\\usepackage{p if p.startswith('[') else '{' + p + '}'}" for p in packages)
-    out = [f"% Generated by `bcpo report`. Needs {needs}."]
     if g.wrap:
-        for size, char_pt in WRAP_SIZES:  # noqa: B007 (the size the loop stops at is used; the last if none fits)
-            spec, fits = _wrap_spec(g, char_pt)
-            if fits:
-                break
-        out += ["{" + size + "\\setlength{\\tabcolsep}{" + f"{WRAP_COLSEP_PT:g}pt" + "}",
-                f"\\begin{{longtable}}{{@{{}}{spec}@{{}}}}",
-                f"  {caption}\\label{{{g.label}}} \\\\", *head, "  \\endfirsthead", *head, "  \\endhead",
-                "    \\bottomrule", "  \\endlastfoot", *body, "\\end{longtable}}"]
-        return "\n".join(out) + "\n"
-    out += ["\\begin{table}[ht]", "  \\centering", f"  {caption}", f"  \\label{{{g.label}}}"]
-    if wide:  # shrink to the text width only a table wider than it
-        out.append("  \\resizebox{\\textwidth}{!}{")
-    out += [f"  \\begin{{tabular}}{{@{{}}l{'c' * (n - 1)}@{{}}}}", *head, *body, "    \\bottomrule",
-            "  \\end{tabular}"] + (["  }"] if wide else []) + ["\\end{table}"]
+        spec, fits = _wrap_spec(g)
+        if not fits:
+            spec, _ = _wrap_spec(g, line_pt=TEXT_HEIGHT_PT)
+            packages.append("pdflscape")
+        needs = ", ".join(f"\\usepackage{p if p.startswith('[') else '{' + p + '}'}" for p in packages)
+        head, body = _latex_rows(g)
+        table = ["{\\footnotesize\\setlength{\\tabcolsep}{" + f"{WRAP_COLSEP_PT:g}pt" + "}",
+                 f"\\begin{{longtable}}{{@{{}}{spec}@{{}}}}",
+                 f"  {caption}\\label{{{g.label}}} \\\\", *head, "  \\endfirsthead", *head, "  \\endhead",
+                 "    \\bottomrule", "  \\endlastfoot", *body, "\\end{longtable}}"]
+        if not fits:
+            table = ["\\begin{landscape}", *table, "\\end{landscape}"]
+        return "\n".join([f"% Generated by `bcpo report`. Needs {needs}.", *table]) + "\n"
+    needs = ", ".join(f"\\usepackage{p if p.startswith('[') else '{' + p + '}'}" for p in packages)
+    size, parts = latex_layout(g)
+    out = [f"% Generated by `bcpo report`. Needs {needs}.", "\\begin{table}[ht]", "  \\centering",
+           f"  {caption}", f"  \\label{{{g.label}}}"]
+    if size:
+        out.append(f"  {size}")
+    for k, sub in enumerate(part_grids(g, parts)):
+        head, body = _latex_rows(sub)
+        if k:
+            out.append("  \\par\\medskip")
+        out += [f"  \\begin{{tabular}}{{@{{}}l{'c' * (len(sub.header) - 1)}@{{}}}}", *head, *body,
+                "    \\bottomrule", "  \\end{tabular}"]
+    out.append("\\end{table}")
     return "\n".join(out) + "\n"
 
 
@@ -529,6 +657,7 @@ LATEX_PREAMBLE = r"""\documentclass{article}
 \usepackage{amssymb}
 \usepackage{longtable}
 \usepackage{array}
+\IfFileExists{pdflscape.sty}{\usepackage{pdflscape}}{\usepackage{lscape}}
 """
 
 
@@ -572,28 +701,9 @@ class RichGrid:
                   for i in range(n)]
         label = max(cell_len(x) for x in [g.header[0], *(lab for lab, _ in g.rows)])
         # a rich box column is its text plus one space each side and a rule: 3 cells, plus the last rule
-        if g.wrap or label + 3 + sum(w + 3 for w in widths) + 1 <= width:
+        if g.wrap:
             return [list(range(n))]
-        # A header group that fits beside the labels stays in one part (Table 6's Cont./Disc. pair was
-        # split from its partner); a wider one (all the tasks) is split column by column.
-        units: list[list[int]] = []
-        start = 0
-        for _, span in g.groups or [("", n)]:
-            cols = list(range(start, start + span))
-            start += span
-            whole = label + 4 + sum(widths[i] + 3 for i in cols) <= width
-            units += [cols] if whole and g.groups else [[i] for i in cols]
-        units += [[i] for i in range(start, n)]
-        parts: list[list[int]] = [[]]
-        used = label + 4
-        for unit in units:
-            w = sum(widths[i] + 3 for i in unit)
-            if parts[-1] and used + w > width:
-                parts.append([])
-                used = label + 4
-            parts[-1].extend(unit)
-            used += w
-        return parts
+        return pack_columns([w + 3 for w in widths], label + 4, width, g.groups)
 
     def natural_width(self) -> int:
         """Columns the table needs with no cell wrapped (a rich box: 3 a column, plus the last rule)."""
@@ -638,11 +748,12 @@ class RichGrid:
                 yield Text(note)
             return
         parts = self.parts(options.max_width)
-        for k, cols in enumerate(parts):
+        for k, (cols, sub) in enumerate(zip(parts, part_grids(g, parts), strict=True)):
             if len(parts) > 1:
                 names = ", ".join(g.header[i + 1] for i in cols)
-                yield Text(f"part {k + 1} of {len(parts)}: columns {names}", style="italic")
-            yield self._table(cols)
+                gone = " (rows with nothing here left out)" if len(sub.rows) < len(g.rows) else ""
+                yield Text(f"part {k + 1} of {len(parts)}: columns {names}{gone}", style="italic")
+            yield RichGrid(sub)._table(list(range(len(cols))))
         for note in _notes(g, "text"):
             yield Text(note)
 

@@ -59,6 +59,12 @@ def asymptotic_returns(curve: pd.DataFrame, k: int = LAST_K) -> pd.DataFrame:
     return out[cols].sort_values(["algo", "env", "seed"]).reset_index(drop=True)
 
 
+RANK_MIN_METHODS, RANK_MIN_RUNS = 3, 3
+"""Tables 2 and 6 rank (shade, mark) a task's column only where at least RANK_MIN_METHODS ranked
+methods have at least RANK_MIN_RUNS runs each: the best of two methods at two seeds is no finding (the
+claims' MIN_RUNS: at 3 against 3 a complete separation has p = 0.05)."""
+
+
 def summarize(scores: pd.DataFrame, near_zero: float = NEAR_ZERO) -> pd.DataFrame:
     """Per (algo, env): seeds ``n``, ``mean``, sample ``std`` (ddof=1; NaN for one seed),
     ``cov`` = std / |mean|, ``near_zero`` flag and ``rank`` (1 = best mean in the task's column)."""
@@ -93,10 +99,18 @@ def results_table(store: ResultStore, split: str, sel: Selection = Selection(),
     t["context"] = t.algo.map(kinds)
     # SAC trains on κ = 1 alone (Fig. 3's baseline, not a contextual method): a reference row in both
     # tables, shown but not ranked, so it never takes a mark from the methods the table compares
-    ranked = t["mean"].where(t.context != "fixed")
-    t["rank"] = ranked.groupby(t.env).rank(ascending=False, method="min")
-    t["rank"] = t["rank"].astype("Int64")
+    t["rank"] = rank_cells(t)
     return t
+
+
+def rank_cells(t: pd.DataFrame) -> pd.Series:
+    """Each cell's rank in its task's column by seed ``mean`` (1 = best), among the ranked methods (not
+    SAC's ``fixed`` context), and only in a column where RANK_MIN_METHODS of them have RANK_MIN_RUNS runs
+    (``n``) each; else <NA>."""
+    ranked = t["mean"].where(t.context != "fixed")
+    solid = (ranked.notna() & (t.n >= RANK_MIN_RUNS)).groupby(t.env).transform("sum")
+    rank = ranked.where(solid >= RANK_MIN_METHODS).groupby(t.env).rank(ascending=False, method="min")
+    return rank.astype("Int64")
 
 
 def testing_table(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
