@@ -36,3 +36,28 @@ def test_every_test_that_needs_the_ray_extra_runs_in_ci():
     start = CI.index("python -m pytest tests/")
     ray_line = CI[start:CI.index("status=$?", start)]  # the second pytest, with its continuation lines
     assert needs_ray and all(f"tests/{n}" in ray_line for n in needs_ray), (needs_ray, ray_line)
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a markdown heading: lower case, punctuation dropped, spaces as hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_every_relative_link_of_the_user_docs_resolves():
+    """The README's links into docs/ (and the docs' among themselves), anchors included: the README's
+    first screen points to docs/usage.md and docs/operations.md for what moved there."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    checked = 0
+    for page in pages:
+        text = page.read_text(encoding="utf-8")
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"[a-z]+:", target):
+                continue
+            path, _, anchor = target.partition("#")
+            dest = (page.parent / path).resolve() if path else page
+            assert dest.exists(), f"{page.name}: {target}"
+            if anchor and dest.suffix == ".md":
+                heads = re.findall(r"^#+ (.+)$", dest.read_text(encoding="utf-8"), re.M)
+                assert anchor in {_slug(h) for h in heads}, f"{page.name}: {target}"
+            checked += 1
+    assert checked >= 15

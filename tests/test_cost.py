@@ -274,14 +274,17 @@ def test_sweep_show_estimate_per_task_and_algorithm():
 
 
 def test_the_readmes_cost_numbers_come_from_the_rates_file():
-    """README "What it costs" quotes the estimate of `bcpo train --algo bcpo --env walker2d --seeds 5` and
+    """README's and docs/operations.md's "What it costs" quote the estimate of
+    `bcpo train --algo bcpo --env walker2d --seeds 5` and
     of the paper grid; re-measuring the rates must update it."""
-    readme = (ROOT / "README.md").read_text()
+    front = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "operations.md").read_text()  # the cost section in full
     cfgs = [make_run_config("bcpo", "walker2d", s, 500_000) for s in range(5)]
     e = estimate(cfgs, 2)
     assert e.workers == 3
-    assert f"5 runs × 500k steps ≈ {e.core_hours:.0f} core-hours here, {e.wall_hours:.0f} hours on 2 cores " \
-           "(3 workers)" in readme
+    for text in (front, readme):  # the README's first screen quotes the same line
+        assert f"5 runs × 500k steps ≈ {e.core_hours:.0f} core-hours here, {e.wall_hours:.0f} hours on 2 " \
+               "cores (3 workers)" in text
     one = estimate(cfgs[:1], 1)
     assert f"about {one.core_hours:.0f} hours, for the same {e.core_hours:.0f} core-hours" in readme
     # the README quotes the measuring machine's numbers: its speed pinned, the CLI scales by 1
