@@ -277,6 +277,10 @@ def test_a_table_split_in_parts_keeps_a_group_whole_and_drops_rows_empty_in_a_pa
     assert [lab for lab, _ in second.rows] == ["BCPO (ours)"]
     assert second.groups == [("Average Return", 2), ("Training Context", 2)]
     assert first.rules_after == {0} and second.rules_after == {0}
+    # evened column by column the pair would part ([0, 1] | [2]: widest 55 against [0] | [1, 2]'s 70)
+    pair = [("Task", 1), ("Training Context", 2)]
+    assert fm.pack_columns([20.0, 35.0, 35.0], 0.0, 70.0, pair) == [[0], [1, 2]]
+    assert fm.pack_columns([20.0, 35.0, 35.0], 0.0, 70.0, []) == [[0, 1], [2]]
 
 
 def test_balanced_parts_known_answers():
