@@ -627,6 +627,22 @@ def test_every_table_of_the_example_is_whole_at_80_120_and_160_columns(example_g
                     assert w in words, (name, width, lab, w)
 
 
+def test_a_title_wider_than_its_cells_takes_two_lines_when_that_makes_the_table_fit(example_grids):
+    """The cost table is 85 columns with one-line titles: at 80 its "Hours per run" and "Hours, all"
+    take two lines and it prints as one table (it sent "Hours, all" to a second table of 15 rows)."""
+    from rich.console import Console
+
+    assert fm.two_line_header("Hours per run", 9) == "Hours\nper run"
+    assert fm.two_line_header("Hours, all", 4) == "Hours,\nall"
+    assert fm.two_line_header("Runs", 2) == "Runs" and fm.two_line_header("Steps", 6) == "Steps"
+    per_task = example_grids["cost"][0]
+    assert fm.to_rich(per_task).layout(80) == ([list(range(len(per_task.header) - 1))], True)
+    assert fm.to_rich(per_task).layout(160)[1] is False  # a table that fits keeps one-line titles
+    c = Console(width=80, record=True, file=io.StringIO())
+    c.print(fm.to_rich(per_task))
+    assert "part 1" not in c.export_text()
+
+
 def test_the_per_run_cost_table_is_sorted_by_task_method_and_seed(example_grids):
     """Per run, the cost table groups each task's runs by method and seed (sorted by run id, the tasks
     of the example interleaved: CartPole, Hopper, CartPole, ...)."""

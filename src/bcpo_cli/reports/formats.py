@@ -669,6 +669,17 @@ def latex_document(tables: list[str]) -> str:
             f"{LATEX_PREAMBLE}\\begin{{document}}\n{body}\\end{{document}}\n")
 
 
+def two_line_header(title: str, cells: int) -> str:
+    """A column title wider than its ``cells`` on two lines, broken at the space that makes the wider
+    line narrowest ("Hours per run" over 9-character cells: "Hours" / "per run")."""
+    words = title.split(" ")
+    if cell_len(title) <= cells or len(words) < 2:
+        return title
+    k = min(range(1, len(words)),
+            key=lambda k: max(cell_len(" ".join(words[:k])), cell_len(" ".join(words[k:]))))
+    return " ".join(words[:k]) + "\n" + " ".join(words[k:])
+
+
 class RichGrid:
     """A grid for a rich console, laid out at the console's width when printed: the title and the
     caption wrap at that width (not the table's), the row labels are never cut, and a table too wide for
@@ -679,31 +690,43 @@ class RichGrid:
     def __init__(self, g: Grid) -> None:
         self.g = g
 
-    def _table(self, cols: list[int]) -> Table:
+    def _table(self, cols: list[int], two_line: bool = False) -> Table:
         g = self.g
         t = Table()
         label_w = max(cell_len(x) for x in [g.header[0], *(lab for lab, _ in g.rows)])
         t.add_column(g.header[0], justify="left", no_wrap=True, min_width=label_w)
         for i in cols:
-            t.add_column(g.header[i + 1], justify="left" if g.wrap else "right", no_wrap=not g.wrap)
+            head = g.header[i + 1]
+            if two_line:
+                head = two_line_header(head, max(cell_len(_marked(g, cs[i])) for _, cs in g.rows))
+            t.add_column(head, justify="left" if g.wrap else "right", no_wrap=not g.wrap)
         for r, (lab, cells) in enumerate(g.rows):
             t.add_row(lab, *[Text(_marked(g, cells[i]), style=RICH_SHADE[cells[i].rank])
                              if g.ranked and cells[i].rank else Text(cells[i].text) for i in cols],
                       end_section=r in g.rules_after)
         return t
 
-    def parts(self, width: int) -> list[list[int]]:
-        """The value columns of each table: all in one when they fit ``width`` (or the grid wraps),
-        else consecutive runs of whole columns that fit beside the labels."""
+    def layout(self, width: int) -> tuple[list[list[int]], bool]:
+        """The value columns of each table and whether their titles take two lines: all in one table
+        when they fit ``width`` (or the grid wraps); else with each title wider than its cells on two
+        lines (the cost table's "Hours per run", "Hours, all"), if that makes them fit; else
+        consecutive runs of whole columns that fit beside the labels, titles on two lines."""
         g = self.g
         n = len(g.header) - 1
-        widths = [max(cell_len(x) for x in [g.header[i + 1], *(_marked(g, cs[i]) for _, cs in g.rows)])
-                  for i in range(n)]
+        cells = [max(cell_len(_marked(g, cs[i])) for _, cs in g.rows) if g.rows else 0 for i in range(n)]
+        full = [max(cell_len(g.header[i + 1]), cells[i]) for i in range(n)]
+        two = [max(cell_len(line) for line in two_line_header(g.header[i + 1], cells[i]).split("\n"))
+               for i in range(n)]
+        two = [max(t, c) for t, c in zip(two, cells, strict=True)]
         label = max(cell_len(x) for x in [g.header[0], *(lab for lab, _ in g.rows)])
         # a rich box column is its text plus one space each side and a rule: 3 cells, plus the last rule
-        if g.wrap:
-            return [list(range(n))]
-        return pack_columns([w + 3 for w in widths], label + 4, width, g.groups)
+        if g.wrap or label + 4 + sum(w + 3 for w in full) <= width:
+            return [list(range(n))], False
+        return pack_columns([w + 3 for w in two], label + 4, width, g.groups), two != full
+
+    def parts(self, width: int) -> list[list[int]]:
+        """The value columns of each table (``layout``)."""
+        return self.layout(width)[0]
 
     def natural_width(self) -> int:
         """Columns the table needs with no cell wrapped (a rich box: 3 a column, plus the last rule)."""
@@ -747,13 +770,13 @@ class RichGrid:
             for note in _notes(g, "text"):
                 yield Text(note)
             return
-        parts = self.parts(options.max_width)
+        parts, two_line = self.layout(options.max_width)
         for k, (cols, sub) in enumerate(zip(parts, part_grids(g, parts), strict=True)):
             if len(parts) > 1:
                 names = ", ".join(g.header[i + 1] for i in cols)
                 gone = " (rows with nothing here left out)" if len(sub.rows) < len(g.rows) else ""
                 yield Text(f"part {k + 1} of {len(parts)}: columns {names}{gone}", style="italic")
-            yield RichGrid(sub)._table(list(range(len(cols))))
+            yield RichGrid(sub)._table(list(range(len(cols))), two_line)
         for note in _notes(g, "text"):
             yield Text(note)
 
