@@ -9,6 +9,8 @@ invocation, never bare times.
   cycle of ``agent.update`` calls and the episode-end hook, i.e. BCPO's inner steps at its default
   ``enc_ratio``) divided by its time, next to a 256x256x256 float32 matmul measured with the same threads.
 * **Batched evaluation** against one rollout at a time, with the same seeds: returns must be identical.
+* **Precision**: every figure of ours per ``config.PRECISIONS`` mode (``--precision``), in the same
+  alternation; SBX (``sbx-rl``, SB3 in JAX) as a second yardstick where it is installed.
 * **Seeds**: ``N`` seeds through the local executor (what ``bcpo train --seeds N`` runs) against N times
   SB3's measured wall time for one run (SB3 trains them in turn).
 """
@@ -35,6 +37,7 @@ from .envs import TASKS
 from .envs.mujoco_mass import model_warnings
 from .evaluation import EvalEnvs, evaluate
 from .experiment import make_run_config
+from .precision import apply as apply_precision
 
 GYM_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5",
            "ant": "Ant-v5", "humanoid": "Humanoid-v5"}
@@ -44,14 +47,16 @@ BURN = 1000
 """Learning steps left out of the timed window (the first log step of ours; SB3 the same)."""
 NO_EVAL = {"eval": {"interval": 10**8, "episodes": 1, "splits": []}}  # the largest interval a setting takes
 
-def bench_config(algo: str, env: str, seed: int, timed_steps: int) -> RunConfig:
-    return make_run_config(algo, env, seed, WARMUP + BURN + timed_steps, NO_EVAL)
+def bench_config(algo: str, env: str, seed: int, timed_steps: int, precision: str = "fp32") -> RunConfig:
+    return make_run_config(algo, env, seed, WARMUP + BURN + timed_steps,
+                           NO_EVAL | {"run": {"precision": precision}})
 
 
 # -- training throughput ---------------------------------------------------------------------------------
 def ours_throughput(algo: str, env: str, timed_steps: int, seed: int, device: str,
-                    threads: int) -> tuple[float, float]:
-    """(env-steps/s over the timed window, wall seconds of the whole run) of one run of ours."""
+                    threads: int, precision: str = "fp32") -> tuple[float, float]:
+    """(env-steps/s over the timed window, wall seconds of the whole run) of one run of ours at
+    ``precision`` (config.PRECISIONS)."""
     from .training import run
 
     samples: list[tuple[float, int]] = []
@@ -61,8 +66,8 @@ def ours_throughput(algo: str, env: str, timed_steps: int, seed: int, device: st
 
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        r = run(bench_config(algo, env, seed, timed_steps), f"sqlite:///{d}/bench.db", device=device,
-                progress=progress, threads=threads)
+        r = run(bench_config(algo, env, seed, timed_steps, precision), f"sqlite:///{d}/bench.db",
+                device=device, progress=progress, threads=threads)
         wall = time.perf_counter() - t0
     if r.status != "COMPLETED":
         raise RuntimeError(f"benchmark run ended {r.status}: {r.detail}")
@@ -74,8 +79,25 @@ def ours_throughput(algo: str, env: str, timed_steps: int, seed: int, device: st
 def sb3_throughput(env: str, timed_steps: int, seed: int, device: str,
                    threads: int) -> tuple[float, float]:
     """(env-steps/s over the same window, wall seconds) of SB3's SAC with Table 4's settings."""
-    import gymnasium as gym
     from stable_baselines3 import SAC
+
+    return _sb_throughput(SAC, env, timed_steps, seed, threads, device=device, target_update_interval=1)
+
+
+def sbx_throughput(env: str, timed_steps: int, seed: int, threads: int) -> tuple[float, float]:
+    """The same for SBX (``sbx-rl``: Stable-Baselines3 in JAX, its whole gradient step one XLA program),
+    the fastest peer we know of: Table 4's settings, timed exactly as SB3 (JAX on the CPU; its compile time
+    falls in the warm-up and burn-in, outside the timed window)."""
+    from sbx import SAC
+
+    return _sb_throughput(SAC, env, timed_steps, seed, threads)
+
+
+def _sb_throughput(sac: Any, env: str, timed_steps: int, seed: int, threads: int,
+                   **extra: Any) -> tuple[float, float]:
+    """One SAC run of a Stable-Baselines3-style library ``sac`` with Table 4's settings: (env-steps/s
+    after the warm-up and burn-in, wall seconds)."""
+    import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Clock(BaseCallback):
@@ -92,10 +114,9 @@ def sb3_throughput(env: str, timed_steps: int, seed: int, device: str,
     torch.set_num_threads(threads)
     with model_warnings():  # no MUJOCO_LOG.TXT for gymnasium's HalfCheetah (envs.mujoco_mass)
         e = gym.make(GYM_IDS[env], max_episode_steps=500)
-    model = SAC("MlpPolicy", e, learning_rate=3e-4, buffer_size=500_000, learning_starts=WARMUP,
+    model = sac("MlpPolicy", e, learning_rate=3e-4, buffer_size=500_000, learning_starts=WARMUP,
                 batch_size=256, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, ent_coef=0.1,
-                target_update_interval=1, policy_kwargs={"net_arch": list(TASKS[env].hidden)},
-                seed=seed, device=device, verbose=0)
+                policy_kwargs={"net_arch": list(TASKS[env].hidden)}, seed=seed, verbose=0, **extra)
     clock = Clock()
     t0 = time.perf_counter()
     model.learn(WARMUP + BURN + timed_steps, callback=clock)
@@ -132,9 +153,11 @@ class UpdateSpeed:
 
 
 def update_speed(algo: str, env: str, device: str, seconds: float = 6.0, episode: int = 100,
-                 ) -> UpdateSpeed:
-    """The update loop alone (no env): cycles of ``episode`` updates and one episode-end hook."""
+                 precision: str = "fp32") -> UpdateSpeed:
+    """The update loop alone (no env): cycles of ``episode`` updates and one episode-end hook, at
+    ``precision``."""
     torch.set_flush_denormal(True)  # as training.Trainer does
+    apply_precision(precision)
     agent, buf = _filled_agent(algo, env, device)
     kappa = float(agent.train_set.values[0] if agent.train_set.values else 1.0)
     info = EpisodeInfo(kappa, 0.0, episode, 1000, np.zeros(TASKS[env].obs_dim))
@@ -154,7 +177,9 @@ def update_speed(algo: str, env: str, device: str, seconds: float = 6.0, episode
         cycle()
         n += 1
     _sync(device)
-    return UpdateSpeed(algo, flop, n * episode / (time.perf_counter() - t0))
+    speed = UpdateSpeed(algo, flop, n * episode / (time.perf_counter() - t0))
+    apply_precision("fp32")
+    return speed
 
 
 def matmul_gflops(device: str, n: int = 256, windows: int = 5, seconds: float = 0.4) -> float:
@@ -207,7 +232,10 @@ def eval_speed(algo: str, env: str, device: str, episodes: int, horizon: int) ->
     kappas = agent.train_set.stratified(episodes)
     pool.take(episodes)
     dev = torch.device(device)
-    evaluate(agent, pool, kappas[:2], 0, "test", dev)  # warm-up
+    # Warm both paths up on everything they will touch (each env's first reset and step, the batch
+    # shapes): a first call timed cold counted that set-up in whichever path ran first (0.1x, then 2.2x).
+    evaluate(agent, pool, kappas, 0, "test", dev)
+    evaluate(agent, pool, kappas[:1], 0, "test", dev)
 
     env_time = [0.0]
     real_steps = [e.step for e in pool.envs]
@@ -262,13 +290,15 @@ def seeds_wall(algo: str, env: str, seeds: int, timed_steps: int, device: str,
 # -- the whole benchmark -------------------------------------------------------------------------------
 @dataclass
 class BenchResult:
-    ours: list[float] = field(default_factory=list)
+    ours: dict[str, list[float]] = field(default_factory=dict)
+    """env-steps/s per precision mode."""
     sb3: list[float] = field(default_factory=list)
     sb3_wall: list[float] = field(default_factory=list)
+    sbx: list[float] = field(default_factory=list)
 
-    @property
-    def ratio(self) -> float:
-        return statistics.median(self.ours) / statistics.median(self.sb3)
+    def ratio(self, mode: str = "fp32", against: str = "sb3") -> float:
+        """Median of ours at ``mode`` over the median of the yardstick (``sb3`` or ``sbx``)."""
+        return statistics.median(self.ours[mode]) / statistics.median(getattr(self, against))
 
 
 def median_spread(xs: list[float]) -> str:

@@ -110,6 +110,31 @@ class EnvConfig:
         check_count("env.max_episode_steps", self.max_episode_steps, 0, limits.MAX_STEPS)
 
 
+PRECISIONS = ("fp32", "medium")
+"""How a run's matrix products are computed (``[run] precision``, ``--precision``):
+
+* ``fp32`` -- float32 throughout (every run before the setting existed; the default);
+* ``medium`` -- float32 tensors, the GEMMs in reduced precision where the hardware has it
+  (``torch.set_float32_matmul_precision("medium")``: oneDNN's bf16 kernels on a CPU with AVX512-BF16 or
+  AMX, TF32 on an Ampere+ GPU); weights, optimiser state, losses and reductions stay float32.
+
+(A ``bf16`` mode, bf16 operands with float32 master weights, needs bf16 GEMMs written into the
+hand-written backward passes of fastsac / fastib: ``torch.autocast`` does not reach their ``out=``
+products.)"""
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """``[run]``: how the run computes, beyond what it computes."""
+
+    precision: str = "fp32"
+    """One of ``PRECISIONS``."""
+
+    def __post_init__(self) -> None:
+        check(self.precision in PRECISIONS,
+              f"run.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """Everything that determines one training run (its content hash identifies it)."""
@@ -123,6 +148,9 @@ class RunConfig:
     task: EnvConfig = field(default_factory=EnvConfig)
     algo_params: Any = None
     """The algorithm's own frozen config dataclass (see ``bcpo_cli.algos``)."""
+    precision: str = field(default="fp32", metadata={NEUTRAL: True})
+    """``RunOptions.precision`` (``PRECISIONS``): part of the run's identity; every run stored before the
+    setting keeps its hash as ``fp32``."""
     spec: TaskSpec | None = field(default=None, metadata={NEUTRAL: True})
     """A task that is not built in (a task file or a ``bcpo_cli.tasks`` entry point, issue 25): its
     resolved content, stored and hashed, so an edited task file makes new runs; ``env`` is its name.
@@ -137,6 +165,7 @@ class RunConfig:
         check(self.steps > 0, "steps must be > 0")
         check_count("steps", self.steps, 1, limits.MAX_STEPS)
         check_count("seed", self.seed, 0, limits.MAX_SEED)
+        RunOptions(self.precision)
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(dataclasses.asdict(self))
@@ -280,11 +309,11 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
     return value
 
 
-OVERRIDE_SECTIONS = ("sac", "eval", "env", "algo")
+OVERRIDE_SECTIONS = ("sac", "eval", "env", "algo", "run")
 
 
 def load_overrides(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Read a TOML config file of sections ``[sac] [eval] [env] [algo]`` (all optional)."""
+    """Read a TOML config file of sections ``[sac] [eval] [env] [algo] [run]`` (all optional)."""
     p = Path(path)
     raw = read_toml(p, "config file", ConfigError)
     return check_sections(raw, str(p))

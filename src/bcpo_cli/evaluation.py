@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
+from . import precision
 from .algos.base import Agent, has_code
 from .buffer import WindowTracker
 from .envs import TaskSpec, make_env
@@ -171,7 +172,7 @@ def evaluate(
         rows = torch.as_tensor(idx, device=device)
         o = torch.as_tensor(obs_np[idx], device=device)
         window = tracker.get(rows) if agent.window else None
-        with RowInvariant():
+        with RowInvariant(), precision.full():  # float32 in every mode: batch-invariant rows
             if swap is None:
                 a = agent.act(o, window, True)
             else:

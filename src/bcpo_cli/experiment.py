@@ -18,6 +18,7 @@ from .config import (
     EnvConfig,
     EvalConfig,
     RunConfig,
+    RunOptions,
     SACConfig,
     build,
     check_sections,
@@ -76,15 +77,17 @@ def make_run_config(
         ec = dataclasses.replace(ec, scaled_bodies=task.default_bodies)
     params = build(ALGOS[algo].config_cls, ov.get("algo"), "algo")
     params = _resolve_task_defaults(params, task, ov.get("algo") or {})
+    run = build(RunOptions, ov.get("run"), "run")
     return RunConfig(algo=algo, env=task.name, seed=seed, steps=steps, sac=sac, eval=ev, task=ec,
-                     algo_params=params, spec=None if builtin else task)
+                     algo_params=params, precision=run.precision, spec=None if builtin else task)
 
 
 def config_from_dict(d: Mapping[str, Any]) -> RunConfig:
     """The ``RunConfig`` of a stored run (``runs.config_json``, i.e. ``RunConfig.to_dict()``), validated
     like user input.  Keys added to a config class since the run was stored take their defaults."""
     try:
-        ov = {"sac": d["sac"], "eval": d["eval"], "env": d["task"], "algo": d["algo_params"] or {}}
+        ov = {"sac": d["sac"], "eval": d["eval"], "env": d["task"], "algo": d["algo_params"] or {},
+              "run": {"precision": d.get("precision", "fp32")}}
         env = TaskSpec.from_dict(d["spec"]) if d.get("spec") else d["env"]
         return make_run_config(d["algo"], env, int(d["seed"]), int(d["steps"]), ov)
     except (KeyError, TypeError) as e:

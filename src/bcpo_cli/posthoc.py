@@ -32,6 +32,7 @@ from .envs import TaskSpec
 from .evaluation import LATENT_MODES, EvalEnvs, Rollout, evaluate
 from .limits import MAX_EPISODES, MAX_KAPPA_POINTS, MAX_ROLLOUTS
 from .policy import POLICY_FILE, PolicyError, load_policy, run_config
+from .precision import apply as apply_precision
 from .store import EvalRow, MetricRow, ResultStore, RunRecord
 
 STRESS_POINTS = 50
@@ -192,6 +193,7 @@ def load_run_policy(
         cfg = run_config(rec.config_json)
     except ConfigError as e:
         raise PolicyError(f"run {rec.id}: {e}") from None
+    apply_precision(cfg.precision)  # the run acts at the precision it trained at
     return cfg, load_policy(cfg, policy_path(store, rec, artifacts_root), device)
 
 

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from sqlalchemy.exc import DatabaseError
 
-from . import checkpoint
+from . import checkpoint, precision
 from .algos import ALGOS
 from .algos.base import Agent, ContextSet, EpisodeInfo
 from .buffer import ReplayBuffer, WindowTracker
@@ -319,6 +319,7 @@ class Trainer:
         # Denormal floats (|x| < 1.2e-38, e.g. in Adam's second moments) run ~3x slower through the
         # optimizer on x86; flush them to zero, as XLA does on CPU (issue 11: fused Adam 165 -> 49 us).
         torch.set_flush_denormal(True)
+        precision.apply(cfg.precision)
         self.rng = np.random.default_rng(cfg.seed)
         self.agent: Agent = ALGOS[cfg.algo].build(cfg, self.task, device)
         self.buffer = ReplayBuffer(

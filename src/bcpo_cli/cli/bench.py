@@ -1,8 +1,10 @@
 """``bcpo bench``: how fast our training loop is against Stable-Baselines3's SAC, measured in the same
-invocation (``bcpo_cli.bench``); a benchmark, never a timed test.  Ends with ``ratio vs sb3: X.XX``."""
+invocation (``bcpo_cli.bench``); a benchmark, never a timed test.  Ends with ``ratio vs sb3: X.XX`` (of
+the first ``--precision`` mode)."""
 
 from __future__ import annotations
 
+import importlib.util
 import statistics
 
 import torch
@@ -11,6 +13,7 @@ from rich.text import Text
 
 from .. import bench
 from ..algos import ALGOS
+from ..config import PRECISIONS
 from ..cores import host_cores
 from .common import bad_input, out, require_extra
 from .launch import check_device
@@ -27,6 +30,9 @@ def bench_cmd(
     seeds: int = typer.Option(0, "--seeds", help="Also time N seeds as `bcpo train --seeds N` runs "
                               "them, against SB3 training N in turn (0 = skip)."),
     eval_episodes: int = typer.Option(50, "--eval-episodes", help="Rollouts of the evaluation timing."),
+    precision: list[str] = typer.Option(
+        list(PRECISIONS), "--precision", help=f"Our precision modes to time (repeat; default all: "
+        f"{', '.join(PRECISIONS)})."),
 ) -> None:
     """Env-steps/s of our training loop against SB3's SAC, update GFLOP/s, batched evaluation."""
     if env not in bench.GYM_IDS:
@@ -40,6 +46,10 @@ def bench_cmd(
         bad_input("--repeats and --eval-episodes must be >= 1, --seeds >= 0")
     if threads is not None and threads < 1:
         bad_input(f"--threads must be >= 1, got {threads}")
+    modes = list(dict.fromkeys(precision))
+    for m in modes:
+        if m not in PRECISIONS:
+            bad_input(f"unknown --precision {m!r}; valid: {', '.join(PRECISIONS)}")
     require_extra("stable_baselines3", "bench", "bcpo bench (Stable-Baselines3 is its yardstick)")
     t = threads or host_cores()
     torch.set_num_threads(t)
@@ -52,11 +62,12 @@ def bench_cmd(
     say("[bold]update loop[/] (no env; FLOPs counted by torch.utils.flop_counter)")
     mm = bench.matmul_gflops(device)
     say(f"  matmul 256x256x256 float32: {mm:.0f} GFLOP/s")
-    speeds = [bench.update_speed(a, env, device) for a in dict.fromkeys([algo, "dr"])]
-    for u in speeds:
-        say(f"  {bench.gflop_line(u)} = {u.gflops / mm:.2f}x matmul")
-    if len(speeds) == 2:
-        say(f"  {algo} / dr GFLOP/s: {speeds[0].gflops / speeds[1].gflops:.2f}")
+    for mode in modes:
+        speeds = [bench.update_speed(a, env, device, precision=mode) for a in dict.fromkeys([algo, "dr"])]
+        for u in speeds:
+            say(f"  {mode}: {bench.gflop_line(u)} = {u.gflops / mm:.2f}x matmul")
+        if len(speeds) == 2:
+            say(f"  {mode}: {algo} / dr GFLOP/s: {speeds[0].gflops / speeds[1].gflops:.2f}")
 
     say("[bold]evaluation[/] (deterministic rollouts of an untrained policy, 500-step cap)")
     ev = bench.eval_speed(algo, env, device, eval_episodes, 500)
@@ -64,16 +75,28 @@ def bench_cmd(
         f"-> {ev.ratio:.1f}x; identical returns: {ev.identical}; env.step is {ev.env_share:.0%} of the "
         "batched time")
 
-    say(f"[bold]training[/] (ours {algo} vs SB3 SAC, alternating, env-steps/s)")
+    sbx = importlib.util.find_spec("sbx") is not None
+    peers = "SB3 SAC" + (" and SBX SAC" if sbx else " (SBX not installed: pip install sbx-rl)")
+    say(f"[bold]training[/] (ours {algo} at {', '.join(modes)} vs {peers}, alternating, env-steps/s)")
     res = bench.BenchResult()
     for r in range(repeats):
-        ours, _ = bench.ours_throughput(algo, env, steps, r, device, t)
+        line = []
+        for mode in modes:
+            ours, _ = bench.ours_throughput(algo, env, steps, r, device, t, mode)
+            res.ours.setdefault(mode, []).append(ours)
+            line.append(f"ours {mode} {ours:.1f}")
         sb3, sb3_wall = bench.sb3_throughput(env, steps, r, device, t)
-        res.ours.append(ours)
         res.sb3.append(sb3)
         res.sb3_wall.append(sb3_wall)
-        say(f"  repeat {r}: ours {ours:.1f}, SB3 {sb3:.1f} -> {ours / sb3:.2f}x")
-    say(f"  median [min..max]: ours {bench.median_spread(res.ours)}, SB3 {bench.median_spread(res.sb3)}")
+        line.append(f"SB3 {sb3:.1f}")
+        if sbx:
+            res.sbx.append(bench.sbx_throughput(env, steps, r, t)[0])
+            line.append(f"SBX {res.sbx[-1]:.1f}")
+        say(f"  repeat {r}: " + ", ".join(line))
+    for mode in modes:
+        vs = f"{res.ratio(mode):.2f}x SB3" + (f", {res.ratio(mode, 'sbx'):.2f}x SBX" if sbx else "")
+        say(f"  ours {mode}: median (range) {bench.median_spread(res.ours[mode])}: {vs}")
+    say(f"  SB3 {bench.median_spread(res.sb3)}" + (f", SBX {bench.median_spread(res.sbx)}" if sbx else ""))
 
     if seeds > 1:
         wall = bench.seeds_wall(algo, env, seeds, steps, device, threads)
@@ -81,4 +104,4 @@ def bench_cmd(
         say(f"[bold]seeds[/]: {seeds} runs through the local executor {wall:.1f} s; SB3 in turn "
             f"{seeds} x {statistics.median(res.sb3_wall):.1f} s (its measured run) = {sb3_total:.1f} s "
             f"-> {sb3_total / wall:.2f}x sooner")
-    say(f"ratio vs sb3: {res.ratio:.2f}")
+    say(f"ratio vs sb3: {res.ratio(modes[0]):.2f}")

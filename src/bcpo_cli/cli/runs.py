@@ -127,6 +127,7 @@ def show_run(
     detail["evaluations"] = store.evaluation_summary(rec.id)
     detail["tags"] = store.tags(rec.id)
     detail["task"] = task_of(json.loads(rec.config_json))
+    detail["precision"] = json.loads(rec.config_json).get("precision", "fp32")  # stored before it: fp32
     detail["artifacts"] = [
         {"kind": k, "path": p, "step": s, "bytes": _size(_on_disk(k, Path(p)))}
         for k, p, s in store.artifacts(rec.id)
@@ -136,7 +137,7 @@ def show_run(
         return
     head = Table(show_header=False, title=f"run {rec.id}")
     for k in ("config_hash", "algo", "env", "seed", "status", "steps_done", "steps", "created_at",
-              "started_at", "ended_at", "git_commit", "git_dirty", "host", "device",
+              "started_at", "ended_at", "git_commit", "git_dirty", "host", "device", "precision",
               "failure_reason"):
         head.add_row(k, str(detail.get(k)))
     out.print(head)

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..algos import ALGOS
-from ..config import ConfigError
+from ..config import PRECISIONS, ConfigError
 from ..envs import TASKS
 from ..experiment import check_env, load_config_file, make_run_config
 from .common import ArtifactsOption, DBOption, bad_input, parse_tags, resolve_db
@@ -33,8 +33,11 @@ def train(
     seed_start: int = typer.Option(0, "--seed-start", help="First seed."),
     steps: int = typer.Option(500_000, "--steps", help="Environment steps per run (paper: 500k)."),
     config: Path | None = typer.Option(
-        None, "--config", help="TOML file with [sac] [eval] [env] [algo] overrides."
+        None, "--config", help="TOML file with [sac] [eval] [env] [algo] [run] overrides."
     ),
+    precision: str | None = typer.Option(
+        None, "--precision", help=f"GEMM precision: {', '.join(PRECISIONS)} (default fp32, or the config "
+        "file's [run] precision); part of the run's identity."),
     db: str | None = DBOption,
     device: str = typer.Option("cpu", "--device", help="Torch device: cpu or cuda."),
     workers: int | None = typer.Option(
@@ -55,6 +58,8 @@ def train(
     check_seeds(seeds, seed_start)
     try:
         overrides = load_config_file(config)
+        if precision is not None:  # the option wins over the file's [run] precision
+            overrides = {**overrides, "run": {**overrides.get("run", {}), "precision": precision}}
         task = check_env(env)  # a task file is read once, for every seed
         cfgs = [
             make_run_config(algo, task, s, steps, overrides)
