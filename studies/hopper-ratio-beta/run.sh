@@ -4,7 +4,8 @@
 # time, under a lock).  Completed runs are skipped and interrupted ones resume, so re-running resumes the
 # study.  Stop it with `kill -TERM -- -PGID`: every run in flight is marked KILLED.
 set -euo pipefail
-db=${1:?usage: run.sh DB_URL}
+db=${1:?usage: run.sh DB_URL [LANES]}
+lanes=${2:-2}  # runs at a time (1 when another study shares the cores)
 cd "$(dirname "$0")/../.."
 here=studies/hopper-ratio-beta
 lock=${TMPDIR:-/tmp}/bcpo-hopper-ratio-beta.lock
@@ -21,4 +22,4 @@ for s in 3 4 5; do add bcpo $s --config $here/arm-c-beta-over-run.toml --tag arm
 for s in 3 4 5; do add bcpo $s --config $here/arm-a-ratio-20.toml --tag arm=hopper-ratio-20; done
 for s in 3 4 5; do add dr $s; done
 for s in 3 4 5; do add sac $s; done
-printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} sh -c '{} > /dev/null'
+printf '%s\n' "${jobs[@]}" | xargs -P "$lanes" -I{} sh -c '{} > /dev/null'
