@@ -6,7 +6,7 @@ import inspect
 
 import typer
 
-from . import ablate, bench, evaluate, report, runs, sweep, train, window
+from . import ablate, bench, evaluate, report, runs, sweep, task, train, window
 
 
 def _refuse_repeated_options(parse_args):  # type: ignore[no-untyped-def]
@@ -53,6 +53,7 @@ app.command("window")(window.window)
 app.command("bench")(bench.bench_cmd)
 app.add_typer(runs.app, name="runs")
 app.add_typer(sweep.app, name="sweep")
+app.add_typer(task.app, name="task")
 
 
 def _one_line_summaries(t: typer.Typer) -> None:

@@ -8,7 +8,8 @@ import typer
 
 from ..algos import ALGOS
 from ..config import PRECISIONS, ConfigError
-from ..envs import TASKS
+from ..envs import TASKS, TaskError
+from ..envs.check import check_context
 from ..experiment import check_env, load_config_file, make_run_config
 from .common import ArtifactsOption, DBOption, bad_input, parse_tags, resolve_db
 from .launch import (
@@ -61,11 +62,13 @@ def train(
         if precision is not None:  # the option wins over the file's [run] precision
             overrides = {**overrides, "run": {**overrides.get("run", {}), "precision": precision}}
         task = check_env(env)  # a task file is read once, for every seed
+        if TASKS.get(task.name) != task:  # a task file or entry point: does its context take effect?
+            check_context(task)
         cfgs = [
             make_run_config(algo, task, s, steps, overrides)
             for s in range(seed_start, seed_start + seeds)
         ]
-    except ConfigError as e:
+    except (ConfigError, TaskError) as e:
         bad_input(str(e))
     labels = parse_tags(tag or [])
     opts = check_options(LaunchOptions(device, workers, executor, address, cpus_per_run, dry_run, threads,

@@ -1,0 +1,218 @@
+"""``bcpo task check``: proof that a task's context takes effect, and takes the effect it names.
+
+Contextual-RL users report contexts that silently do nothing or the wrong thing (CARL #126 and #137;
+brax #446: randomisation drawn once when the env is wrapped, not per episode; CARL's Brax friction set in
+one column only).  For a task's context at each end of its stress range this measures:
+
+1. **Fields** (MuJoCo tasks): every field the targets scale, and what MuJoCo derives from them at
+   ``mj_setConst`` (subtree masses, inverse weights, actuator acceleration), against a model compiled
+   from the task's XML with the same elements edited by hand in an ``mujoco.MjSpec`` (a body's mass
+   through its geoms' density or mass, as uniform density scales mass and inertia together; a geom's
+   friction; a joint's damping; an actuator's gear; gravity): the largest absolute difference, which
+   must be at most ``FIELD_TOL``.  A non-MuJoCo task has no such model (n/a); its resets are checked on
+   its context vector.
+2. **Resets**: the fields after ``set_kappa(a)``, reset, ``set_kappa(b)``, reset, reset are nominal × a,
+   then nominal × b twice (no compounding across resets, a new context at each): largest difference.
+3. **Dynamics**: the same actions from the same start (env seed) at κ = 1 and at each end: the largest
+   distance between the two observation sequences over ``STEPS`` steps (or until either episode ends),
+   which must exceed ``DIVERGENCE_MIN``: a context that changes no trajectory (the friction of a geom
+   that never touches anything) does nothing.
+
+Imports nothing of bcpo-cli outside ``envs``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .tasks import TaskError, TaskSpec, build_env
+
+FIELD_TOL = 1e-9
+"""Largest absolute difference allowed between a scaled field and the hand-edited model's."""
+DIVERGENCE_MIN = 1e-6
+"""A context end whose observations stay within this distance of κ = 1's changes nothing."""
+STEPS = 200
+"""Steps of the dynamics check (fewer when an episode ends first)."""
+DERIVED = ("body_subtreemass", "dof_invweight0", "body_invweight0", "actuator_acc0")
+"""Fields MuJoCo computes from the scaled ones (mj_setConst), compared too."""
+_FIELDS = {"body_mass": ("body_mass", "body_inertia"), "geom_friction": ("geom_friction",),
+           "joint_damping": ("dof_damping",), "actuator_gear": ("actuator_gear",), "gravity": ()}
+
+
+@dataclass(frozen=True)
+class DimCheck:
+    """What ``check_task`` measured for one context dimension."""
+
+    name: str
+    what: str
+    ends: tuple[float, float]
+    field_error: float
+    """Largest |scaled - hand-edited| over the fields (nan: the task has no MuJoCo model)."""
+    reset_error: float
+    divergence: tuple[float, float]
+    """Largest observation distance from κ = 1's trajectory at each end."""
+    steps: int
+
+    @property
+    def fields_ok(self) -> bool:
+        return math.isnan(self.field_error) or self.field_error <= FIELD_TOL
+
+    @property
+    def takes_effect(self) -> bool:
+        return min(self.divergence) > DIVERGENCE_MIN
+
+    @property
+    def resets_ok(self) -> bool:
+        return self.reset_error <= FIELD_TOL
+
+    @property
+    def ok(self) -> bool:
+        return self.fields_ok and self.resets_ok and self.takes_effect
+
+
+def _model(env: Any) -> Any:
+    return getattr(env.unwrapped, "model", None)
+
+
+def _snapshot(env: Any) -> dict[str, np.ndarray]:
+    """Every field a context may scale, as copies (MuJoCo), or a non-MuJoCo env's own parameters."""
+    model = _model(env)
+    if model is None:
+        return {"context": np.asarray(env.context, dtype=float).copy()}
+    out = {f: np.array(getattr(model, f)) for fs in _FIELDS.values() for f in fs}
+    out.update({f: np.array(getattr(model, f)) for f in DERIVED})
+    out["gravity"] = np.array(model.opt.gravity)
+    return out
+
+
+def _diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> float:
+    return max(float(np.abs(a[k] - b[k]).max()) if a[k].size else 0.0 for k in a)
+
+
+def _at(env: Any, kappa: float, seed: int = 0) -> Any:
+    env.set_kappa(kappa)
+    return env.reset(seed=seed)[0]
+
+
+def reference_fields(spec: TaskSpec, env: Any, kappa: float) -> dict[str, np.ndarray]:
+    """The fields of a model compiled from the task's XML with every target edited by hand (× kappa)."""
+    import mujoco
+
+    s = mujoco.MjSpec.from_file(env.unwrapped.fullpath)
+    for t in spec.targets:
+        if t.kind == "gravity":
+            s.option.gravity = np.array(s.option.gravity) * kappa
+        for name in t.names:
+            if t.kind == "body_mass":
+                body = s.body(name)
+                if body.explicitinertial:
+                    body.mass *= kappa
+                    body.inertia = np.array(body.inertia) * kappa
+                for g in body.geoms:  # uniform density: mass and inertia scale together
+                    if np.isfinite(g.mass) and g.mass > 0:
+                        g.mass *= kappa
+                    else:
+                        g.density *= kappa
+            elif t.kind == "geom_friction":
+                s.geom(name).friction = np.array(s.geom(name).friction) * kappa
+            elif t.kind == "joint_damping":
+                s.joint(name).damping = np.array(s.joint(name).damping) * kappa
+            elif t.kind == "actuator_gear":
+                acts = [a for a in s.actuators if a.name == name] or [a for a in s.actuators
+                                                                      if a.target == name]
+                for a in acts:
+                    a.gear = np.array(a.gear) * kappa
+    model = s.compile()
+
+    class _Env:  # _snapshot reads env.unwrapped.model
+        unwrapped = type("U", (), {"model": model})()
+
+    return _snapshot(_Env())
+
+
+def _trajectory(env: Any, kappa: float, actions: np.ndarray) -> np.ndarray:
+    obs = [np.asarray(_at(env, kappa), dtype=float)]
+    for a in actions:
+        o, _, term, trunc, _ = env.step(a)
+        obs.append(np.asarray(o, dtype=float))
+        if term or trunc:
+            break
+    return np.stack(obs)
+
+
+def check_task(spec: TaskSpec, steps: int = STEPS) -> list[DimCheck]:
+    """Fields, resets and dynamics of ``spec``'s context at its stress ends (one row per dimension);
+    ``steps = 0`` skips the dynamics (``divergence`` nan), as ``bcpo train`` does before a file task."""
+    lo, hi = spec.stress_range
+    env = build_env(spec)
+    try:
+        mujoco_task = _model(env) is not None and spec.targets
+        # 1. fields against the hand-edited model (a non-MuJoCo task has none: n/a)
+        _at(env, 1.0)
+        nominal = _snapshot(env)
+        errors = []
+        for k in (lo, hi):
+            _at(env, k)
+            if mujoco_task:
+                errors.append(_diff(_snapshot(env), reference_fields(spec, env, k)))
+        field_error = max(errors) if errors else float("nan")
+        # 2. resets: no compounding, a new context at each reset
+        _at(env, lo)
+        after_a = _snapshot(env)
+        _at(env, hi)
+        after_b = _snapshot(env)
+        env.reset(seed=1)
+        again = _snapshot(env)
+        want_a = _scaled(spec, env, nominal, lo, mujoco_task)
+        want_b = _scaled(spec, env, nominal, hi, mujoco_task)
+        reset_error = max(_diff(after_a, want_a), _diff(after_b, want_b), _diff(again, want_b))
+        # 3. dynamics: the same actions from the same start at kappa = 1 and at each end
+        if steps == 0:
+            return [DimCheck("kappa", _what(spec), (lo, hi), field_error, reset_error,
+                             (math.nan, math.nan), 0)]
+        rng = np.random.default_rng(0)
+        space = env.action_space
+        actions = rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(space.dtype)
+        base = _trajectory(env, 1.0, actions)
+        div = []
+        for k in (lo, hi):
+            other = _trajectory(env, k, actions)
+            n = min(len(base), len(other))
+            div.append(float(np.linalg.norm(base[:n] - other[:n], axis=1).max()))
+        n_steps = len(base) - 1
+    finally:
+        env.close()
+    return [DimCheck("kappa", _what(spec), (lo, hi), field_error, reset_error, (div[0], div[1]), n_steps)]
+
+
+def _what(spec: TaskSpec) -> str:
+    if spec.targets:
+        return "; ".join(f"{t.kind} {', '.join(t.names) or '(vector)'}" for t in spec.targets)
+    return spec.builtin or spec.entry_point or spec.name
+
+
+def _scaled(spec: TaskSpec, env: Any, nominal: dict[str, np.ndarray], kappa: float,
+            mujoco_task: bool) -> dict[str, np.ndarray]:
+    """What the fields must be at ``kappa``: the hand-edited model's (MuJoCo), else nominal × kappa."""
+    if mujoco_task:
+        return reference_fields(spec, env, kappa)
+    return {"context": nominal["context"] * kappa}
+
+
+def check_context(spec: TaskSpec) -> None:
+    """Checks 1 and 2 (fields, resets) of ``spec``, raising ``TaskError`` naming what fails: ``bcpo train``
+    runs them before it trains a file task or an entry point (a context that scales the wrong field or
+    compounds across resets would train on dynamics other than the ones it names)."""
+    for r in check_task(spec, steps=0):
+        if not r.fields_ok:
+            raise TaskError(f"task {spec.name}: its context {r.name} ({r.what}) does not scale the fields "
+                            f"a hand-edited model has (largest difference {r.field_error:.3g}); "
+                            f"`bcpo task check` shows the measurement")
+        if not r.resets_ok:
+            raise TaskError(f"task {spec.name}: after a reset its context {r.name} leaves fields other than "
+                            f"the context's (largest difference {r.reset_error:.3g}: compounding across "
+                            "resets, or not applied at reset); `bcpo task check` shows the measurement")
