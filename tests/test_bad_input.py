@@ -55,6 +55,12 @@ HOPPER = 'gym_id = "Hopper-v5"\n'
 TORSO = '[[targets]]\nkind = "body_mass"\nnames = ["torso"]\n'
 """Pieces of task files (docs/tasks.md); tables come last, so a top-level key is appended before them."""
 CASES = [
+    Case("unknown precision", (*T, "--precision", "bf16"), "run.precision must be one of fp32, medium"),
+    Case("config file: unknown precision", (*T, "--config", "c.toml"),
+         "run.precision must be one of fp32, medium", files=_cfg('[run]\nprecision = "half"\n')),
+    Case("task check: unknown task", ("task", "check", "mars"), "valid: cartpole, hopper"),
+    Case("task check: misspelled geom", ("task", "check", "t.toml"), "unknown geoms ['foot_gem']",
+         files={"t.toml": HOPPER + '[[targets]]\nkind = "geom_friction"\nnames = ["foot_gem"]\n'}),
     Case("unknown algorithm", ("train", "--algo", "nope", "--env", "hopper", "--db", "{db}"),
          "valid: dr, bcpo"),
     Case("unknown task", ("train", "--algo", "dr", "--env", "mars", "--db", "{db}"),
