@@ -206,8 +206,9 @@ def _sweep_env(e: str, p: Path) -> str:
 
 
 def load_sweep(path: str | Path) -> Sweep:
-    """Read a sweep TOML: top-level ``algos envs seeds steps`` and optional ``[sac] [eval] [env] [algo] [run]``,
-    plus ``[algo.<name>]`` tables whose keys apply to that algorithm only (``[algo.bcpo] enc_ratio = 5``)."""
+    """Read a sweep TOML: top-level ``algos envs seeds steps`` and optional
+    ``[sac] [eval] [env] [algo] [run]``, plus ``[algo.<name>]`` tables whose keys apply to that algorithm
+    only (``[algo.bcpo] enc_ratio = 5``)."""
     p = Path(path)
     raw = read_toml(p, "sweep file", ConfigError, " (each key may appear once)")
     top = {k: v for k, v in raw.items() if not isinstance(v, Mapping)}
