@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Mutation testing of the numerical core with mutmut (the modules and tests of [tool.mutmut] in
+# pyproject.toml; docs/testing.md).  Not part of the default test run or CI: a full run takes hours.
+#
+#   bash scripts/mutation.sh                 # every module of the core, one after another
+#   bash scripts/mutation.sh buffer sac      # only these (names under bcpo_cli, e.g. algos.dr)
+#   JOBS=2 bash scripts/mutation.sh          # mutants tested in parallel (default 1: one core)
+#
+# Resumable: mutmut keeps each mutant's result under mutants/, so an interrupted run (Ctrl-C, a closed
+# session) continues where it stopped; a module whose source changed is re-tested.  Run it in the
+# background with `nohup bash scripts/mutation.sh > mutation.log 2>&1 &`.  Ends with a summary per module:
+# killed / survived / timeout / no tests / score, and writes it to mutants/summary.txt.  A mutant listed in
+# docs/testing.md as equivalent (it computes the same thing) is counted apart, not as a survivor.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+command -v mutmut > /dev/null || { echo "mutmut is not installed: pip install 'mutmut>=3.2,<4'" >&2; exit 2; }
+modules=("$@")
+if [ ${#modules[@]} -eq 0 ]; then
+  modules=(sac fastsac ib fastib encoders buffer training algos envs.mujoco_mass)
+fi
+for m in "${modules[@]}"; do
+  echo "== bcpo_cli.$m: $(date -u +%H:%M:%S)"
+  mutmut run --max-children "${JOBS:-1}" "bcpo_cli.$m*" > /dev/null || true  # results are read below
+done
+python scripts/mutation_summary.py "${modules[@]}" | tee mutants/summary.txt

@@ -1,0 +1,72 @@
+"""The per-module summary of a mutmut run (``scripts/mutation.sh``): killed, survived, timeout, no tests,
+equivalent (listed in docs/testing.md) and the score, (killed + timeout) / (killed + survived + timeout):
+a mutant that makes the tests run past mutmut's time limit (an endless loop) is caught too, and the
+equivalent ones are left out.  Read from ``mutmut results --all true``.
+
+    python scripts/mutation_summary.py [MODULE ...]     # e.g. buffer sac algos
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EQUIVALENT = re.compile(r"^\| `(bcpo_cli\.[\w.]+__mutmut_\d+)` \|", re.M)
+"""A row of docs/testing.md's equivalent-mutant table: | `bcpo_cli.mod.x_f__mutmut_3` | reason |."""
+
+
+def equivalent() -> set[str]:
+    doc = ROOT / "docs" / "testing.md"
+    return set(EQUIVALENT.findall(doc.read_text(encoding="utf-8"))) if doc.exists() else set()
+
+
+def results() -> list[tuple[str, str]]:
+    out = subprocess.run(["mutmut", "results", "--all", "true"], cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout
+    rows = []
+    for line in out.splitlines():
+        name, _, status = line.strip().partition(": ")
+        if name.startswith("bcpo_cli.") and status:
+            rows.append((name, status.strip()))
+    return rows
+
+
+def module_of(name: str, modules: list[str]) -> str | None:
+    mod = name.split(".x")[0] if ".x" in name else name.rsplit(".", 1)[0]
+    for m in sorted(modules, key=len, reverse=True):
+        if mod == f"bcpo_cli.{m}" or mod.startswith(f"bcpo_cli.{m}."):
+            return m
+    return None
+
+
+def main(modules: list[str]) -> int:
+    eq = equivalent()
+    counts: dict[str, Counter] = defaultdict(Counter)
+    for name, status in results():
+        m = module_of(name, modules)
+        if m is not None:
+            counts[m]["equivalent" if name in eq and status == "survived" else status] += 1
+    cols = ["killed", "survived", "timeout", "no tests", "equivalent"]
+    print(f"{'module':<20}" + "".join(f"{c:>12}" for c in cols) + f"{'score':>8}")
+    total: Counter = Counter()
+    for m in modules:
+        c = counts[m]
+        total.update(c)
+        print(_row(m, c, cols))
+    print(_row("all", total, cols))
+    return 0
+
+
+def _row(name: str, c: Counter, cols: list[str]) -> str:
+    judged = c["killed"] + c["survived"] + c["timeout"]
+    score = f"{100 * (c['killed'] + c['timeout']) / judged:.1f}%" if judged else "-"
+    return f"{name:<20}" + "".join(f"{c[k]:>12}" for k in cols) + f"{score:>8}"
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:] or ["sac", "fastsac", "ib", "fastib", "encoders", "buffer", "training",
+                                   "algos", "envs.mujoco_mass"]))
