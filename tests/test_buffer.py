@@ -108,3 +108,25 @@ def test_history_rows_match_the_windows():
     assert rows[:, :, 0].tolist() == [[9, 10, 11, 12], [6, 7, 8, 9], [0, 0, 5, 6]]
     w = buf.get(idx, window=4).next_window  # o'_t = the k steps ending with t
     assert torch.equal(rows[:, :, : buf.sar_dim], w.sar) and torch.equal(mask, w.mask)
+
+
+def test_history_keeps_an_episodes_first_step_and_the_buffers_step_0():
+    """Known answers at the edges the ring test does not reach (mutation testing found both): the window
+    ending at step 6 of an episode that starts at step 4 holds steps 4, 5, 6 with step 4 unmasked (a
+    ``>`` for ``>=`` dropped it), and a window of the first episode ending at step 2 reads step 0's own
+    row (clamping the masked steps at 1 instead of 0 read step 1 there)."""
+    buf = ReplayBuffer(100, 1, 1, 1, "cpu")
+    _fill(buf, [4, 9])
+    rows, mask = buf.history(torch.tensor([6, 2]), 4)
+    assert mask.tolist() == [[False, True, True, True], [False, True, True, True]]
+    assert rows[:, :, 0].tolist() == [[0, 4, 5, 6], [0, 0, 1, 2]]
+    rows, mask = buf.history(torch.tensor([3]), 4)  # exactly the first episode: steps 0..3
+    assert mask.tolist() == [[True] * 4] and rows[0, :, 0].tolist() == [0, 1, 2, 3]
+    # the sampled windows at the same edges: o'_t ends with t, o_t with t - 1 (both gather as history)
+    idx = torch.tensor([6, 2, 1, 4])
+    b = buf.get(idx, window=4)
+    rows, mask = buf.history(idx, 4)
+    assert torch.equal(rows[:, :, : buf.sar_dim], b.next_window.sar) and torch.equal(mask, b.next_window.mask)
+    assert b.window.sar[:, :, 0].tolist() == [[0, 0, 4, 5], [0, 0, 0, 1], [0, 0, 0, 0], [0, 0, 0, 0]]
+    assert b.window.mask.tolist() == [[False, False, True, True], [False, False, True, True],
+                                      [False, False, False, True], [False] * 4]
