@@ -683,3 +683,23 @@ def test_table_6_keeps_its_training_context_columns_together(example_grids, widt
     parts = fm.to_rich(g).parts(width)
     assert any(cont in p and disc in p for p in parts), parts
     assert sorted(i for p in parts for i in p) == list(range(len(g.header) - 1))  # every column once
+
+
+def test_a_cell_never_mixes_precisions(db_url):
+    """A medium-precision run of DR on CartPole beside the fp32 ones: the default tables read the fp32
+    runs alone, ``--precision medium`` the medium run alone, and the page's command names the mode."""
+    from reportdb import STEPS, _run
+
+    s = build(db_url)
+    rid = _run(s, "dr", "cartpole", 7, extra={"precision": "medium"})
+    s.record(rid, _curve(9999.0, 0.0, "test"), steps_done=STEPS)
+    s.finish_run(rid, "COMPLETED")
+    plain = cell(tables.testing_table(s), "dr", "cartpole")
+    assert plain.n == 3 and plain["mean"] == pytest.approx(400.0)  # the fp32 seeds 0-2 only
+    medium = tables.testing_table(s, Selection(precision="medium"))
+    assert list(medium.algo.unique()) == ["dr"] and cell(medium, "dr", "cartpole").n == 1
+    assert cell(medium, "dr", "cartpole")["mean"] == pytest.approx(0.8 * 9999.0)
+    assert "--precision medium" in bundle.command(["--table", "testing"], "sqlite:///x.db",
+                                                  Selection(precision="medium"))
+    assert "--precision" not in bundle.command(["--table", "testing"], "sqlite:///x.db", Selection())
+    s.close()

@@ -8,6 +8,7 @@ import typer
 from rich.text import Text
 
 from .. import outputs
+from ..config import PRECISIONS
 from ..limits import MAX_EPISODES
 from ..reports.tables import LAST_K
 from ..store import ResultStore
@@ -45,6 +46,9 @@ def report(
     arm: str | None = typer.Option(
         None, "--arm", help="A comparison arm (runs tagged arm=NAME) in place of the main runs of the "
         "algorithms and tasks it covers, e.g. --arm beta-over-run."),
+    precision: str = typer.Option(
+        "fp32", "--precision", help=f"Only runs of this precision: {', '.join(PRECISIONS)} (a cell never "
+        "mixes runs that computed differently)."),
     last_k: int = typer.Option(
         LAST_K, "--last-k", help="Asymptotic return: mean of a run's last K evaluations."),
     band: str | None = typer.Option(
@@ -93,6 +97,8 @@ def report(
     if not 1 <= last_k <= MAX_EPISODES:
         bad_input(f"--last-k must be >= 1 and <= {MAX_EPISODES:,} (evaluations of a run), got {last_k}")
     tag_filter(tag)
+    if precision not in PRECISIONS:
+        bad_input(f"unknown --precision {precision!r}; valid: {', '.join(PRECISIONS)}")
     if figure is not None:
         if out_path is None or out_path.suffix.lower() not in P.SUFFIXES:
             bad_input(f"--figure needs --out FILE ending in {' or '.join(P.SUFFIXES)}")
@@ -124,7 +130,7 @@ def report(
             bad_input(f"invalid --arm {arm!r}; valid: {', '.join(arms) or 'none (no run is tagged arm=...)'}")
         if tag is not None:
             bad_input("--arm and --tag exclude each other (--tag selects exactly the tagged runs)")
-    sel = Selection(algo, env, tag, arm)
+    sel = Selection(algo, env, tag, arm, precision)
     url = store.url
     try:
         if table == "summary" and fmt == "rich":  # one line per task: wraps at any width, never cuts

@@ -58,7 +58,8 @@ class Item:
 def command(what: list[str], db: str, sel: Selection, k: int = T.LAST_K) -> str:
     """The ``bcpo report`` command line that reproduces one output."""
     args = ["bcpo", "report", *what, "--db", redact(db)]
-    for name, v in (("--algo", sel.algo), ("--env", sel.env), ("--tag", sel.tag)):
+    for name, v in (("--algo", sel.algo), ("--env", sel.env), ("--tag", sel.tag), ("--arm", sel.arm),
+                    ("--precision", sel.precision if sel.precision != "fp32" else None)):
         if v:
             args += [name, v]
     if k != T.LAST_K and what and what[0] == "--table":

@@ -66,7 +66,7 @@ class NoData(LookupError):
 
 @dataclass(frozen=True)
 class Selection:
-    """The report filters: ``--algo``, ``--env``, ``--tag``.
+    """The report filters: ``--algo``, ``--env``, ``--tag``, ``--arm``, ``--precision``.
 
     Without ``tag`` only main runs count (``ablation.is_main_run``: β-ablation variants other than the
     default schedule and comparison arms are left out); with a tag, exactly the runs carrying it.
@@ -77,6 +77,9 @@ class Selection:
     env: str | None = None
     tag: str | None = None
     arm: str | None = None
+    precision: str = "fp32"
+    """``--precision``: only runs of this precision (``config.PRECISIONS``; a run stored before the
+    setting is fp32), so that no cell mixes runs that computed differently."""
 
 
 def algo_label(algo: str) -> str:
@@ -136,6 +139,9 @@ def load_runs(store: ResultStore, sel: Selection = Selection(), *,
     runs["tags"] = [tag_d[int(i)] for i in runs.run_id]
     runs["ablation"] = [t.get(TAG_KEY) for t in runs.tags]
     runs["params"] = [par_d[int(i)] for i in runs.run_id]
+    runs = runs[[p.get("precision", "fp32") == sel.precision for p in runs.params]]
+    if runs.empty:
+        return _empty_runs()
     if main_only if main_only is not None else sel.tag is None:
         runs = runs[_main_or_arm(runs, sel.arm)]
     return runs.reset_index(drop=True)
