@@ -1,28 +1,5 @@
 #!/usr/bin/env bash
-# Carry the study's working database and its runs' checkpoints between machines (a session's machine
-# is not always kept).  `carry.sh save` (after stopping run.sh with `kill -TERM -- -PGID`, so every run in
-# flight is KILLED with a checkpoint) writes carry/working.db.gz and carry/artifacts.tar beside this
-# script; `carry.sh restore` puts them back at the paths the database records, and run.sh resumes.
-set -euo pipefail
+# carry.sh save|restore: this study's working database and checkpoints (studies/carry.sh; default
+# directory /work/study, or $STUDY_DIR).
 here=$(cd "$(dirname "$0")" && pwd)
-work=${STUDY_DIR:-/work/study}
-db=$work/working.db
-case "${1:-}" in
-  save)
-    mkdir -p "$here/carry"
-    python3 -c "import sqlite3,sys; s=sqlite3.connect(sys.argv[1]); d=sqlite3.connect(sys.argv[2]); s.backup(d); d.close()" \
-      "$db" "$here/carry/working.db"
-    gzip -f "$here/carry/working.db"
-    # every artifact directory of a run that is not COMPLETED (its checkpoint and replay chunks), and the
-    # final policy of every run (for the stress and latent-use evaluations still to come)
-    (cd "$work" && tar -cf "$here/carry/artifacts.tar" working.artifacts)
-    ls -la "$here/carry"
-    ;;
-  restore)
-    mkdir -p "$work"
-    gunzip -c "$here/carry/working.db.gz" > "$db"
-    tar -xf "$here/carry/artifacts.tar" -C "$work"
-    ls -la "$work"
-    ;;
-  *) echo "usage: carry.sh save|restore" >&2; exit 2 ;;
-esac
+exec bash "$here/../carry.sh" "$here" "${STUDY_DIR:-/work/study}" "$@"
