@@ -83,6 +83,11 @@ def _snapshot(env: Any) -> dict[str, np.ndarray]:
     model = _model(env)
     if model is None:
         return {"context": np.asarray(env.context, dtype=float).copy()}
+    return _model_fields(model)
+
+
+def _model_fields(model: Any) -> dict[str, np.ndarray]:
+    """Copies of every field a target scales, the derived ones and gravity, of an ``mjModel``."""
     out = {f: np.array(getattr(model, f)) for fs in _FIELDS.values() for f in fs}
     out.update({f: np.array(getattr(model, f)) for f in DERIVED})
     out["gravity"] = np.array(model.opt.gravity)
@@ -126,12 +131,7 @@ def reference_fields(spec: TaskSpec, env: Any, kappa: float) -> dict[str, np.nda
                                                                       if a.target == name]
                 for a in acts:
                     a.gear = np.array(a.gear) * kappa
-    model = s.compile()
-
-    class _Env:  # _snapshot reads env.unwrapped.model
-        unwrapped = type("U", (), {"model": model})()
-
-    return _snapshot(_Env())
+    return _model_fields(s.compile())
 
 
 def _trajectory(env: Any, kappa: float, actions: np.ndarray) -> np.ndarray:
