@@ -13,8 +13,14 @@ during the warm-up and the pre-training, and until training has advanced, the ET
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .store import ResultStore, RunRecord
 
 WARMUP = "warm-up"
 PRETRAIN = "encoder pre-training"
@@ -104,3 +110,19 @@ def stored_progress(steps: int, warmup: int, steps_done: int, heartbeat: float |
         return StoredProgress(None, None, "measuring")  # no training progress since the start point yet
     rate = (steps_done - start[0]) / (heartbeat - start[1])
     return StoredProgress(rate, max(max(steps - steps_done, 0) / rate - max(now - heartbeat, 0.0), 0.0))
+
+
+def epoch(t: datetime) -> float:
+    """A stored naive-UTC timestamp (``store.utcnow``) in epoch seconds, as metric wall times are."""
+    return t.replace(tzinfo=timezone.utc).timestamp()
+
+
+def run_progress(store: ResultStore, rec: RunRecord, now: float) -> StoredProgress:
+    """A RUNNING run's training rate and ETA from its row and its ``time/sps`` rows (``bcpo runs list``,
+    ``bcpo serve``)."""
+    warmup = int(json.loads(rec.config_json).get("sac", {}).get("warmup_steps", 0))
+    start = None
+    if rec.started_at is not None:
+        start = training_start(store.metric_times(rec.id, "time/sps", warmup), warmup, epoch(rec.started_at))
+    beat = epoch(rec.heartbeat_at) if rec.heartbeat_at is not None else None
+    return stored_progress(rec.steps, warmup, rec.steps_done, beat, start, now, stale=rec.stale)

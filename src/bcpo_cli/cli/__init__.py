@@ -6,7 +6,7 @@ import inspect
 
 import typer
 
-from . import ablate, bench, evaluate, report, runs, sweep, task, train, window
+from . import ablate, bench, evaluate, report, runs, serve, sweep, task, train, window
 
 
 def _refuse_repeated_options(parse_args):  # type: ignore[no-untyped-def]
@@ -51,6 +51,7 @@ app.command("ablate")(ablate.ablate)
 app.command("report")(report.report)
 app.command("window")(window.window)
 app.command("bench")(bench.bench_cmd)
+app.command("serve")(serve.serve)
 app.add_typer(runs.app, name="runs")
 app.add_typer(sweep.app, name="sweep")
 app.add_typer(task.app, name="task")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -13,8 +12,8 @@ from rich.table import Table
 from rich.text import Text
 from sqlalchemy.exc import SQLAlchemyError
 
-from ..eta import StoredProgress, format_eta, stored_progress, training_start
-from ..store import ResultStore, RunRecord, redact
+from ..eta import format_eta, run_progress
+from ..store import RunRecord, redact
 from .common import (
     DBOption,
     algo_filter,
@@ -55,7 +54,7 @@ def list_runs(
     rows = []
     now = time.time()
     for r in recs:
-        p = _progress(store, r, now) if r.status == "RUNNING" else None
+        p = run_progress(store, r, now) if r.status == "RUNNING" else None
         last = store.latest_metrics(r.id)
         test = last.get("eval/test_return", (None, None))[1]
         train = last.get("eval/train_return", (None, None))[1]
@@ -271,21 +270,6 @@ def prune(
                   f"unfinished runs{f', {st.excluded} runs by --exclude-tag' if exclude else ''}, "
                   f"{st.dropped_metrics} metric rows, {st.dropped_evaluations} evaluation rows",
                   highlight=False)
-
-
-def _progress(store: ResultStore, rec: RunRecord, now: float) -> StoredProgress:
-    """A RUNNING run's training rate and ETA from its row and its ``time/sps`` rows (``bcpo_cli.eta``)."""
-    warmup = int(json.loads(rec.config_json).get("sac", {}).get("warmup_steps", 0))
-    start = None
-    if rec.started_at is not None:
-        start = training_start(store.metric_times(rec.id, "time/sps", warmup), warmup, _epoch(rec.started_at))
-    beat = _epoch(rec.heartbeat_at) if rec.heartbeat_at is not None else None
-    return stored_progress(rec.steps, warmup, rec.steps_done, beat, start, now, stale=rec.stale)
-
-
-def _epoch(t: datetime) -> float:
-    """A stored naive-UTC timestamp (``store.utcnow``) in epoch seconds, as metric wall times are."""
-    return t.replace(tzinfo=timezone.utc).timestamp()
 
 
 def _on_disk(kind: str, p: Path) -> Path:

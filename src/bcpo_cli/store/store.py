@@ -309,15 +309,19 @@ class EvalRow:
 class ResultStore:
     """Intention-revealing access to runs, params, metrics, evaluations and artifacts."""
 
-    def __init__(self, url: str, *, migrate: bool = True, create: bool = True) -> None:
+    def __init__(self, url: str, *, migrate: bool = True, create: bool = True,
+                 read_only: bool = False) -> None:
         """Open ``url``; with ``migrate``, apply pending migrations (creating the schema in a new or empty
-        database only if ``create``).  Whatever the arguments, a database that holds tables of another
+        database only if ``create``).  ``read_only`` opens a connection that cannot write, whatever the
+        file's permissions: SQLite's ``mode=ro``, PostgreSQL's ``default_transaction_read_only``
+        (``bcpo serve``).  Whatever the arguments, a database that holds tables of another
         program, or that a newer bcpo-cli wrote, is refused (``StoreOpenError``) before anything touches
         it: ``schema_state`` reads it on a plain connection, which leaves the file's bytes alone."""
         self.url = validate_url(url)
         path = self.sqlite_path
-        self.read_only = path is not None and path.exists() and not _writable(path)
-        """A SQLite file without write permission: opened read-only, so listing works and writing refuses."""
+        self.read_only = read_only or (path is not None and path.exists() and not _writable(path))
+        """A SQLite file without write permission, or ``read_only`` asked: opened read-only, so listing
+        works and writing refuses."""
         self.schema, self.pending = schema_state(self.url, self.read_only, self._name())
         """``absent`` (no file, or no tables), ``behind`` (migrations in ``pending``) or ``current``."""
         if self.schema == "absent" and not create:
@@ -811,7 +815,10 @@ def schema_state(url: str, read_only: bool, name: str) -> tuple[str, list[str]]:
 
 def _make_engine(url: str, read_only: bool = False, wal: bool = True) -> Engine:
     if make_url(url).get_backend_name() != "sqlite":
-        return create_engine(url, pool_pre_ping=True, hide_parameters=True)
+        # read-only: every transaction of the session refuses writes on the server's side
+        pg = make_url(url).get_backend_name() == "postgresql"
+        args = {"options": "-c default_transaction_read_only=on"} if read_only and pg else {}
+        return create_engine(url, pool_pre_ping=True, hide_parameters=True, connect_args=args)
     if read_only:
         path = make_url(url).database
         url = f"sqlite:///file:{path}?mode=ro&uri=true"
