@@ -67,8 +67,11 @@ def command(what: list[str], db: str, sel: Selection, k: int = T.LAST_K) -> str:
     return shlex.join(args)
 
 
-def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[list[fm.Grid], pd.DataFrame]:
-    """The grids and the tidy frame (for CSV) of one table."""
+def table_grids(store: ResultStore, name: str, sel: Selection, k: int,
+                memo: dict[str, pd.DataFrame] | None = None) -> tuple[list[fm.Grid], pd.DataFrame]:
+    """The grids and the tidy frame (for CSV) of one table.  ``memo``: a dict shared by the calls of one
+    rendering (``write_all``, a ``bcpo serve`` page), so the claims table the summary is made of is
+    computed once for both."""
     if name in DIAGNOSTIC_TABLES:
         return diagnostic_grids(store, name, sel)
     if name == "sample-efficiency":
@@ -92,17 +95,25 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int) -> tuple[
             pass
         return grids, pd.concat(tidy, ignore_index=True)
     if name == "summary":
-        t = C.summary(store, sel, k)
+        t = C.summary(store, sel, k, claims_table=_claims(store, sel, k, memo))
         tidy = pd.json_normalize(t.to_dict("records"), sep="_")
         return [fm.summary_grid(t)], tidy
     if name == "claims":
-        t = C.claims(store, sel, k)
+        t = _claims(store, sel, k, memo)
         return [fm.claims_grid(t)], t.drop(columns="env_label")
     split = SPLITS[name]
     t = T.results_table(store, split, sel, k)
     if name == "testing":
         t = t.drop(columns="context")
     return [fm.results_grid(t, split, k)], t
+
+
+def _claims(store: ResultStore, sel: Selection, k: int, memo: dict[str, pd.DataFrame] | None) -> pd.DataFrame:
+    if memo is None:
+        return C.claims(store, sel, k)
+    if "claims" not in memo:
+        memo["claims"] = C.claims(store, sel, k)
+    return memo["claims"]
 
 
 STUDIES = {
@@ -230,8 +241,9 @@ def write_all(store: ResultStore, out: Path, db: str, sel: Selection = Selection
     outputs.write_text(out / MANIFEST, _manifest_text(written | set(targets())))
     items: list[Item] = []
     latex: list[str] = []
+    memo: dict[str, pd.DataFrame] = {}
     jobs: list[tuple[str, Callable[[], tuple[list[fm.Grid], pd.DataFrame]]]] = [
-        (n, lambda n=n: table_grids(store, n, sel, k)) for n in TABLES]
+        (n, lambda n=n: table_grids(store, n, sel, k, memo)) for n in TABLES]
     jobs.append(("rliable-testing", lambda: stats_grids(store, "testing", sel, k)))
     for name, make in jobs:
         progress(f"table {name}")

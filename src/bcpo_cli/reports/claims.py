@@ -575,15 +575,16 @@ def _comparison(by: dict[str, np.ndarray], x: str, y: str) -> dict:
     return {"value": v, "lo": lo, "hi": hi, "verdict": gated(verdict(lo, hi, 0.5), n), "n": n}
 
 
-def summary(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) -> pd.DataFrame:
+def summary(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K,
+            claims_table: pd.DataFrame | None = None) -> pd.DataFrame:
     """The answer at a glance (``bcpo report --summary``), one row per task with BCPO runs: ``runs``
     (BCPO / DR / SAC(κ = 1)), BCPO's ``rank`` among the contextual methods by seed-mean test return
     (Table 2's rank, "r of m"), and as dicts ``value, lo, hi, verdict, n``: P(BCPO > DR) (the claim
     bcpo-ahead-of-dr), P(BCPO > SAC(κ = 1)), P(BCPO > the best rival, ``rival``: the other contextual
     method with the highest seed mean), the latent-use claim and DR's data multiple (dr-needs-more-data).
     ``attrs["beta_end"]``: the largest β any main BCPO run reached, what this budget can say about the
-    bottleneck."""
-    c = claims(store, sel, k)
+    bottleneck.  ``claims_table``: ``claims(store, sel, k)`` when the caller has it already."""
+    c = claims(store, sel, k) if claims_table is None else claims_table
     runs = completed(load_runs(store, sel))
     test = asymptotic_returns(curves(store, runs, "test"), k)
     rows = []

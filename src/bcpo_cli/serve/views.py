@@ -207,7 +207,8 @@ def curve_panel(store: ResultStore, split: str, sel: Selection, band: str) -> di
     final = {}
     for algo in algos:
         g = b[b.algo == algo].sort_values("step")
-        final[algo] = {"step": int(g.step.iloc[-1]), "mean": _num(g["mean"].iloc[-1]), "n": int(g.n.iloc[-1])}
+        final[algo] = {"label": algo_label(algo), "step": int(g.step.iloc[-1]),
+                       "mean": _num(g["mean"].iloc[-1]), "n": int(g.n.iloc[-1])}
     return {"figure": fig, "final": final}
 
 
@@ -241,10 +242,10 @@ def table2_cells(store: ResultStore, sel: Selection, k: int = T.LAST_K) -> list[
 
 def tables_html(store: ResultStore, sel: Selection, k: int = T.LAST_K) -> dict[str, str]:
     """The verdict summary and the claims table of one task as HTML, the report's own grids."""
-    out = {}
+    out, memo = {}, {}
     for name in ("summary", "claims"):
         try:
-            grids, _ = bundle.table_grids(store, name, sel, k)
+            grids, _ = bundle.table_grids(store, name, sel, k, memo)
             out[name] = "\n".join(fm.to_html(g) for g in grids)
         except NoData as e:
             out[name] = f"<p class=missing>{_esc(str(e))}</p>"

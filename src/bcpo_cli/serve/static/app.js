@@ -114,6 +114,7 @@ function runPage(main, ref) {
   main.replaceChildren(head, facts, h("h2", {}, "Metrics"), h("div", { class: "filters" }, h("label", {}, "metric ", picker), count), plotEl,
     h("h2", {}, "Evaluations"), evals, h("h2", {}, "Config"), config);
   let keys = "";
+  loadPlotly();
   async function drawMetric() {
     if (!key) return;
     const f = await api(`/api/runs/${encodeURIComponent(ref)}/metric` + qs({ key }));
@@ -153,7 +154,7 @@ let INFO = null;
 function downloads(env) {
   const q = env ? qs({ env }) : "";
   return h("p", { class: "downloads", id: "downloads" }, "Figures (as bcpo report draws them): ",
-    INFO.figures.map((f) => h("span", {}, `${f} `, INFO.figure_types.map((t) => h("a", { href: `/api/figures/${f}.${t}${q}`, download: "" }, t)), " · ")));
+    INFO.figures.map((f, i) => h("span", {}, i ? " · " : "", `${f} `, INFO.figure_types.map((t) => h("a", { href: `/api/figures/${f}.${t}${q}`, download: "" }, t)))));
 }
 function experimentsPage(main) {
   async function refresh() {
@@ -187,6 +188,7 @@ function experimentPage(main, env) {
   main.replaceChildren(title, controls, h("h2", {}, "Asymptotic test return (Table 2)"), table2, panels,
     h("h2", {}, "Verdict summary"), summary, h("h2", {}, "Claims"), claims, h("h2", {}, "Downloads"), downloads(env));
   let done = null;
+  loadPlotly();  // while the data is computed
   function changed() { history.replaceState(null, "", location.pathname + qs(opts)); done = null; refresh(); }
   async function panel(el, d, split) {
     const plotEl = $(".plot", el), fin = $(".finals", el);
@@ -194,9 +196,14 @@ function experimentPage(main, env) {
     if (!plotEl.classList.contains("js-plotly-plot")) plotEl.replaceChildren();
     await plot(plotEl, d.figure);
     fin.replaceChildren(...Object.entries(d.final || {}).map(([a, f]) => h("span", { class: "final", "data-algo": a, "data-split": split, "data-mean": f.mean, "data-n": f.n },
-      `${a} ${num(f.mean)} (n=${f.n}, step ${steps(f.step)})`)));
+      `${f.label} ${num(f.mean)} (n=${f.n} at ${steps(f.step)})`)));
   }
   async function refresh(v) {
+    const now = v ? v.done : (await api("/api/version")).done;
+    // the tables (claims: bootstraps) change only when a run finishes: fetched beside the curves, not after
+    const tables = now === done ? null : api(`/api/experiments/${encodeURIComponent(env)}/tables` + qs(opts)).then((t) => {
+      summary.innerHTML = t.summary; claims.innerHTML = t.claims; done = now;
+    });
     const d = await api(`/api/experiments/${encodeURIComponent(env)}` + qs(opts));
     title.textContent = `${d.env_label}: every method, seed-averaged`;
     table2.replaceChildren(h("thead", {}, h("tr", {}, ["method", "mean", "± SE", "n", "rank"].map((c) => h("th", {}, c)))),
@@ -204,11 +211,7 @@ function experimentPage(main, env) {
         h("td", { class: "mean", "data-value": r.mean }, num(r.mean)), h("td", {}, num(r.se, 3)), h("td", { class: "n" }, r.n), h("td", {}, r.rank ?? "–")))));
     if (d.table2_message) table2.append(h("caption", { class: "missing" }, d.table2_message));
     await Promise.all([panel(P.test, d.test, "test"), panel(P.train, d.train, "train"), panel(P.stress, d.stress, "stress")]);
-    const now = v ? v.done : (await api("/api/version")).done;
-    if (now !== done) {
-      const t = await api(`/api/experiments/${encodeURIComponent(env)}/tables` + qs(opts));
-      summary.innerHTML = t.summary; claims.innerHTML = t.claims; done = now;
-    }
+    if (tables) await tables;
   }
   return { refresh, name: "experiment" };
 }
