@@ -59,10 +59,12 @@ def git_commit() -> str | None:
         return None
 
 
-def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tmp: Path) -> dict[str, Any]:
+def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tmp: Path,
+            precision: str = "fp32") -> dict[str, Any]:
     load_before = [round(x, 2) for x in os.getloadavg()]
     gemm_before = gemm_gflops(cpu_time=True)
-    over: dict[str, dict[str, Any]] = {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**8}}
+    over: dict[str, dict[str, Any]] = {"sac": {"warmup_steps": warmup}, "eval": {"interval": 10**8},
+                                       "run": {"precision": precision}}
     if algo == "bcpo":
         over["algo"] = {"enc_ratio": enc_ratio, "n_pretrain": 200}
     cfg = make_run_config(algo, env, 0, warmup + updates, over)
@@ -104,6 +106,8 @@ def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tm
     t_eval = time.process_time() - t0
     eval_steps = sum(e["length"] for e in store.evaluations(rid))
     row: dict[str, Any] = {"algo": algo, "env": env}
+    if precision != "fp32":
+        row["precision"] = precision
     row["cpu_s_per_warmup_step"] = round((marks["first_update"] - marks["t0"]) / warmup, 6)
     row["cpu_s_per_update_step"] = round((t_end - marks["first_update"] - loop_apart) / updates, 6)
     if enc_steps:
@@ -129,15 +133,21 @@ def measure(algo: str, env: str, warmup: int, updates: int, enc_ratio: float, tm
 
 
 def merge(path: Path, rows: list[dict[str, Any]]) -> None:
-    """Put ``rows`` into the rates file, replacing the entries of the same (algo, env); atomic write."""
+    """Put ``rows`` into the rates file, replacing the entries of the same (algo, env, precision); atomic
+    write."""
     data = json.loads(path.read_text()) if path.exists() else {}
-    new = {(r["algo"], r["env"]): r for r in rows}
-    kept = [r for r in data.get("rates", []) if (r["algo"], r["env"]) not in new]
+
+    def key(r: dict[str, Any]) -> tuple[str, str, str]:
+        return r["algo"], r["env"], r.get("precision", "fp32")
+
+    new = {key(r): r for r in rows}
+    kept = [r for r in data.get("rates", []) if key(r) not in new]
     data["about"] = ("Per-step CPU seconds (one torch thread, process CPU time) measured by "
                      "benchmarks/core_hours.py, each with the machine's one-thread matrix-product speed "
                      "(gemm_gflops, cost.gemm_gflops in CPU time) by which bcpo_cli.cost scales them to the "
                      "machine that estimates; read by bcpo_cli.cost.")
-    data["rates"] = sorted(kept + list(new.values()), key=lambda r: (r["env"], r["algo"]))
+    data["rates"] = sorted(kept + list(new.values()), key=lambda r: (r["env"], r["algo"],
+                                                                   r.get("precision", "fp32")))
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(data, indent=1) + "\n")
     tmp.replace(path)
@@ -156,12 +166,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=RATES_FILE,
                     help="Rates file to update (default: %(default)s)")
     ap.add_argument("--no-write", action="store_true", help="Print the measurements only.")
+    ap.add_argument("--precision", default="fp32", help="The run precision to measure at (config.PRECISIONS)")
     a = ap.parse_args()
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as t:
         for env in a.envs:
             for algo in a.algos:
-                row = measure(algo, env, a.warmup, a.updates, a.enc_ratio, Path(t))
+                row = measure(algo, env, a.warmup, a.updates, a.enc_ratio, Path(t), a.precision)
                 print(json.dumps(row), flush=True)
                 if not a.no_write:
                     merge(a.out, [row])

@@ -128,3 +128,38 @@ def test_cartpole_upright_at_rest_is_an_equilibrium_with_reward_one():
     env._state = np.zeros(4)
     obs, r, *_ = env.step(np.zeros(1))
     assert np.allclose(obs, [0, 0, 0, 1, 0]) and r == pytest.approx(1.0)
+
+
+def test_the_environment_layer_imports_nothing_of_ours_and_has_no_import_cycle():
+    """Environments import nothing of bcpo_cli outside ``envs`` (the layers' rule), and no two of its
+    modules import each other, directly or round a longer circle (function-level imports count)."""
+    import ast
+    from pathlib import Path
+
+    import bcpo_cli.envs as envs
+
+    root = Path(envs.__file__).parent
+    graph: dict[str, set[str]] = {}
+    for f in root.glob("*.py"):
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level >= 1:
+                assert node.level == 1, f"{f.name} imports from outside envs: {ast.unparse(node)}"
+                if node.module:
+                    deps.add(node.module.split(".")[0])
+                else:
+                    deps |= {a.name for a in node.names}
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                assert not any(n.startswith("bcpo_cli") for n in names), f"{f.name}: {ast.unparse(node)}"
+        graph[f.stem] = deps - {f.stem}
+
+    def reach(start: str, seen: set[str]) -> set[str]:
+        for d in graph.get(start, ()):
+            if d not in seen:
+                seen.add(d)
+                reach(d, seen)
+        return seen
+
+    cycles = sorted(m for m in graph if m != "__init__" and m in reach(m, set()))
+    assert not cycles, f"import cycle through {cycles}"

@@ -361,3 +361,61 @@ def test_a_training_runs_new_metric_rows_show_within_two_seconds(tmp_path, brows
             trainer.terminate()
             trainer.wait(timeout=60)
         server.stop()
+
+
+# -- under writers, and on PostgreSQL -----------------------------------------------------------------
+WRITER = """
+import sys, time
+from bcpo_cli.store import ResultStore
+from bcpo_cli.store.store import MetricRow
+s = ResultStore(sys.argv[1])
+rid = s.create_run(config_hash=sys.argv[2], algo="dr", env="cartpole", seed=int(sys.argv[3]), steps=10**6,
+                   config={"algo": "dr", "env": "cartpole"}, params={}, provenance={})
+s.start_run(rid)
+step, end = 0, time.monotonic() + float(sys.argv[4])
+while time.monotonic() < end:
+    step += 100
+    rows = [MetricRow(k, step, float(step), time.time()) for k in ("a", "b", "c", "d")]
+    s.record(rid, rows, steps_done=step)
+print(step)
+"""
+
+
+@pytest.mark.both_databases
+def test_pages_answer_while_three_trainings_write(db_url, tmp_path):
+    """Three processes writing metric batches as fast as they can (the store's busy timeout and WAL, or
+    PostgreSQL's MVCC): every page request meanwhile answers 200, and the runs' rows grow."""
+    from bcpo_cli.store import ResultStore
+
+    ResultStore(db_url).close()  # the schema
+    writers = [subprocess.Popen([sys.executable, "-c", WRITER, db_url, f"{i:064x}", str(i), "6"],
+                                stdout=subprocess.PIPE, text=True) for i in range(3)]
+    seen: set[int] = set()
+    codes = []
+    try:
+        with TestClient(create_app(db_url), base_url="http://127.0.0.1") as c:
+            end = time.monotonic() + 5
+            while time.monotonic() < end:
+                for p in ("/api/version", "/api/runs", "/api/tasks"):
+                    r = c.get(p)
+                    codes.append(r.status_code)
+                    if p == "/api/runs" and r.status_code == 200:
+                        seen |= {row["steps_done"] for row in r.json()["runs"]}
+    finally:
+        steps = [int(w.communicate(timeout=60)[0]) for w in writers]
+    assert all(w.returncode == 0 for w in writers) and min(steps) > 0
+    assert set(codes) == {200}, codes
+    assert len(seen) > 3  # the page saw the writers' progress as it happened
+
+
+@pytest.mark.both_databases
+def test_the_served_connection_cannot_write_on_either_database(db_url):
+    from bcpo_cli.store import ResultStore
+
+    ResultStore(db_url).close()
+    with TestClient(create_app(db_url), base_url="http://127.0.0.1") as c:
+        assert c.get("/api/runs").status_code == 200
+        store = c.app.state.bcpo.store()
+        with pytest.raises(Exception, match=r"(?i)read.?only"):
+            with store.engine.begin() as conn:
+                conn.exec_driver_sql("INSERT INTO tags (run_id, key, value) VALUES (1, 'x', 'y')")

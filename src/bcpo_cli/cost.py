@@ -69,6 +69,9 @@ class Rate:
     encoder_step: float = 0.0
     diagnostic: float = 0.0
     measured: dict[str, Any] = field(default_factory=dict, compare=False)
+    precision: str = "fp32"
+    """The precision it was measured at (``config.PRECISIONS``).  A rate asked for at another precision
+    that was never measured at it is fp32's, with ``measured["fallback"]`` naming the one asked for."""
 
 
 GEMM_SIZE = 256
@@ -151,24 +154,41 @@ def scale_to_machine(rates: dict[tuple[str, str], Rate], gflops: float) -> dict[
     return out
 
 
-def machine_rates() -> dict[tuple[str, str], Rate]:
-    """The shipped rates scaled to this machine (``scale_to_machine`` at ``machine_gflops``): what the CLI's
-    estimates use."""
-    return scale_to_machine(load_rates(), machine_gflops())
+def machine_rates(precision: str = "fp32") -> dict[tuple[str, str], Rate]:
+    """The shipped rates of ``precision`` scaled to this machine (``scale_to_machine`` at
+    ``machine_gflops``): what the CLI's estimates use."""
+    return scale_to_machine(load_rates(precision=precision), machine_gflops())
 
 
 @cache
-def load_rates(path: Path = RATES_FILE) -> dict[tuple[str, str], Rate]:
-    """The rates file as {(algo, env): Rate}; empty if there is none."""
+def load_rates(path: Path = RATES_FILE, precision: str = "fp32") -> dict[tuple[str, str], Rate]:
+    """The rates file's entries of ``precision`` as {(algo, env): Rate} (an entry without a
+    ``precision`` is fp32's); an (algo, env) measured at fp32 only stands in with fp32's rate, marked
+    ``measured["fallback"] = precision``.  Empty if there is no file."""
     if not path.is_file():
         return {}
-    out = {}
+    out: dict[tuple[str, str], Rate] = {}
     for r in json.loads(path.read_text())["rates"]:
+        at = r.get("precision", "fp32")
+        if at not in ("fp32", precision) or (at == "fp32" and (r["algo"], r["env"]) in out):
+            continue
+        measured = dict(r.get("measured", {}))
+        if at != precision:
+            measured["fallback"] = precision
         out[r["algo"], r["env"]] = Rate(
             r["algo"], r["env"], r["cpu_s_per_warmup_step"], r["cpu_s_per_update_step"],
             r["cpu_s_per_eval_env_step"], r.get("cpu_s_per_encoder_step", 0.0),
-            r.get("cpu_s_per_diagnostic", 0.0), r.get("measured", {}))
+            r.get("cpu_s_per_diagnostic", 0.0), measured, at)
     return out
+
+
+def batch_precision(cfgs: Sequence[RunConfig]) -> str:
+    """The precision of a batch of runs (one ``bcpo train`` or sweep: its ``[run] precision``); the most
+    common one if they mix."""
+    counts: dict[str, int] = {}
+    for c in cfgs:
+        counts[c.precision] = counts.get(c.precision, 0) + 1
+    return max(counts, key=counts.get) if counts else "fp32"  # type: ignore[arg-type]
 
 
 def run_cpu_seconds(cfg: RunConfig, rate: Rate, start: int = 0) -> float:
@@ -357,6 +377,15 @@ def estimate_line(cfgs: Sequence[RunConfig], cores: int, workers: int | None = N
     here = ("here" if scaled or machines == {cpu_model()}
             else f"on the measured {'/'.join(sorted(map(str, machines)))}")
     gap = f"; no measured rate for {', '.join('/'.join(m) for m in e.missing)}" if e.missing else ""
+    stand_in = sorted({f"{c.algo}/{c.env}" for c in cfgs if (r := rate_for(c, rates)) is not None
+                       and r.measured.get("fallback")})
+    if stand_in:
+        gap += (f"; {cfgs[0].precision} not measured for {', '.join(stand_in)}: fp32's rate stands in "
+                "(an upper bound where the mode is faster)")
+    at = {r.precision for c in cfgs
+          if (r := rate_for(c, rates)) is not None and not r.measured.get("fallback")}
+    if at - {"fp32"}:
+        here += f" at {'/'.join(sorted(at))}"
     cost = f"{_hours(e.core_hours)} core-hours {here}"
     return f"estimate: {size} ≈ {cost}, {where} ({measured_note(rates)}){gap}"
 
@@ -367,8 +396,8 @@ def announce(cfgs: Sequence[RunConfig], workers: int | None, executor: str,
     """Print ``estimate_line`` to stderr before a batch expected to run longer than ``LONG_WALL_HOURS``:
     ``cfgs`` are the runs that will train (``launch`` leaves the COMPLETED ones out), ``start`` the step
     each resumes from (its recorded checkpoint's), ``threads`` the ``--threads`` given (1: no spare
-    threads for a lone run); ``rates`` default to the shipped ones scaled to this machine
-    (``machine_rates``)."""
+    threads for a lone run); ``rates`` default to the shipped ones of the batch's precision scaled to
+    this machine (``machine_rates``)."""
     import sys
 
     from .cores import host_cores
@@ -377,7 +406,7 @@ def announce(cfgs: Sequence[RunConfig], workers: int | None, executor: str,
         return
     cores = host_cores()
     ray = executor == "ray"
-    rates = machine_rates() if rates is None else rates
+    rates = machine_rates(batch_precision(cfgs)) if rates is None else rates
     spare = threads is None or threads > 1
     e = estimate(cfgs, len(cfgs) if ray else cores, workers, ray=ray, rates=rates, start=start,
                  spare_threads=spare)

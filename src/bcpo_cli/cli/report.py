@@ -14,7 +14,7 @@ from ..reports.tables import LAST_K
 from ..store import ResultStore
 from .common import DBOption, bad_input, console, open_for_reading, out, tag_filter, task_filter
 
-TABLES = ("summary", "testing", "training", "sample-efficiency", "vs-paper", "claims")
+TABLES = ("summary", "testing", "training", "sample-efficiency", "vs-paper", "claims", "robustness")
 """Kept equal to reports.bundle.TABLES (a test checks); listed here so --help needs no pandas import."""
 DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost")
 """= reports.bundle.DIAGNOSTIC_TABLES: issue 21's studies and diagnostics, --table only."""

@@ -105,7 +105,7 @@ MAX_CORES = 1_000_000
 def _show_estimate(path: Path, cfgs: Sequence[RunConfig], cores: int | None, executor: str,
                    as_json: bool) -> None:
     from ..cores import host_cores
-    from ..cost import machine_gflops, machine_rates, measured_note, sweep_estimate
+    from ..cost import batch_precision, machine_gflops, machine_rates, measured_note, sweep_estimate
 
     if executor not in ("local", "ray"):
         bad_input(f"invalid --executor {executor!r}; valid: local, ray")
@@ -113,7 +113,8 @@ def _show_estimate(path: Path, cfgs: Sequence[RunConfig], cores: int | None, exe
         bad_input(f"--cores must be >= 1 and <= {MAX_CORES:,}, got {cores}")
     n = cores or host_cores()
     check_machine_speed()
-    rates = machine_rates()  # the shipped rates at this machine's speed (cost.scale_to_machine)
+    # the shipped rates of the sweep's precision at this machine's speed (cost.scale_to_machine)
+    rates = machine_rates(batch_precision(cfgs))
     groups, total = sweep_estimate(cfgs, n, ray=executor == "ray", rates=rates)
     where = f"{n} CPUs of a Ray cluster (one run per CPU)" if executor == "ray" else f"{n} cores here"
     if as_json:

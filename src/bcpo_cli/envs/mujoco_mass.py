@@ -20,6 +20,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from .targets import Target
+
 _KINDS: dict[str, tuple[str, Any, str]] = {
     # kind: (mjModel fields it scales, the object type its names are looked up in, plural for messages)
     "body_mass": ("body_mass body_inertia", mujoco.mjtObj.mjOBJ_BODY, "bodies"),
@@ -90,7 +92,7 @@ def _rows(model: Any, kind: str, names: Sequence[str]) -> np.ndarray:
 class ScaledMujocoEnv(gym.Wrapper):
     """Wrap a gymnasium MuJoCo env so that ``set_kappa`` scales ``targets`` before the next reset.
 
-    Each target (``bcpo_cli.envs.tasks.Target``) multiplies one kind of model field of its named elements
+    Each target (``bcpo_cli.envs.targets.Target``) multiplies one kind of model field of its named elements
     by kappa, all from a saved nominal copy; several targets scale together (one kappa)."""
 
     def __init__(self, env: gym.Env, targets: Sequence[Any], kappa: float = 1.0) -> None:
@@ -151,8 +153,6 @@ class MassScaledEnv(ScaledMujocoEnv):
     """The paper's tasks: ``bodies`` (the torso, Sec. 7.1 Fig. 3) weigh ``kappa`` x nominal."""
 
     def __init__(self, env: gym.Env, bodies: Sequence[str], kappa: float = 1.0) -> None:
-        from .tasks import Target
-
         super().__init__(env, (Target("body_mass", tuple(bodies)),), kappa)
 
 

@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import tomllib
 
+from .targets import TARGET_KINDS, Target
+
 # Context sets of the paper (Sec. 7.1 "Task and context specifications").
 TRAIN_RANGE: tuple[float, float] = (0.75, 2.0)
 TEST_RANGE: tuple[float, float] = (0.5, 2.5)
@@ -41,26 +43,8 @@ BUILTINS: tuple[str, ...] = ("cartpole", "pendulum")
 """Non-MuJoCo models a task file may name with ``builtin = ...``: the paper's contextual CartPole (kappa
 scales pole mass, pole length and cart mass) and gymnasium's Pendulum (kappa scales the pendulum mass)."""
 
-TARGET_KINDS: dict[str, str] = {
-    "body_mass": "body_mass and body_inertia of the named bodies (uniform density), then mj_setConst",
-    "geom_friction": "geom_friction (sliding, torsional, rolling) of the named geoms",
-    "gravity": "opt.gravity, the whole gravity vector (takes no names)",
-    "joint_damping": "dof_damping of every degree of freedom of the named joints",
-    "actuator_gear": "actuator_gear of the named actuators (an actuator may be named by its joint)",
-}
-"""What kappa can scale in a MuJoCo model, and the ``mjModel`` field each kind multiplies."""
-
-
 class TaskError(ValueError):
     """A task name, task file or target is invalid; the message says what is valid."""
-
-
-@dataclass(frozen=True)
-class Target:
-    """One thing kappa multiplies: ``kind`` (a key of ``TARGET_KINDS``) of the MuJoCo elements ``names``."""
-
-    kind: str
-    names: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from . import stats as S
 from . import tables as T
 from .data import NoData, Selection
 
-TABLES = ("summary", "testing", "training", "sample-efficiency", "vs-paper", "claims")
+TABLES = ("summary", "testing", "training", "sample-efficiency", "vs-paper", "claims", "robustness")
 DIAGNOSTIC_TABLES = ("enc-ratio", "space-order", "spdrl-alpha", "replay-gap", "replay-ablation", "cost")
 """Issue 21's diagnostics and the runs' measured cost (``reports.diagnostics``): ``--table`` only, not in
 ``--all`` (most databases hold no study)."""
@@ -98,6 +98,9 @@ def table_grids(store: ResultStore, name: str, sel: Selection, k: int,
         t = C.summary(store, sel, k, claims_table=_claims(store, sel, k, memo))
         tidy = pd.json_normalize(t.to_dict("records"), sep="_")
         return [fm.summary_grid(t)], tidy
+    if name == "robustness":
+        t = T.robustness(store, sel)
+        return fm.robustness_grids(t), t
     if name == "claims":
         t = _claims(store, sel, k, memo)
         return [fm.claims_grid(t)], t.drop(columns="env_label")

@@ -819,6 +819,44 @@ def render(grids: list[Grid], fmt: str) -> str:
 
 
 # -- issue 21's diagnostics (reports.diagnostics) -------------------------------------------------------
+ROBUST_TITLES = {"worst": "Worst-case return over the stress set",
+                 "cvar": "Worst-10 % mean return (CVaR) over the stress set"}
+
+
+def robustness_grids(t: pd.DataFrame) -> list[Grid]:
+    """``--table robustness``: per statistic of ``tables.robustness`` (worst case, CVaR) a methods ×
+    tasks grid of the mean over runs with its 95 % bootstrap CI."""
+    envs, algos = order_envs(t.env), order_algos(t.algo)
+    grids = []
+    for stat, title in ROBUST_TITLES.items():
+        rows = []
+        for a in algos:
+            cells = []
+            for e in envs:
+                r = t[(t.algo == a) & (t.env == e) & (t.stat == stat)]
+                if r.empty:
+                    cells.append("N/A")
+                    continue
+                r = r.iloc[0]
+                ci = f" [{_g(r.lo, '.4g')}, {_g(r.hi, '.4g')}]" if math.isfinite(r.lo) else ""
+                cells.append(f"{_g(r['mean'], '.4g')}{ci}" + (f" (n={r.n})" if r.n < RANK_MIN_RUNS else ""))
+            rows.append((algo_label(a), cells))
+        contexts = sorted(set(int(c) for c in t.contexts))
+        share = "the mean of each run's ceil(0.1 K) lowest per-κ returns" if stat == "cvar" else \
+            "each run's lowest per-κ mean return"
+        notes = [f"Per run, {share} over its K = {'/'.join(map(str, contexts))} stress contexts (rollouts "
+                 "averaged within each κ, each run's final policy); mean over runs with its 95 % "
+                 "percentile-bootstrap CI over runs (none for one run); (n=k): a cell of k runs."]
+        if stat == "worst":
+            w = t[(t.stat == "worst")].drop_duplicates(["algo", "env"])
+            where = ", ".join(f"{env_label(e)} κ = {_g(float(w[w.env == e]['where'].mode().iloc[0]), '.3g')}"
+                              for e in envs)
+            notes.append(f"Where the worst case lies most often (all methods): {where}.")
+        grids.append(_plain_grid(title, f"tab:robustness-{stat}", ["Method", *[env_label(e) for e in envs]],
+                                 rows, notes))
+    return grids
+
+
 def _g(x: float, fmt: str = ".3g") -> str:
     """A number, or an em dash for a missing one."""
     return format(x, fmt) if x is not None and math.isfinite(x) else "—"

@@ -10,7 +10,16 @@ import numpy as np
 import pandas as pd
 
 from ..store import ResultStore
-from .data import NoData, Selection, completed, curves, load_runs, order_algos, order_envs
+from .data import (
+    NoData,
+    Selection,
+    completed,
+    curves,
+    evaluation_rows,
+    load_runs,
+    order_algos,
+    order_envs,
+)
 
 LAST_K = 5
 """Asymptotic return = mean of a run's last K evaluations (the paper reports "asymptotic" returns at
@@ -182,6 +191,71 @@ def sample_efficiency(store: ResultStore, sel: Selection = Selection(), k: int =
     if sel.algo and sel.algo != REFERENCE:
         t = t[t.algo == sel.algo]
     return t.reset_index(drop=True)
+
+
+# -- robustness over the stress set (RRLS's worst case, and the worst-10 % mean) -------------------------
+CVAR_SHARE = 0.10
+"""The worst-``CVAR_SHARE`` mean (CVaR at 10 %): the mean of a run's ceil(0.1 K) lowest per-κ returns
+over the K contexts of its stress set (5 of Fig. 5's 50 κ values)."""
+ROBUST_REPS = 10_000
+"""Bootstrap repetitions of each cell's 95 % percentile CI (runs resampled with replacement)."""
+ROBUST_SEED = 0
+ROBUST_COLUMNS = ["algo", "env", "n", "contexts", "stat", "mean", "lo", "hi", "where"]
+
+
+def stress_scores(stress: pd.DataFrame, share: float = CVAR_SHARE) -> pd.DataFrame:
+    """Per run of ``evaluation_rows(..., "stress")``: ``worst`` (the lowest per-κ mean return over its
+    stress set, rollouts averaged within each κ), ``worst_kappa`` (where), ``cvar`` (the mean of the
+    ``ceil(share K)`` lowest per-κ returns), ``average`` (the mean over all K) and ``contexts`` (K)."""
+    cols = ["run_id", "algo", "env", "seed", "worst", "worst_kappa", "cvar", "average", "contexts"]
+    if stress.empty:
+        return pd.DataFrame(columns=cols)
+    per = (stress.assign(kappa=stress.kappa.round(6))
+           .groupby(["run_id", "algo", "env", "seed", "kappa"], as_index=False).episode_return.mean())
+    rows = []
+    for (rid, algo, env, seed), g in per.groupby(["run_id", "algo", "env", "seed"]):
+        v = g.sort_values("episode_return")
+        k = max(1, int(np.ceil(share * len(v) - 1e-9)))
+        rows.append({"run_id": rid, "algo": algo, "env": env, "seed": seed,
+                     "worst": float(v.episode_return.iloc[0]), "worst_kappa": float(v.kappa.iloc[0]),
+                     "cvar": float(v.episode_return.iloc[:k].mean()),
+                     "average": float(v.episode_return.mean()), "contexts": len(v)})
+    return pd.DataFrame(rows, columns=cols)
+
+
+def bootstrap_mean_ci(x: np.ndarray, reps: int = ROBUST_REPS, seed: int = ROBUST_SEED) -> tuple[float, float]:
+    """The 95 % percentile-bootstrap CI of the mean of ``x`` (runs resampled with replacement); NaN for
+    fewer than 2 runs."""
+    from .stats import percentile_ci
+
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    return percentile_ci(x[rng.integers(0, len(x), size=(reps, len(x)))].mean(axis=1))
+
+
+def robustness(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:
+    """``bcpo report --table robustness``: per (algo, env) with stress evaluations, for each statistic
+    (``stat``: ``worst``, ``cvar``, ``average``) the mean over runs with its bootstrap CI, ``n`` runs,
+    ``contexts`` (K per run) and ``where`` (the κ at which the runs' worst case most often lies)."""
+    runs = completed(load_runs(store, sel))
+    scores = stress_scores(evaluation_rows(store, runs, "stress"))
+    if scores.empty:
+        raise NoData("no stress evaluations stored; run `bcpo stress --kappa 0.1:5.0`")
+    rows = []
+    for algo in order_algos(scores.algo):
+        for env in order_envs(scores.env):
+            g = scores[(scores.algo == algo) & (scores.env == env)]
+            if g.empty:
+                continue
+            where = float(g.worst_kappa.mode().iloc[0])
+            for stat in ("worst", "cvar", "average"):
+                lo, hi = bootstrap_mean_ci(g[stat].to_numpy())
+                rows.append({"algo": algo, "env": env, "n": len(g), "contexts": int(g.contexts.min()),
+                             "stat": stat, "mean": float(g[stat].mean()), "lo": lo, "hi": hi,
+                             "where": where})
+    return pd.DataFrame(rows, columns=ROBUST_COLUMNS)
 
 
 def _no_runs(sel: Selection) -> str:
