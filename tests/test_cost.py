@@ -307,3 +307,35 @@ def test_the_readmes_cost_numbers_come_from_the_rates_file():
              "ant": "Ant", "humanoid": "Humanoid"}
     per_task = ", ".join(f"{names[e]} {h:,.0f}" for e, h in bcpo.items())
     assert f"(per task: {per_task})" in " ".join(readme.split()), per_task
+
+
+def _entry(algo: str, env: str, update: float, precision: str | None = None) -> dict:
+    e = {"algo": algo, "env": env, "cpu_s_per_warmup_step": 0.001, "cpu_s_per_update_step": update,
+         "cpu_s_per_eval_env_step": 1e-4, "measured": {"machine": "X", "date": "2026-12-24"}}
+    if precision:
+        e["precision"] = precision
+    return e
+
+
+def test_rates_per_precision_and_fp32_standing_in(tmp_path):
+    """A medium entry is medium's rate; an (algo, env) measured at fp32 only stands in for medium with
+    fp32's rate, marked as such; the fp32 rates never read a medium entry, whatever the file's order."""
+    f = tmp_path / "rates.json"
+    entries = [_entry("dr", "hopper", 0.004, "medium"), _entry("dr", "hopper", 0.01),
+               _entry("bcpo", "hopper", 0.02)]
+    f.write_text(json.dumps({"rates": entries}))
+    fp32 = cost.load_rates(f)
+    med = cost.load_rates(f, precision="medium")
+    assert fp32["dr", "hopper"].update_step == 0.01 and fp32["dr", "hopper"].precision == "fp32"
+    assert med["dr", "hopper"].update_step == 0.004 and med["dr", "hopper"].precision == "medium"
+    assert "fallback" not in med["dr", "hopper"].measured
+    stand_in = med["bcpo", "hopper"]
+    assert stand_in.update_step == 0.02 and stand_in.measured["fallback"] == "medium"
+    cfgs = [make_run_config(a, "hopper", 0, 60_000, {"run": {"precision": "medium"}}) for a in ("dr", "bcpo")]
+    assert cost.batch_precision(cfgs) == "medium"
+    line = estimate_line(cfgs, 2, rates=med)
+    assert "medium not measured for bcpo/hopper: fp32's rate stands in" in line and "at medium" in line
+    # the medium DR run costs its own rate: 57,000 training steps x 0.004 + warm-up + evaluations
+    dr = estimate(cfgs[:1], 2, rates=med).core_hours * 3600
+    assert dr == pytest.approx(3_000 * 0.001 + 57_000 * 0.004 + 12 * 100 * 500 * 1e-4)
+    assert "not measured" not in estimate_line(cfgs[:1], 2, rates=med)

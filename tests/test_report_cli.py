@@ -127,7 +127,8 @@ def test_all_on_an_old_smoke_sweep_database(tmp_path):
     assert r.exit_code == 0, r.output
     page = (out / "index.html").read_text(encoding="utf-8")
     # the smoke sweep has no stress rows, no ablation and no sac runs: said, not crashed
-    assert page.count("Not produced") == 3 and "bcpo stress" in page and "bcpo ablate --beta" in page
+    # (the stress figure and the robustness table both say to run bcpo stress)
+    assert page.count("Not produced") == 4 and "bcpo stress" in page and "bcpo ablate --beta" in page
     assert "Asymptotic return" in (out / "testing.md").read_text(encoding="utf-8")
     t = pd.read_csv(out / "testing.csv")
     assert sorted(t.algo.unique()) == sorted(["bcpo", "dr", "rr", "space", "spdrl", "mse", "obsaug", "pearl"])

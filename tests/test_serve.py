@@ -337,7 +337,7 @@ def test_a_training_runs_new_metric_rows_show_within_two_seconds(tmp_path, brows
         page = browser.new_page()
         page.goto(server.url + "/")
         page.wait_for_selector("body[data-loaded=runs]", timeout=60_000)
-        trainer = subprocess.Popen([*cmd, "--steps", "4000", "--seed-start", "1"], env=env,
+        trainer = subprocess.Popen([*cmd, "--steps", "6000", "--seed-start", "1"], env=env,
                                    stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
         page.wait_for_selector("#runs tr[data-run-id='2']", timeout=120_000)  # the new run appears
         page.goto(server.url + "/runs/2")
