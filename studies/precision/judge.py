@@ -3,7 +3,9 @@
 the noise margin 2·sqrt(SE₁² + SE₂²), the curves' overlay share for ``train/q_mean`` and ``loss/critic``,
 and the verdict (provisional below 5 runs an arm).
 
-    python studies/precision/judge.py sqlite:////work/precision/working.db
+    python studies/precision/judge.py sqlite:////work/precision/working.db [--write]
+
+``--write`` also writes studies/precision/RESULTS.md: the table and the default the plan's rule gives.
 """
 
 from __future__ import annotations
@@ -73,12 +75,42 @@ def judge(url: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def default(t: pd.DataFrame) -> str:
+    """The plan's rule for the default: medium only if it is equivalent on all three cells (each
+    complete); fp32 as soon as a complete cell is not equivalent; undecided (fp32 stays) otherwise."""
+    complete = t[~t.verdict.str.contains("provisional")]
+    failed = complete[complete.verdict == "not equivalent"]
+    if len(failed):
+        return (f"fp32 stays the default: medium is not equivalent on {', '.join(failed.cell)} (a complete "
+                "cell), so by the plan's rule no other cell can make it the default.")
+    if len(complete) == 3:
+        return "medium becomes the default: equivalent on all three cells."
+    return "undecided (fp32 stays): not every cell is complete and none has failed."
+
+
+def markdown(t: pd.DataFrame) -> str:
+    """A markdown table (without the optional tabulate)."""
+    lines = ["| " + " | ".join(t.columns) + " |", "|" + "---|" * len(t.columns)]
+    lines += ["| " + " | ".join(map(str, r)) + " |" for r in t.itertuples(index=False)]
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    t = judge(sys.argv[1] if len(sys.argv) > 1 else "sqlite:////work/precision/working.db")
+    args = [a for a in sys.argv[1:] if a != "--write"]
+    t = judge(args[0] if args else "sqlite:////work/precision/working.db")
     if t.empty:
         print("no cell has COMPLETED runs of both arms yet")
-    else:  # a markdown table without the optional tabulate
-        print("| " + " | ".join(t.columns) + " |\n|" + "---|" * len(t.columns))
-        for r in t.itertuples(index=False):
-            print("| " + " | ".join(map(str, r)) + " |")
+        sys.exit(0)
+    print(markdown(t))
+    print(default(t))
+    if "--write" in sys.argv:
+        from pathlib import Path
+
+        out = Path(__file__).with_name("RESULTS.md")
+        head = ("# Results of the precision study (written by judge.py from the working database)\n\n"
+                "Judged by [PLAN.md](PLAN.md)'s rules: asymptotic test return (mean of each run's last 5 "
+                "evaluations) as mean ± SE (n), the noise 2·sqrt(SE₁² + SE₂²), the curves' overlay share "
+                "(≥ 0.9 needed).\n\n")
+        out.write_text(head + markdown(t) + "\n\n**Default:** " + default(t) + "\n")
+        print(f"wrote {out}")
 
