@@ -339,3 +339,25 @@ def test_rates_per_precision_and_fp32_standing_in(tmp_path):
     dr = estimate(cfgs[:1], 2, rates=med).core_hours * 3600
     assert dr == pytest.approx(3_000 * 0.001 + 57_000 * 0.004 + 12 * 100 * 500 * 1e-4)
     assert "not measured" not in estimate_line(cfgs[:1], 2, rates=med)
+
+
+def test_the_machine_speed_is_timed_at_full_precision_whatever_the_run_mode(monkeypatch):
+    """A process training at ``medium`` (bf16 GEMMs) must still time the fp32 products every mode's rates
+    are scaled by, and leave its own mode as it was."""
+    import torch
+
+    seen = []
+    real = torch.mm
+
+    def mm(*a, **k):
+        seen.append(torch.get_float32_matmul_precision())
+        return real(*a, **k)
+
+    torch.set_float32_matmul_precision("medium")
+    try:
+        monkeypatch.setattr(torch, "mm", mm)
+        cost.gemm_gflops(reps=2, products=2)
+        assert seen and set(seen) == {"highest"}
+        assert torch.get_float32_matmul_precision() == "medium"
+    finally:
+        torch.set_float32_matmul_precision("highest")

@@ -88,12 +88,15 @@ def gemm_gflops(reps: int = 11, products: int = 20, *, cpu_time: bool = False) -
     default: the speed a program started now gets, which other programs on the cores halve.
     ``cpu_time``: process CPU time, the speed of a core however busy the machine is, the clock
     ``benchmarks/core_hours.py`` times its rates by (2026-12-23: 78-82 GFLOP/s with two trainings on both
-    cores, 82 with none, while wall time read 40 and 82)."""
+    cores, 82 with none, while wall time read 40 and 82).  Always at full float32 precision, whatever
+    the process's run precision (``precision.full``): the rates of every mode are scaled by it."""
     clock = time.process_time if cpu_time else time.perf_counter
     import torch
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    matmul = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("highest")
     try:
         g = torch.Generator().manual_seed(0)
         a, b = (torch.randn(GEMM_SIZE, GEMM_SIZE, generator=g) for _ in range(2))
@@ -108,6 +111,7 @@ def gemm_gflops(reps: int = 11, products: int = 20, *, cpu_time: bool = False) -
             times.append(clock() - t)
     finally:
         torch.set_num_threads(threads)
+        torch.set_float32_matmul_precision(matmul)
     return 2 * GEMM_SIZE**3 * products / statistics.median(times) / 1e9
 
 
