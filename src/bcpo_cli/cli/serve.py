@@ -42,13 +42,16 @@ def serve(
         bad_input(f"invalid --port {port}; valid: 1-65535")
     if token is not None and len(token) < 8:
         bad_input("--token must be at least 8 characters (it is the only lock on the data)")
-    try:
+    try:  # the serve extra, each part by name (whatever of ours is imported already)
+        import plotly  # noqa: F401
+        import starlette  # noqa: F401
         import uvicorn
-
-        from ..serve.app import create_app, plotly_js
-        plotly_js()
     except ImportError as e:
         bad_input(f"bcpo serve needs the serve extra ({e.name} is missing): {SERVE_EXTRA}")
+    from ..serve.app import create_app
+    store = open_for_reading(db)  # exit 2 on a missing, corrupt or foreign database, like the reports
+    url = store.url
+    store.close()
     loopback = is_loopback(host)
     if not loopback and token is None:
         token = secrets.token_urlsafe(24)
@@ -59,9 +62,6 @@ def serve(
             s.bind((host.strip("[]"), port))
     except OSError as e:
         bad_input(f"cannot listen on {host}:{port} ({e.strerror}); pass another --port or --host")
-    store = open_for_reading(db)  # exit 2 on a missing, corrupt or foreign database, like the reports
-    url = store.url
-    store.close()
     if not loopback:
         console.print(Text.assemble(("Warning: ", "bold yellow"), f"serving on {host}, reachable from other "
                                     "machines: anyone with the token can read every run."), highlight=False)
