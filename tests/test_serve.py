@@ -419,3 +419,28 @@ def test_the_served_connection_cannot_write_on_either_database(db_url):
         with pytest.raises(Exception, match=r"(?i)read.?only"):
             with store.engine.begin() as conn:
                 conn.exec_driver_sql("INSERT INTO tags (run_id, key, value) VALUES (1, 'x', 'y')")
+
+
+def test_the_experiment_changes_when_a_run_is_retagged_not_with_every_row(example):
+    """The task page counts main COMPLETED runs (as the report does): retagging a run out of the main runs
+    changes it at once; a metric row a training writes does not recompute it."""
+    import sqlite3 as sq
+
+    with _client(example) as c:
+        before = c.get("/api/experiments/hopper").json()["table2"]
+        bcpo = [i for (i,) in _raw(example, "SELECT id FROM runs r WHERE env='hopper' AND algo='bcpo' AND "
+                                            "status='COMPLETED' AND NOT EXISTS (SELECT 1 FROM tags t WHERE "
+                                            "t.run_id=r.id AND t.key IN ('arm','ablation','study'))")]
+        con = sq.connect(example)
+        con.execute("INSERT INTO metrics (run_id, key, step, value, wall_time) VALUES (?, 'x/y', 1, 0, 0)",
+                    (bcpo[0],))
+        con.commit()
+        v1 = c.get("/api/version").json()
+        assert c.get("/api/experiments/hopper").json()["table2"] == before
+        con.execute("INSERT INTO tags (run_id, key, value) VALUES (?, 'arm', 'elsewhere')", (bcpo[0],))
+        con.commit()
+        con.close()
+        v2 = c.get("/api/version").json()
+        assert v2["done"] != v1["done"]
+        after = {r["algo"]: r["n"] for r in c.get("/api/experiments/hopper").json()["table2"]}
+        assert after["bcpo"] == len(bcpo) - 1

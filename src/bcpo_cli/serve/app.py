@@ -195,8 +195,10 @@ def create_app(url: str, *, token: str | None = None, loopback_only: bool = True
 
     def experiment(request: Request, store: ResultStore) -> dict:
         sel, band = _sel(request, _env(request, store))
-        tok = V.version(store)["token"]
-        return state.cached(("exp", sel, band, tok), lambda: V.experiment(store, sel, band))
+        # like the report's figures, the page counts COMPLETED runs only: it changes when one finishes or
+        # gains an evaluation, not with every row a training writes
+        done = V.version(store)["done"]
+        return state.cached(("exp", sel, band, done), lambda: V.experiment(store, sel, band))
 
     def tables(request: Request, store: ResultStore) -> dict:
         sel, _ = _sel(request, _env(request, store))

@@ -54,15 +54,18 @@ def _num(x: Any) -> float | None:
 def version(store: ResultStore) -> dict[str, Any]:
     """A token that changes whenever anything a page shows changes: the newest metric and evaluation
     row ids (primary keys: O(1) reads), and the runs' count, progress and heartbeats.  ``done`` changes
-    only when a run finishes or gains an evaluation (what the claims depend on)."""
+    only when a run finishes, gains an evaluation (``bcpo eval`` and ``stress`` store rollouts) or is
+    retagged (``bcpo runs tag`` moves runs in and out of the main runs): what the experiment pages, which
+    count COMPLETED runs only as the report does, depend on."""
     with store.engine.connect() as c:
         m = c.execute(select(func.max(Metric.id))).scalar()
         e = c.execute(select(func.max(Evaluation.id))).scalar()
         r = c.execute(select(func.count(Run.id), func.sum(Run.steps_done), func.max(Run.heartbeat_at),
                              func.max(Run.ended_at),
                              func.sum(case((Run.status == "COMPLETED", 1), else_=0)))).one()
-    runs = f"{r[0]}:{r[1]}:{r[2]}"
-    return {"token": f"{m}:{e}:{runs}", "done": f"{r[3]}:{r[4]}:{e}", "metrics": m or 0}
+        t = c.execute(select(func.count(), func.sum(func.length(Tag.key) + func.length(Tag.value)))).one()
+    done = f"{r[3]}:{r[4]}:{e}:{t[0]}:{t[1]}"
+    return {"token": f"{m}:{r[0]}:{r[1]}:{r[2]}:{done}", "done": done, "metrics": m or 0}
 
 
 # -- the runs page ------------------------------------------------------------------------------------
