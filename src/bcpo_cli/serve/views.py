@@ -10,6 +10,7 @@ whatever the number of runs (the last evaluation of each run by an index seek on
 
 from __future__ import annotations
 
+import html
 import json
 import math
 import time
@@ -251,7 +252,7 @@ def tables_html(store: ResultStore, sel: Selection, k: int = T.LAST_K) -> dict[s
             grids, _ = bundle.table_grids(store, name, sel, k, memo)
             out[name] = "\n".join(fm.to_html(g) for g in grids)
         except NoData as e:
-            out[name] = f"<p class=missing>{_esc(str(e))}</p>"
+            out[name] = f"<p class=missing>{html.escape(str(e))}</p>"
     return out
 
 
@@ -286,9 +287,3 @@ def tasks(store: ResultStore) -> list[dict[str, Any]]:
         by.setdefault(env, {})[status] = n
     return [{"env": e, "label": env_label(e), "statuses": by[e], "runs": sum(by[e].values())}
             for e in order_envs(by)]
-
-
-def _esc(s: str) -> str:
-    import html
-
-    return html.escape(s)
