@@ -54,6 +54,18 @@ T = ("train", "--algo", "dr", "--env", "cartpole", "--steps", "100", "--db", "{d
 HOPPER = 'gym_id = "Hopper-v5"\n'
 TORSO = '[[targets]]\nkind = "body_mass"\nnames = ["torso"]\n'
 """Pieces of task files (docs/tasks.md); tables come last, so a top-level key is appended before them."""
+
+
+def _dim(name: str, kind: str = "body_mass", names: str = '"torso"', extra: str = "") -> str:
+    """One [[dims]] table of a task file."""
+    return f'[[dims]]\nname = "{name}"\ntargets = [{{kind = "{kind}", names = [{names}]}}]\n{extra}'
+
+
+MANY_DIMS = "".join(_dim(f"g{i}", "geom_friction", f'"{g}"', "discrete = [0.8, 1.0, 1.2]\n") for i, g in
+                    enumerate(["floor", "torso_geom", "thigh_geom", "leg_geom", "foot_geom"])) + "".join(
+    _dim(f"j{i}", "joint_damping", f'"{j}"', "discrete = [0.8, 1.0, 1.2]\n")
+    for i, j in enumerate(["thigh_joint", "leg_joint"]))
+"""Seven dims of three discrete values each: 3^7 = 2,187 points, over the 1,024 a run may hold."""
 CASES = [
     Case("unknown precision", (*T, "--precision", "bf16"), "run.precision must be one of fp32, medium"),
     Case("config file: unknown precision", (*T, "--config", "c.toml"),
@@ -92,6 +104,30 @@ CASES = [
     Case("task file: no model", (*T[:4], "t.toml", *T[5:]), "give exactly one of gym_id",
          files={"t.toml": 'name = "x"\n'}),
     Case("task file: missing", (*T[:4], "nope.toml", *T[5:]), "task file 'nope.toml' does not exist"),
+    Case("task file: two dims with one name", (*T[:4], "t.toml", *T[5:]), "dim name 'mass' is used twice",
+         files={"t.toml": HOPPER + _dim("mass") + _dim("mass", names='"thigh"')}),
+    Case("task file: a dim with an empty range", (*T[:4], "t.toml", *T[5:]),
+         "dims[0] (mass).train = [2.0, 0.5] is empty or reversed",
+         files={"t.toml": HOPPER + _dim("mass", extra="train = [2.0, 0.5]\n")}),
+    Case("task file: a dim without targets", (*T[:4], "t.toml", *T[5:]), "dims[1] (grip) has no targets",
+         files={"t.toml": HOPPER + _dim("mass") + '[[dims]]\nname = "grip"\n'}),
+    Case("task file: two dims scale one field", (*T[:4], "t.toml", *T[5:]),
+         "dims 'mass' and 'heavy' both scale body_mass torso",
+         files={"t.toml": HOPPER + _dim("mass") + _dim("heavy")}),
+    Case("task file: dims whose discrete set is too large", (*T[:4], "t.toml", *T[5:]),
+         "make 2,187 points (their product); valid: at most 1,024", files={"t.toml": HOPPER + MANY_DIMS}),
+    Case("task file: too many dims", (*T[:4], "t.toml", *T[5:]), "9 dims; valid: at most 8",
+         files={"t.toml": HOPPER + MANY_DIMS + _dim("m1") + _dim("m2", names='"thigh"')}),
+    Case("task file: dims with a one-kappa range", (*T[:4], "t.toml", *T[5:]),
+         "unknown key(s) ['train']; valid: points, stress_pair, pair_points",
+         files={"t.toml": HOPPER + _dim("mass") + "[contexts]\ntrain = [1.0, 2.0]\n"}),
+    Case("task file: a stress pair naming no dim", (*T[:4], "t.toml", *T[5:]),
+         "contexts.stress_pair must name two different dims",
+         files={"t.toml": HOPPER + _dim("mass") + _dim("grip", "geom_friction", '"foot_geom"')
+                + '[contexts]\nstress_pair = ["mass", "wind"]\n'}),
+    Case("config: a one-kappa range on a task with dims", (*T[:4], "t.toml", *T[5:], "--config", "c.toml"),
+         "algo.low sets a one-dimensional training range",
+         files={"t.toml": HOPPER + _dim("mass"), "c.toml": "[algo]\nlow = 0.5\n"}),
     Case("task file: a built-in task's name", (*T[:4], "t.toml", *T[5:]), "is a built-in task's",
          files={"t.toml": 'name = "hopper"\n' + HOPPER + TORSO}),
     Case("zero steps", (*T[:6], "0", *T[7:]), "positive"),

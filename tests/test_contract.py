@@ -22,7 +22,9 @@ from conftest import interrupted_and_resumed, tiny_overrides
 ALGO_NAMES = sorted(ALGOS)
 FILE_TASK = str(Path(__file__).parent / "data" / "contract-task.toml")
 """A file-defined task (issue 25): Hopper with friction and gravity scaled together, ranges of its own."""
-TASK_IDS = {"cartpole": "cartpole", FILE_TASK: "file-task"}
+DIMS_TASK = str(Path(__file__).parent / "data" / "contract-dims.toml")
+"""A task with two context dimensions (mass x friction, each its own ranges): every algorithm on points."""
+TASK_IDS = {"cartpole": "cartpole", FILE_TASK: "file-task", DIMS_TASK: "dims-task"}
 
 
 FILE_TASK_BCPO = {"algo": {"enc_ratio": 2.0, "n_pretrain": 200}}
@@ -30,7 +32,7 @@ FILE_TASK_BCPO = {"algo": {"enc_ratio": 2.0, "n_pretrain": 200}}
 
 
 def _cfg(algo: str, seed: int = 0, steps: int = 400, env: str = "cartpole"):
-    extra = FILE_TASK_BCPO if env == FILE_TASK and algo == "bcpo" else {}
+    extra = FILE_TASK_BCPO if env in (FILE_TASK, DIMS_TASK) and algo == "bcpo" else {}
     return make_run_config(algo, env, seed, steps, {**tiny_overrides(), **extra})
 
 
@@ -62,6 +64,11 @@ def test_trains_and_its_final_policy_reproduces_the_final_evaluation(db_url, alg
     assert all(lo <= e["kappa"] <= hi for e in final if e["split"] == "test")
     train = cfg.taskspec.train_range
     assert all(train[0] <= e["kappa"] <= train[1] for e in final if e["split"] == "train" and algo != "sac")
+    for split in ("test", "train"):  # every dim of every point inside its own box (a task with dims)
+        low, high = cfg.taskspec.box(split)
+        inside = [all(lo <= x <= hi for x, lo, hi in zip(e["context"], low, high, strict=True))
+                  for e in final if e["split"] == split]
+        assert all(inside) or not cfg.taskspec.dims or (split == "train" and algo == "sac")
 
 
 @pytest.mark.parametrize("algo", ALGO_NAMES)

@@ -40,7 +40,7 @@ def test_mass_scaling_sets_model_and_restores(task):
     env = make_env(task)
     model = env.unwrapped.model
     m0, i0 = model.body_mass.copy(), model.body_inertia.copy()
-    ids = env._rows["body_mass"]
+    ids = dict(env._groups[0])["body_mass"]
     env.set_kappa(2.0)
     env.reset(seed=0)
     assert np.allclose(model.body_mass[ids], 2.0 * m0[ids])

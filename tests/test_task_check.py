@@ -64,9 +64,10 @@ def test_a_field_scaled_in_one_column_only_is_caught(monkeypatch):
     def first_column(self):
         real(self)
         model = self.env.unwrapped.model
-        if "geom_friction" in self._rows:
-            rows = self._rows["geom_friction"]
-            model.geom_friction[rows, 1:] = self._nominal["geom_friction"][rows, 1:]
+        for group in self._groups:
+            for kind, rows in group:
+                if kind == "geom_friction":
+                    model.geom_friction[rows, 1:] = self._nominal["geom_friction"][rows, 1:]
 
     monkeypatch.setattr(ScaledMujocoEnv, "_apply", first_column)
     [r] = check_task(check_env(str(ROOT / "tasks" / "hopper-friction.toml")))
@@ -81,9 +82,10 @@ def test_a_context_that_compounds_across_resets_is_caught_and_train_refuses_it(m
     same kappa scales again (randomisation compounding, the bug class of brax #446)."""
     def compounding(self):
         model = self.env.unwrapped.model
-        for t in self.targets:
-            for f in _KINDS[t.kind][0].split():
-                getattr(model, f)[self._rows[t.kind]] *= self.kappa
+        for group, scale in zip(self._groups, self.scales, strict=True):
+            for kind, rows in group:
+                for f in _KINDS[kind][0].split():
+                    getattr(model, f)[rows] *= scale
         self._pending = False
 
     monkeypatch.setattr(ScaledMujocoEnv, "_apply", compounding)
@@ -104,11 +106,12 @@ def test_the_reference_model_is_the_task_xml_edited_by_hand():
 
     env = make_env(TASKS["hopper"])
     env.reset(seed=0)
-    assert _diff(_snapshot(env), reference_fields(TASKS["hopper"], env, 1.0)) == 0.0
+    assert _diff(_snapshot(env), reference_fields(TASKS["hopper"].targets, env, 1.0)) == 0.0
     env.set_kappa(2.0)
     env.reset(seed=0)
-    assert _diff(_snapshot(env), reference_fields(TASKS["hopper"], env, 2.0)) <= FIELD_TOL
-    assert _diff(_snapshot(env), reference_fields(TASKS["hopper"], env, 1.0)) > 1.0  # torso 3.5 -> 7 kg
+    assert _diff(_snapshot(env), reference_fields(TASKS["hopper"].targets, env, 2.0)) <= FIELD_TOL
+    torso = TASKS["hopper"].targets
+    assert _diff(_snapshot(env), reference_fields(torso, env, 1.0)) > 1.0  # torso 3.5 -> 7 kg
     env.close()
 
 
@@ -117,3 +120,58 @@ def test_bad_task_and_steps_exit_2():
     assert res.exit_code == 2 and "valid" in res.output
     res = _invoke("hopper", "--steps", "0")
     assert res.exit_code == 2 and "--steps" in res.output
+
+
+GRIP_NOTHING = """name = "hopper-mass-torso-grip"
+gym_id = "Hopper-v5"
+[[dims]]
+name = "mass"
+targets = [{ kind = "body_mass", names = ["torso"] }]
+[[dims]]
+name = "grip"
+targets = [{ kind = "geom_friction", names = ["torso_geom"] }]
+"""
+
+
+def test_each_dim_of_a_two_dim_task_is_checked_on_its_own():
+    """tasks/hopper-mass-friction.toml: one row per dim at its own stress ends (the other nominal), each
+    field equal to the hand-edited model's, each dim moving the trajectory."""
+    task = str(ROOT / "tasks" / "hopper-mass-friction.toml")
+    rows = check_task(check_env(task))
+    assert [r.name for r in rows] == ["mass", "friction"]
+    assert [r.ends for r in rows] == [(0.1, 5.0), (0.1, 3.0)]
+    assert all(r.ok and r.field_error <= FIELD_TOL for r in rows), rows
+    assert all(r.reset_error <= FIELD_TOL for r in rows), rows
+    res = _invoke(task, "--json")
+    assert res.exit_code == 0, res.output
+    assert [r["name"] for r in json.loads(res.stdout)] == ["mass", "friction"]
+
+
+def test_a_dim_that_changes_nothing_exits_1_naming_that_dim(tmp_path):
+    f = tmp_path / "t.toml"
+    f.write_text(GRIP_NOTHING)
+    mass, grip = check_task(check_env(str(f)))
+    assert mass.ok and grip.fields_ok and not grip.takes_effect
+    res = _invoke(str(f))
+    assert res.exit_code == 1 and "failed: grip" in res.output, res.output
+
+
+def test_a_dim_scaling_another_dims_field_is_caught(monkeypatch):
+    """Each dim's fields move with its own scale only: a wrapper that applied dim 0's scale to every dim
+    scales the friction at the mass's ends."""
+    real = ScaledMujocoEnv.set_kappa
+
+    def first_scale_everywhere(self, kappa):
+        real(self, kappa)
+        if self.dims:
+            self.scales = np.full_like(self.scales, self.scales[0])
+
+    monkeypatch.setattr(ScaledMujocoEnv, "set_kappa", first_scale_everywhere)
+    mass, friction = check_task(check_env(str(ROOT / "tasks" / "hopper-mass-friction.toml")))
+    assert not mass.fields_ok and not friction.fields_ok
+
+
+def test_the_three_cartpole_dims_each_take_effect():
+    rows = check_task(check_env(str(ROOT / "tasks" / "cartpole-3d.toml")))
+    assert [r.name for r in rows] == ["pole_mass", "pole_length", "cart_mass"]
+    assert all(r.ok for r in rows), rows

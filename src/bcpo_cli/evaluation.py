@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
 from . import precision
-from .algos.base import Agent, has_code
+from .algos.base import Agent, as_context, has_code
 from .buffer import WindowTracker
 from .envs import TaskSpec, make_env
 from .seeding import derive_seed
@@ -39,6 +39,7 @@ def split_code(split: str) -> int:
 
 class Rollout(NamedTuple):
     kappa: float
+    """The rollout's kappa; on a task with dims, its first dim's scale (``context`` holds every dim's)."""
     context: np.ndarray
     episode_return: float
     length: int
@@ -49,9 +50,12 @@ def half_shift_donors(kappas: np.ndarray) -> np.ndarray:
     one half the list away (cyclically), so every donor's context is as far from the rollout's own as the
     split allows (about half its range: on the test range κ ± 1.0).  A stable sort keeps equal κ in
     rollout order; the donor's κ differs from the rollout's whenever no κ holds more than half the
-    rollouts (always on the test range and the stress grid)."""
-    n = len(kappas)
-    order = np.argsort(np.asarray(kappas, dtype=float), kind="stable")
+    rollouts (always on the test range and the stress grid).  Points (a task with dims, rows of
+    ``kappas``) are ordered by their first scale, then the next (lexicographically)."""
+    k = np.asarray(kappas, dtype=float)
+    n = len(k)
+    order = (np.argsort(k, kind="stable") if k.ndim == 1
+             else np.lexsort(k.T[::-1]))  # lexsort is stable; its last key is the primary one
     donors = np.empty(n, dtype=np.int64)
     donors[order] = order[(np.arange(n) + n // 2) % n]
     return donors
@@ -153,7 +157,7 @@ def evaluate(
     n = len(kappas)
     obs = []
     for i, (env, k) in enumerate(zip(envs, kappas, strict=True)):
-        env.set_kappa(float(k))
+        env.set_kappa(as_context(k))
         o, _ = env.reset(seed=derive_seed(seed, split_code(split), first_index + i))
         obs.append(o)
     obs_np = np.stack(obs).astype(np.float32)
@@ -199,6 +203,6 @@ def evaluate(
             )
             tracker.push(sar, rows)
     return [
-        Rollout(float(k), np.asarray(env.context), float(ret), int(ln))
+        Rollout(float(np.ravel(k)[0]), np.asarray(env.context), float(ret), int(ln))
         for k, env, ret, ln in zip(kappas, envs, returns, lengths, strict=True)
     ]

@@ -109,6 +109,10 @@ def _resolve_task_defaults(params: Any, task: TaskSpec, given: Mapping[str, Any]
     for key, value in zip(("low", "high"), task.train_range, strict=True):
         if key in names and key not in given:
             repl[key] = value
+        elif key in names and task.dims and getattr(params, key) != value:  # (a stored run: its own fill)
+            raise ConfigError(f"algo.{key} sets a one-dimensional training range, and task {task.name} has "
+                              f"dims ({', '.join(task.dim_names)}), each with its own; valid: set each "
+                              "dim's train range in the task file")
     return dataclasses.replace(params, **repl) if repl else params
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .algos.base import Agent, ContextSet
+from .algos.base import Agent, Contexts, split_set
 from .config import ConfigError, RunConfig
 from .envs import TaskSpec
 from .evaluation import LATENT_MODES, EvalEnvs, Rollout, evaluate
@@ -96,6 +96,10 @@ class EvalPlan:
     stored as ``<label>@<mode>``; its rollouts are the plain evaluation's (same contexts, same seeds)."""
     stress: bool = False
     """This is ``bcpo stress``, the one writer of split ``stress`` (``stored_split``)."""
+    own_ranges: bool = False
+    """A grid plan on a task with dims: each dim's own stress range (the grid's range unused)."""
+    pair: bool = False
+    """The 2-D grid of a task's ``stress_pair`` (split ``stress2d``) instead of the per-dim lines."""
 
     def __post_init__(self) -> None:
         if (self.contexts is None) == (self.grid is None):
@@ -120,13 +124,16 @@ class EvalPlan:
             if self.n_rollouts() < 2 and self.latent == "shuffle":
                 raise ConfigError("--latent shuffle needs at least 2 rollouts (each acts on another's code)")
 
-    def kappas(self, train_set: ContextSet, task: TaskSpec) -> np.ndarray:
-        """The contexts to roll out in: the grid's, or a stratified sample of a split of ``task``."""
+    def kappas(self, train_set: Contexts | None, task: TaskSpec | None) -> np.ndarray:
+        """The contexts to roll out in: the grid's (``grid_points`` on a task with dims), or a stratified
+        sample of a split of ``task`` ([n] kappa values, or [n, dims] points)."""
         if self.grid is not None:
-            return self.grid_kappas()
-        split_set = {"train": train_set, "test": ContextSet(*task.test_range),
-                     "stress": ContextSet(*task.stress_range)}
-        return split_set[str(self.contexts)].stratified(self.episodes)
+            return self.grid_points(task) if task is not None and task.dims else self.grid_kappas()
+        if self.contexts == "train":
+            assert train_set is not None
+            return train_set.stratified(self.episodes)
+        assert task is not None
+        return split_set(task, str(self.contexts)).stratified(self.episodes)
 
     def grid_kappas(self) -> np.ndarray:
         """A ``--kappa`` plan's contexts, ``episodes`` per grid point (no run needed to know them)."""
@@ -134,12 +141,43 @@ class EvalPlan:
             raise ConfigError("a --contexts plan's contexts depend on the run: use kappas()")
         return np.repeat(self.grid.values(), self.episodes)
 
-    def n_rollouts(self) -> int:
+    def grid_points(self, task: TaskSpec) -> np.ndarray:
+        """A grid plan on a task with dims, [n, dims], ``episodes`` rollouts per point: each dim's line (N
+        values over its stress range, or the grid's range if one was given, the other dims at their
+        nominal 1) one after another; or (``pair``) the ``pair_points`` x ``pair_points`` grid of the
+        task's ``stress_pair``, the other dims nominal, the first dim varying slowest."""
+        assert self.grid is not None
+        low, high = task.box("stress")
+        span = [(lo, hi) if self.own_ranges else (self.grid.low, self.grid.high)
+                for lo, hi in zip(low, high, strict=True)]
+        names = [d.name for d in task.dims]
+        if self.pair:
+            if not task.stress_pair:
+                return np.empty((0, len(names)))
+            i, j = (names.index(x) for x in task.stress_pair)
+            a, b = (np.linspace(*span[k], task.pair_points) for k in (i, j))
+            pts = np.ones((len(a) * len(b), len(names)))
+            pts[:, i], pts[:, j] = np.repeat(a, len(b)), np.tile(b, len(a))
+        else:
+            lines = []
+            for k, (lo, hi) in enumerate(span):
+                line = np.ones((self.grid.n, len(names)))
+                line[:, k] = np.linspace(lo, hi, self.grid.n)
+                lines.append(line)
+            pts = np.concatenate(lines)
+        return np.repeat(pts, self.episodes, axis=0)
+
+    def n_rollouts(self, task: TaskSpec | None = None) -> int:
+        """Rollouts per run (``task``: of a run on that task, whose dims multiply a grid's)."""
+        if task is not None and task.dims and self.grid is not None:
+            return len(self.grid_points(task))
         return self.episodes * (self.grid.n if self.grid is not None else 1)
 
 
 STRESS_SPLIT = "stress"
 """The split ``bcpo stress`` writes (Fig. 5's rows): only that command writes it."""
+PAIR_SPLIT = "stress2d"
+"""The split of a task's 2-D stress grid (``TaskSpec.stress_pair``), also written by ``bcpo stress``."""
 
 
 def stored_split(label: str, cfg: RunConfig, latent: str | None = None, stress: bool = False) -> str:
@@ -150,7 +188,7 @@ def stored_split(label: str, cfg: RunConfig, latent: str | None = None, stress: 
     ``label``: a post-hoc evaluation never replaces rows it did not write."""
     if latent is not None:
         return f"{label}@{latent}"
-    owned = label in cfg.eval.splits or (label == STRESS_SPLIT and not stress)
+    owned = label in cfg.eval.splits or (label in (STRESS_SPLIT, PAIR_SPLIT) and not stress)
     return label + POSTHOC if owned else label
 
 
@@ -204,8 +242,11 @@ def already_evaluated(store: ResultStore, rec: RunRecord, split: str, kappas: np
     stress test over a sweep that was interrupted resumes where it stopped."""
     rows = [e for e in store.evaluations(rec.id) if e["split"] == split and e["step"] == rec.steps]
     rows.sort(key=lambda e: e["episode"])
-    return (len(rows) == len(kappas) and [e["episode"] for e in rows] == list(range(len(rows)))
-            and bool(np.allclose([e["kappa"] for e in rows], kappas, rtol=0, atol=1e-9)))
+    if len(rows) != len(kappas) or [e["episode"] for e in rows] != list(range(len(rows))):
+        return False
+    if np.ndim(kappas) == 2:  # points (a task with dims): the stored context is the point, to 6 decimals
+        return bool(np.allclose([e["context"] for e in rows], kappas, rtol=0, atol=1e-6))
+    return bool(np.allclose([e["kappa"] for e in rows], kappas, rtol=0, atol=1e-9))
 
 
 def evaluate_run(

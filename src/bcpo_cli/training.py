@@ -45,7 +45,7 @@ from sqlalchemy.exc import DatabaseError
 
 from . import checkpoint, precision
 from .algos import ALGOS
-from .algos.base import Agent, ContextSet, EpisodeInfo
+from .algos.base import Agent, Contexts, EpisodeInfo, context_metrics, split_set
 from .buffer import ReplayBuffer, WindowTracker
 from .config import RunConfig, flatten
 from .cores import CoreShare
@@ -527,9 +527,8 @@ class Trainer:
             raise ArtifactWriteError(self.ckpt_dir, e) from None
 
     # -- evaluation --------------------------------------------------------------------------------------
-    def _split_set(self, split: str) -> ContextSet:
-        return {"train": self.agent.train_set, "test": ContextSet(*self.task.test_range),
-                "stress": ContextSet(*self.task.stress_range)}[split]
+    def _split_set(self, split: str) -> Contexts:
+        return self.agent.train_set if split == "train" else split_set(self.task, split)
 
     def _evaluate(self) -> None:
         for split in self.cfg.eval.splits:
@@ -622,7 +621,7 @@ class Trainer:
                             "shows as RUNNING there until it is seen to have stopped; re-run to resume")
         return status, reason
 
-    def _begin_episode(self) -> tuple[np.ndarray, float]:
+    def _begin_episode(self) -> tuple[np.ndarray, float | tuple[float, ...]]:
         kappa = self.agent.next_context(self.rng)
         self.env.set_kappa(kappa)
         obs, _ = self.env.reset(seed=derive_seed(self.cfg.seed, 0, self.episode))
@@ -679,7 +678,8 @@ class Trainer:
                 info = EpisodeInfo(kappa, ep_ret, ep_len, self.step, first_obs)
                 self._metric("train/episode_return", ep_ret)
                 self._metric("train/episode_length", ep_len)
-                self._metric("train/kappa", kappa)
+                for k, v in context_metrics("train/kappa", kappa, self.task).items():
+                    self._metric(k, v)
                 for k, v in agent.on_episode_end(info, buf).items():
                     self._metric(k, float(v))
                 self.episode += 1

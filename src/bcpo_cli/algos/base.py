@@ -24,7 +24,8 @@ from ..sac import SAC, SACBatch
 class EpisodeInfo:
     """A finished training episode, as the training loop saw it."""
 
-    kappa: float
+    kappa: float | tuple[float, ...]
+    """The episode's context: kappa, or a point (one scale per dim) on a task with dims."""
     episode_return: float
     length: int
     step: int
@@ -51,14 +52,94 @@ class ContextSet:
         edges = np.linspace(self.low, self.high, n + 1)
         return 0.5 * (edges[:-1] + edges[1:])
 
+    def sample(self, rng: np.random.Generator) -> float:
+        """One context uniform on the range (DR's draw)."""
+        return float(rng.uniform(self.low, self.high))
+
+
+BOX_SEED = 20240613
+"""Seed of the fixed permutations that spread a box's evaluation contexts (``ContextBox.stratified``)."""
+
+
+@dataclass(frozen=True)
+class ContextBox:
+    """The context set of a task with dims (``TaskSpec.dims``): the box ``[low, high]`` (one range per
+    dimension; the product of the dims' ranges) or a discrete tuple of points.  Contexts are points:
+    tuples of one scale per dimension."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    values: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def discrete(self) -> bool:
+        return bool(self.values)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.low)
+
+    def stratified(self, n: int) -> np.ndarray:
+        """[n, ndim] evaluation contexts: the discrete points cycled, or a Latin hypercube of the box (each
+        dimension's n strata midpoints, in an order fixed by ``BOX_SEED``: every dimension's range is
+        covered evenly, and the points are the same at every evaluation and in every run)."""
+        if self.discrete:
+            return np.asarray(self.values, dtype=float)[np.arange(n) % len(self.values)]
+        rng = np.random.default_rng(BOX_SEED)
+        cols = []
+        for lo, hi in zip(self.low, self.high, strict=True):
+            edges = np.linspace(lo, hi, n + 1)
+            cols.append(rng.permutation(0.5 * (edges[:-1] + edges[1:])))
+        return np.stack(cols, axis=1)
+
+    def sample(self, rng: np.random.Generator) -> tuple[float, ...]:
+        """One point uniform on the box (DR's draw, per dimension)."""
+        return tuple(float(x) for x in rng.uniform(self.low, self.high))
+
+    def clip(self, point: np.ndarray) -> tuple[float, ...]:
+        return tuple(float(x) for x in np.clip(point, self.low, self.high))
+
+
+def as_context(k: Any) -> float | tuple[float, ...]:
+    """A context as ``set_kappa`` and ``EpisodeInfo`` take it: a float, or a point (a tuple) where ``k`` is a
+    row of a task-with-dims' contexts."""
+    return float(k) if np.ndim(k) == 0 else tuple(float(x) for x in k)
+
+
+Contexts = ContextSet | ContextBox
+"""A set of contexts: kappa values, or points of a task with dims."""
 
 TRAIN_CONTINUOUS = ContextSet(*TRAIN_RANGE)
 TEST_SET = ContextSet(*TEST_RANGE)
 
 
-def discrete_train_set(task: TaskSpec) -> ContextSet:
+def discrete_train_set(task: TaskSpec) -> Contexts:
+    """The task's discrete training set (Table 5's values; a task with dims: its points)."""
+    if task.dims:
+        pts = task.discrete_points
+        return ContextBox(tuple(map(min, zip(*pts, strict=True))), tuple(map(max, zip(*pts, strict=True))),
+                          pts)
     vals = task.discrete_train
     return ContextSet(min(vals), max(vals), vals)
+
+
+def split_set(task: TaskSpec, split: str) -> Contexts:
+    """The continuous ``train``, ``test`` or ``stress`` set of ``task`` (a box on a task with dims)."""
+    low, high = task.box(split)
+    return ContextBox(low, high) if task.dims else ContextSet(low[0], high[0])
+
+
+def continuous_train_set(task: TaskSpec, low: float, high: float) -> Contexts:
+    """An algorithm's continuous training set: ``[algo] low/high`` (filled with the task's range), or
+    on a task with dims the box of the dims' train ranges."""
+    return split_set(task, "train") if task.dims else ContextSet(low, high)
+
+
+def context_metrics(prefix: str, kappa: float | tuple[float, ...], task: TaskSpec) -> dict[str, float]:
+    """``{prefix: kappa}``, or on a task with dims ``{prefix/<dim>: scale}`` for each dim."""
+    if task.dims:
+        return {f"{prefix}/{d.name}": float(x) for d, x in zip(task.dims, kappa, strict=True)}  # type: ignore[arg-type]
+    return {prefix: float(kappa)}  # type: ignore[arg-type]
 
 
 class Agent(Protocol):
@@ -70,9 +151,11 @@ class Agent(Protocol):
 
     window: int
     """Window length k the agent needs to act (0 = none)."""
-    train_set: ContextSet
+    train_set: Contexts
 
-    def next_context(self, rng: np.random.Generator) -> float: ...
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
+        """The next training episode's context: kappa, or a point on a task with dims."""
+        ...
 
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor: ...
 
@@ -124,13 +207,13 @@ class SACAgent:
     """The hand-written update (``fastsac``), equal to the autograd reference ``sac.SAC``; PEARL, whose
     critic loss also trains its encoder through autograd, uses the reference."""
 
-    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet):
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: Contexts):
         self.cfg, self.task, self.device, self.train_set = cfg, task, device, train_set
         hidden = cfg.sac.hidden or task.hidden
         self.sac = self.sac_class(task.obs_dim, task.act_dim, hidden, cfg.sac, device)
 
-    def next_context(self, rng: np.random.Generator) -> float:
-        return float(rng.uniform(self.train_set.low, self.train_set.high))
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
+        return self.train_set.sample(rng)
 
     def act(self, obs: torch.Tensor, window: Window | None, deterministic: bool) -> torch.Tensor:
         return self.sac.act(obs, deterministic)

@@ -61,7 +61,15 @@ from ..ib import (
 from ..nets import TanhGaussianActor, tanh_gaussian_log_prob
 from ..sac import SACBatch
 from . import register
-from .base import ContextSet, EpisodeInfo, discrete_train_set
+from .base import (
+    ContextBox,
+    ContextSet,
+    EpisodeInfo,
+    as_context,
+    context_metrics,
+    discrete_train_set,
+    split_set,
+)
 
 
 @dataclass(frozen=True)
@@ -277,6 +285,60 @@ class ContextCells:
         self.centers = np.array(s["centers"], dtype=float)
 
 
+class PointCells:
+    """``ContextCells`` on a task with several context dimensions (``[[dims]]``): the contexts are points
+    (one scale per dim), the discrete training set's points are the cells, and on the continuous box the
+    same leader clustering runs in the space of points with the Euclidean distance (a point farther than
+    eps/2 from every centre opens a cell; a point belongs to its nearest centre, ties to the older cell).
+    ``draw`` samples the cell's region of the box within eps/2 of its centre by rejection (uniform on the
+    box's part of the cube around the centre, kept if the nearest centre is this one and it is within
+    eps/2); after ``DRAW_TRIES`` rejections it returns the centre, which always qualifies."""
+
+    DRAW_TRIES = 64
+
+    def __init__(self, train: ContextBox, eps: float) -> None:
+        self.train, self.eps = train, eps
+        self.centers = np.asarray(train.values, dtype=float).reshape(-1, train.ndim)
+
+    @property
+    def n(self) -> int:
+        return len(self.centers)
+
+    def observe(self, point: tuple[float, ...]) -> bool:
+        x = np.asarray(point, dtype=float)
+        near = self.n and np.linalg.norm(self.centers - x, axis=1).min() <= 0.5 * self.eps
+        if self.train.discrete or near:
+            return False
+        self.centers = np.vstack([self.centers, x])
+        return True
+
+    def label(self, points: torch.Tensor) -> torch.Tensor:
+        """Cell index of each row of ``points`` [B, d]: the nearest centre."""
+        if not self.n:
+            raise RuntimeError("no context observed yet: no cells to label with")
+        c = torch.as_tensor(self.centers, dtype=points.dtype, device=points.device)
+        return (points.unsqueeze(1) - c).pow(2).sum(-1).argmin(-1)
+
+    def draw(self, cell: int, rng: np.random.Generator) -> tuple[float, ...]:
+        c = self.centers[cell]
+        if self.train.discrete:
+            return tuple(float(x) for x in c)
+        lo = np.maximum(self.train.low, c - 0.5 * self.eps)
+        hi = np.minimum(self.train.high, c + 0.5 * self.eps)
+        for _ in range(self.DRAW_TRIES):
+            x = rng.uniform(lo, hi)
+            dist = np.linalg.norm(self.centers - x, axis=1)
+            if dist[cell] <= 0.5 * self.eps and int(dist.argmin()) == cell:
+                return tuple(float(v) for v in x)
+        return tuple(float(v) for v in c)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"centers": self.centers.copy()}
+
+    def load_state_dict(self, s: dict[str, Any]) -> None:
+        self.centers = np.array(s["centers"], dtype=float).reshape(-1, self.train.ndim)
+
+
 class EasyFirst:
     """p(cell) = floor / N + (1 - floor) * w(cell), w proportional to the cell's running mean return
     (Sec. 6: "samples a cell in proportion to its running mean return").  Returns are shifted by
@@ -332,8 +394,10 @@ class BCPOAgent:
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device) -> None:
         p: BCPOConfig = cfg.algo_params
         self.cfg, self.p, self.task, self.device = cfg, p, task, device
-        self.train_set = discrete_train_set(task) if p.discrete else ContextSet(*task.train_range)
-        self.cells = ContextCells(self.train_set, p.eps_ctx)
+        self.train_set = discrete_train_set(task) if p.discrete else split_set(task, "train")
+        self.cells: ContextCells | PointCells = (
+            PointCells(self.train_set, p.eps_ctx) if isinstance(self.train_set, ContextBox)
+            else ContextCells(self.train_set, p.eps_ctx))
         self.sampler = EasyFirst(self.cells.n, p.curriculum_ema, p.curriculum_floor, p.curriculum)
         shape = encoder_shape(task)
         self.latent = shape.latent
@@ -371,21 +435,24 @@ class BCPOAgent:
         """log pi_b(a | s, mu_phi(o)) of the last stochastic action (iw_clip > 0 only); the loop stores it."""
 
     # -- contexts -------------------------------------------------------------------------------------
-    def next_context(self, rng: np.random.Generator) -> float:
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
         """Sec. 6 "Context sampler": a cell ~ p_ctx (easy-first), then a context from that cell.  On a
         continuous range, with probability ``ctx_explore`` (always, before any context was observed) the
         context is uniform on the whole range instead; every drawn context is observed (clustered) at once,
-        so each context in the buffer has its cell before any batch is labelled."""
+        so each context in the buffer has its cell before any batch is labelled.  On a task with dims the
+        contexts are points and the cells ``PointCells``."""
         train = self.train_set
         if not train.discrete and (self.cells.n == 0 or rng.random() < self.p.ctx_explore):
-            kappa = float(rng.uniform(train.low, train.high))
+            kappa = train.sample(rng)
         else:
             kappa = self.cells.draw(int(rng.choice(self.cells.n, p=self.sampler.probs())), rng)
-        if self.cells.observe(kappa):
+        if self.cells.observe(kappa):  # type: ignore[arg-type]
             self.sampler.grow()
         return kappa
 
     def labels(self, context: torch.Tensor) -> torch.Tensor:
+        if self.task.dims:  # the stored context is the point itself (the dims' scales)
+            return self.cells.label(context)
         return self.cells.label(context[:, 0] / self.ctx_scale)
 
     # -- acting and the outer (SAC) step --------------------------------------------------------------
@@ -534,8 +601,8 @@ class BCPOAgent:
             f"{prefix}/beta": self.beta_at(step), f"{prefix}/steps": float(n)}
 
     def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> dict[str, float]:
-        self.sampler.record(int(self.labels(torch.tensor([[ep.kappa * self.ctx_scale]]))[0]),
-                            ep.episode_return)
+        stored = [list(ep.kappa)] if self.task.dims else [[ep.kappa * self.ctx_scale]]  # type: ignore[arg-type, operator]
+        self.sampler.record(int(self.labels(torch.tensor(stored))[0]), ep.episode_return)
         out, self._pending = self._pending, {}
         out["curriculum/n_bin"] = float(self.cells.n)  # N_bin(t), = N_eff (Sec. 6)
         out["ib/beta"] = self.beta_at(ep.step)  # from the first episode on, warm-up included (Fig. 6a)
@@ -657,7 +724,11 @@ class BCPOAgent:
                 continue
             mean, cov = zc.mean(0).tolist(), torch.cov(zc.T).reshape(self.latent, self.latent).tolist()
             sigma = sig[lab == c].mean(0).tolist()
-            out[f"latent/c{c}/kappa"] = float(self.cells.centers[c])
+            if self.task.dims:
+                out.update(context_metrics(f"latent/c{c}/kappa", as_context(self.cells.centers[c]),
+                                           self.task))
+            else:
+                out[f"latent/c{c}/kappa"] = float(self.cells.centers[c])
             out[f"latent/c{c}/n"] = float(zc.shape[0])
             for d in range(self.latent):
                 out[f"latent/c{c}/mean{d}"] = mean[d]

@@ -13,7 +13,7 @@ import torch
 from ..config import RunConfig, check
 from ..envs import TaskSpec
 from . import register
-from .base import TRAIN_CONTINUOUS, ContextSet, SACAgent
+from .base import TRAIN_CONTINUOUS, SACAgent, continuous_train_set
 
 
 @dataclass(frozen=True)
@@ -32,4 +32,4 @@ class DRConfig:
 @register("dr", DRConfig, "Domain randomization: kappa ~ U[0.75, 2.0] each episode (Tobin 2017)")
 def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> SACAgent:
     p: DRConfig = cfg.algo_params
-    return SACAgent(cfg, task, device, ContextSet(p.low, p.high))
+    return SACAgent(cfg, task, device, continuous_train_set(task, p.low, p.high))

@@ -37,7 +37,7 @@ from ..encoders import WINDOW, backbone, encoder_shape, flatten_window, window_f
 from ..envs import TaskSpec, make_env
 from ..sac import make_adam
 from . import register
-from .base import TRAIN_CONTINUOUS, ContextSet
+from .base import TRAIN_CONTINUOUS, continuous_train_set
 from .windowed import WindowedSACAgent
 
 
@@ -61,7 +61,7 @@ class MSEConfig:
 
 class MSEAgent(WindowedSACAgent):
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: MSEConfig) -> None:
-        super().__init__(cfg, task, device, ContextSet(p.low, p.high), task.context_dim)
+        super().__init__(cfg, task, device, continuous_train_set(task, p.low, p.high), task.context_dim)
         hidden = p.encoder_hidden or encoder_shape(task).hidden
         self.regressor = backbone(window_features(WINDOW, self.sar_dim), hidden, task.context_dim).to(device)
         self.reg_opt = make_adam(list(self.regressor.parameters()), p.lr, device)
@@ -69,7 +69,12 @@ class MSEAgent(WindowedSACAgent):
         nominal = np.asarray(env.context, dtype=np.float32)
         env.close()
         self.nominal = torch.as_tensor(nominal, device=device)
-        self.low, self.high = p.low, p.high
+        self.low: float | torch.Tensor = p.low
+        self.high: float | torch.Tensor = p.high
+        if task.dims:  # the context is the dims' scales (nominal 1): each normalised over its train range
+            lows, highs = task.box("train")
+            self.low = torch.tensor(lows, dtype=torch.float32, device=device)
+            self.high = torch.tensor(highs, dtype=torch.float32, device=device)
 
     def normalise(self, context: torch.Tensor) -> torch.Tensor:
         return 2 * (context / self.nominal - self.low) / (self.high - self.low) - 1
@@ -97,7 +102,9 @@ class MSEAgent(WindowedSACAgent):
         self.reg_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.reg_opt.step()
-        mae = (pred.detach() - self.normalise(b.context)).abs().mean() * (self.high - self.low) / 2
+        err = (pred.detach() - self.normalise(b.context)).abs()
+        mae = (err.mean() * (self.high - self.low) / 2 if isinstance(self.high, float)
+               else (err * (self.high - self.low) / 2).mean())  # per dim, in each dim's scale units
         return {"loss/sysid": loss.detach(), "train/sysid_kappa_mae": mae}
 
     def policy_modules(self) -> dict[str, torch.nn.Module]:

@@ -21,7 +21,7 @@ from ..config import RunConfig, check
 from ..encoders import WINDOW, flatten_window, window_features
 from ..envs import TaskSpec
 from . import register
-from .base import TRAIN_CONTINUOUS, ContextSet
+from .base import TRAIN_CONTINUOUS, Contexts, continuous_train_set
 from .windowed import WindowedSACAgent
 
 
@@ -39,7 +39,7 @@ class ObsAugConfig:
 
 
 class ObsAugAgent(WindowedSACAgent):
-    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet):
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: Contexts):
         sar = task.obs_dim + task.act_dim + 1
         super().__init__(cfg, task, device, train_set, window_features(WINDOW, sar))
 
@@ -50,4 +50,4 @@ class ObsAugAgent(WindowedSACAgent):
 @register("obsaug", ObsAugConfig, "ObsAug: SAC on (s, flattened k=10 (s,a,r) window) (Yang 2021; Cao 2022)")
 def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> ObsAugAgent:
     p: ObsAugConfig = cfg.algo_params
-    return ObsAugAgent(cfg, task, device, ContextSet(p.low, p.high))
+    return ObsAugAgent(cfg, task, device, continuous_train_set(task, p.low, p.high))

@@ -210,9 +210,10 @@ class PEARLAgent(SACAgent):
         self._lengths = torch.zeros(n_tasks, dtype=torch.long, device=device)
 
     # -- contexts ----------------------------------------------------------------------------------------
-    def next_context(self, rng: np.random.Generator) -> float:
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
         values = self.train_set.values
-        return float(values[int(rng.integers(len(values)))])
+        v = values[int(rng.integers(len(values)))]
+        return v if isinstance(v, tuple) else float(v)  # a point on a task with dims
 
     def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
         tid = self.train_set.values.index(ep.kappa)

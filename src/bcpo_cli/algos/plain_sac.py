@@ -15,7 +15,7 @@ import torch
 from ..config import RunConfig
 from ..envs import TaskSpec
 from . import register
-from .base import ContextSet, SACAgent
+from .base import ContextBox, ContextSet, SACAgent
 
 DEFAULT_TASK = ContextSet(1.0, 1.0, (1.0,))
 """The default environment: every scaled body at its nominal mass."""
@@ -30,4 +30,7 @@ class PlainSACConfig:
 
 @register("sac", PlainSACConfig, "Plain SAC on the default task, kappa = 1 (Fig. 3; Haarnoja 2018)")
 def build(cfg: RunConfig, task: TaskSpec, device: torch.device) -> SACAgent:
+    if task.dims:  # every dim at its nominal scale
+        one = (1.0,) * len(task.dims)
+        return SACAgent(cfg, task, device, ContextBox(one, one, (one,)))
     return SACAgent(cfg, task, device, DEFAULT_TASK)

@@ -21,7 +21,7 @@ from ..buffer import ReplayBuffer
 from ..config import RunConfig, check
 from ..envs import TaskSpec
 from . import register
-from .base import ContextSet, EpisodeInfo, SACAgent, discrete_train_set
+from .base import Contexts, EpisodeInfo, SACAgent, as_context, context_metrics, discrete_train_set
 
 
 @dataclass(frozen=True)
@@ -50,18 +50,19 @@ class RoundRobin:
 
 
 class RRAgent(SACAgent):
-    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet,
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: Contexts,
                  start: int = 0) -> None:
         super().__init__(cfg, task, device, train_set)
         self.cycle = RoundRobin(len(train_set.values), start)
         self.current = -1
 
-    def next_context(self, rng: np.random.Generator) -> float:
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
         self.current = self.cycle.next()
-        return float(self.train_set.values[self.current])
+        return as_context(self.train_set.values[self.current])
 
     def on_episode_end(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> Mapping[str, Any]:
-        return {"curriculum/index": float(self.current), "curriculum/kappa": ep.kappa}
+        return {"curriculum/index": float(self.current),
+                **context_metrics("curriculum/kappa", ep.kappa, self.task)}
 
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "rr": {"pos": self.cycle.pos, "current": self.current}}

@@ -100,7 +100,7 @@ from ..config import RunConfig, check
 from ..envs import TaskSpec, make_env
 from ..seeding import derive_seed
 from . import register
-from .base import ContextSet, EpisodeInfo, SACAgent, discrete_train_set
+from .base import Contexts, EpisodeInfo, SACAgent, as_context, context_metrics, discrete_train_set
 from .valuation import critic_value, probe_rollouts
 
 PROBE_SPLIT = 11
@@ -181,7 +181,7 @@ def space_step(
 
 
 class SPaCEAgent(SACAgent):
-    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet,
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: Contexts,
                  p: SPaCEConfig) -> None:
         super().__init__(cfg, task, device, train_set)
         self.p = p
@@ -204,10 +204,10 @@ class SPaCEAgent(SACAgent):
         self._envs: list[gym.Env] = []
 
     # -- choosing contexts ---------------------------------------------------------------------------------
-    def next_context(self, rng: np.random.Generator) -> float:
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
         self.current = int(self.order[self.pos % self.size])
         self.pos = (self.pos + 1) % self.size
-        return float(self.kappas[self.current])
+        return as_context(self.kappas[self.current])
 
     def iteration_done(self, step: int) -> bool:
         """Adaptive: one pass (``size`` episodes) since the iteration began; fixed: ``fixed_steps``."""
@@ -228,7 +228,7 @@ class SPaCEAgent(SACAgent):
         # The original's V(s0): the reset state of each instance (the same here, see the docstring).
         obs = []
         for env, k, seed in zip(envs, self.kappas, self.seeds, strict=True):
-            env.set_kappa(float(k))
+            env.set_kappa(as_context(k))
             obs.append(env.reset(seed=seed)[0])
         o = torch.as_tensor(np.stack(obs).astype(np.float32), device=self.device)
         return critic_value(self.sac, o).cpu().numpy().astype(np.float64)
@@ -262,8 +262,8 @@ class SPaCEAgent(SACAgent):
         out = {"curriculum/mean_value": s.mean, "curriculum/delta": min(s.delta, 1e30),
                "curriculum/grew": float(s.grew), "curriculum/iteration": float(self.iterations),
                "time/probe_env_steps": float(self.probe_env_steps)}
-        out.update({f"curriculum/instance{j}": float(self.kappas[i])
-                    for j, i in enumerate(self.order[: self.size])})
+        for j, i in enumerate(self.order[: self.size]):  # a point: one metric per dim
+            out.update(context_metrics(f"curriculum/instance{j}", as_context(self.kappas[i]), self.task))
         out.update({f"curriculum/value{i}": float(v) for i, v in enumerate(values)})
         return out
 

@@ -60,6 +60,12 @@ our critic does not see kappa and s0 does not depend on it, so V(s0) is the same
 episode's discounted return with the SAC discount, bootstrapped with the critic if the episode was
 truncated (see ``valuation.episode_value``): a Monte-Carlo sample of V^pi(s0; kappa).
 
+A task with several context dimensions (``[[dims]]``): ``p_nu`` is a Gaussian over the point with a
+diagonal covariance, ``nu = (mu_j, log sigma_j)`` per dim (``spdrl_update_diag``; the same update, its
+densities and KLs sums over the dims), each dim starting at ``N(mu0, sigma0^2)``, samples clipped to the
+training box, the target the Gaussian moment-matched to the uniform on the box (diagonal).  psclklnk/spdl
+fits a full covariance; ours keeps it diagonal, as the start and the target are.
+
 Start: ``N(mu0, sigma0^2) = N(1.0, 0.1^2)``, narrow around the nominal mass (kappa = 1, the unmodified
 task, our choice: the exact BCPO setting is not published; the original starts wide with a narrow
 target, here the target is the wide one).
@@ -86,7 +92,7 @@ from ..buffer import ReplayBuffer
 from ..config import RunConfig, check
 from ..envs import TaskSpec
 from . import register
-from .base import TRAIN_CONTINUOUS, ContextSet, EpisodeInfo, SACAgent
+from .base import TRAIN_CONTINUOUS, EpisodeInfo, SACAgent, continuous_train_set
 from .valuation import critic_value, episode_value
 
 
@@ -229,12 +235,81 @@ def spdrl_update(
     return m1, s1, info
 
 
+def diag_kl(m0: np.ndarray, s0: np.ndarray, m1: np.ndarray, s1: np.ndarray) -> float:
+    """KL(N(m0, diag s0^2) || N(m1, diag s1^2)): the sum of the dims' ``gauss_kl``."""
+    return float((np.log(s1 / s0) + (s0 * s0 + (m0 - m1) ** 2) / (2.0 * s1 * s1) - 0.5).sum())
+
+
+def diag_logpdf(x: np.ndarray, m: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """[n] log-densities of the rows of ``x`` [n, d] under N(m, diag s^2)."""
+    return (-np.log(s) - 0.5 * math.log(2.0 * math.pi) - (x - m) ** 2 / (2.0 * s * s)).sum(axis=1)
+
+
+def spdrl_update_diag(
+    mu: np.ndarray, sigma: np.ndarray, contexts: np.ndarray, values: np.ndarray,
+    target: tuple[np.ndarray, np.ndarray], alpha: float, eps: float, std_lower_bound: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray, UpdateInfo]:
+    """``spdrl_update`` for a Gaussian with diagonal covariance over points ``contexts`` [n, d]: the same
+    objective, constraint, solver and fallbacks, with x = (mu_1..d, log sigma_1..d)."""
+    c = np.asarray(contexts, dtype=float)
+    v = np.asarray(values, dtype=float)
+    mu, sigma = np.asarray(mu, dtype=float), np.asarray(sigma, dtype=float)
+    mt, st = (np.asarray(t, dtype=float) for t in target)
+    d = len(mu)
+    logp_old = diag_logpdf(c, mu, sigma)
+    so2 = sigma * sigma
+
+    def objective(x: np.ndarray) -> tuple[float, np.ndarray]:
+        m, s = x[:d], np.exp(x[d:])
+        z = c - m
+        rv = np.exp(diag_logpdf(c, m, s) - logp_old) * v
+        f = -rv.mean() + alpha * diag_kl(m, s, mt, st)
+        g_m = -(rv[:, None] * z).mean(0) / (s * s) + alpha * (m - mt) / (st * st)
+        g_s = -(rv[:, None] * (z * z / (s * s) - 1.0)).mean(0) + alpha * (s * s / (st * st) - 1.0)
+        return float(f), np.concatenate([g_m, g_s])
+
+    def kl_step(x: np.ndarray) -> float:
+        return diag_kl(mu, sigma, x[:d], np.exp(x[d:]))
+
+    def kl_step_jac(x: np.ndarray) -> np.ndarray:
+        m, s2 = x[:d], np.exp(2.0 * x[d:])
+        return np.concatenate([(m - mu) / s2, 1.0 - (so2 + (mu - m) ** 2) / s2])[None, :]
+
+    x0 = np.concatenate([mu, np.log(sigma)])
+    f0 = objective(x0)[0]
+    lb = math.log(std_lower_bound)
+    res = minimize(
+        objective, x0, jac=True, hess=BFGS(), method="trust-constr",
+        constraints=[NonlinearConstraint(kl_step, -np.inf, eps, jac=kl_step_jac, hess=BFGS())],
+        bounds=Bounds([-np.inf] * d + [lb] * d, [np.inf] * (2 * d)),
+        options={"gtol": 1e-4, "xtol": 1e-6},
+    )
+    x = np.concatenate([res.x[:d], np.maximum(res.x[d:], lb)])
+    for _ in range(60):  # pull an overshoot (solver tolerance) back inside the trust region
+        if kl_step(x) <= eps:
+            break
+        x = x0 + 0.5 * (x - x0)
+    f1 = objective(x)[0]
+    ok = kl_step(x) <= eps and np.isfinite(f1) and (bool(res.success) or f1 < f0)
+    if not ok:
+        x, f1 = x0, f0
+    m1, s1 = x[:d].copy(), np.exp(x[d:])
+    info = UpdateInfo(kl_step(x), diag_kl(m1, s1, mt, st), f0, f1, bool(res.success), bool(ok))
+    return m1, s1, info
+
+
 class SPDRLAgent(SACAgent):
     def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, p: SPDRLConfig) -> None:
-        super().__init__(cfg, task, device, ContextSet(p.low, p.high))
+        super().__init__(cfg, task, device, continuous_train_set(task, p.low, p.high))
         self.p = p
-        self.mu, self.sigma = p.mu0, p.sigma0
-        self.contexts: list[float] = []
+        self.mu: Any = p.mu0
+        self.sigma: Any = p.sigma0
+        self.target: tuple[Any, Any] = p.target
+        if task.dims:  # one (mu, sigma) per dim: a diagonal Gaussian over the point (module doc)
+            lows, highs = (np.asarray(b, dtype=float) for b in task.box("train"))
+            self.mu, self.sigma = np.full(len(lows), p.mu0), np.full(len(lows), p.sigma0)
+            self.target = 0.5 * (lows + highs), (highs - lows) / math.sqrt(12.0)
+        self.contexts: list[Any] = []
         self.values: list[float] = []
         self.start = cfg.sac.warmup_steps
         """The teacher's clock starts when the warm-up ends (module doc)."""
@@ -247,8 +322,15 @@ class SPDRLAgent(SACAgent):
         self.data_steps = 0
         """Env steps of the episodes in the context buffer (reset with it)."""
 
-    def next_context(self, rng: np.random.Generator) -> float:
+    def next_context(self, rng: np.random.Generator) -> float | tuple[float, ...]:
+        if self.task.dims:
+            return self.train_set.clip(rng.normal(self.mu, self.sigma))  # type: ignore[union-attr]
         return float(np.clip(rng.normal(self.mu, self.sigma), self.p.low, self.p.high))
+
+    def _kl_target(self) -> float:
+        if self.task.dims:
+            return diag_kl(self.mu, self.sigma, *self.target)
+        return gauss_kl(self.mu, self.sigma, *self.target)
 
     def episode_value(self, ep: EpisodeInfo, buffer: ReplayBuffer) -> float:
         if self.p.value == "critic":
@@ -276,28 +358,38 @@ class SPDRLAgent(SACAgent):
 
     def _iterate(self) -> dict[str, float]:
         c, v = np.asarray(self.contexts), np.asarray(self.values)
-        p, target = self.p, self.p.target
+        p, target = self.p, self.target
         mean_v = float(v.mean()) if len(v) else 0.0
         alpha, kl_step, updated = 0.0, 0.0, 0.0
         if self.iteration >= p.offset and len(c) >= p.min_episodes and self.data_steps >= p.min_steps:
             self.contexts, self.values, self.data_steps = [], [], 0  # reset on read
             self.updates += 1
-            kl_t = gauss_kl(self.mu, self.sigma, *target)
+            kl_t = self._kl_target()
             alpha = alpha_schedule(self.iteration - p.offset + 1, mean_v, kl_t, p.zeta, p.alpha_offset)
-            self.mu, self.sigma, info = spdrl_update(self.mu, self.sigma, c, v, target, alpha, p.eps,
-                                                     p.std_lower_bound)
+            update = spdrl_update_diag if self.task.dims else spdrl_update
+            self.mu, self.sigma, info = update(self.mu, self.sigma, c, v, target, alpha, p.eps,  # type: ignore[operator]
+                                               p.std_lower_bound)
             kl_step, updated = info.kl_step, float(info.accepted)
+        if self.task.dims:
+            dims = self.task.dims
+            dist = {**{f"curriculum/mu/{d.name}": float(m) for d, m in zip(dims, self.mu, strict=True)},
+                    **{f"curriculum/sigma/{d.name}": float(s) for d, s in zip(dims, self.sigma, strict=True)}}
+        else:
+            dist = {"curriculum/mu": self.mu, "curriculum/sigma": self.sigma}
         return {
-            "curriculum/mu": self.mu, "curriculum/sigma": self.sigma,
-            "curriculum/kl_target": gauss_kl(self.mu, self.sigma, *target), "curriculum/alpha": alpha,
+            **dist,
+            "curriculum/kl_target": self._kl_target(), "curriculum/alpha": alpha,
             "curriculum/kl_step": kl_step, "curriculum/mean_value": mean_v,
             "curriculum/n_contexts": float(len(c)), "curriculum/updated": updated,
             "curriculum/iteration": float(self.iteration), "curriculum/teacher_updates": float(self.updates),
         }
 
     def state_dict(self) -> dict[str, Any]:
+        vec = self.task.dims  # a diagonal Gaussian's parameters as lists
         return {**super().state_dict(), "spdrl": {
-            "mu": self.mu, "sigma": self.sigma, "iteration": self.iteration, "updates": self.updates,
+            "mu": list(map(float, self.mu)) if vec else self.mu,
+            "sigma": list(map(float, self.sigma)) if vec else self.sigma,
+            "iteration": self.iteration, "updates": self.updates,
             "contexts": list(self.contexts), "values": list(self.values), "data_steps": self.data_steps,
         }}
 
@@ -305,7 +397,10 @@ class SPDRLAgent(SACAgent):
         super().load_state_dict(state)
         s = state["spdrl"]
         self.mu, self.sigma, self.iteration, self.updates = s["mu"], s["sigma"], s["iteration"], s["updates"]
-        self.contexts, self.values = list(s["contexts"]), list(s["values"])
+        if self.task.dims:
+            self.mu, self.sigma = np.asarray(self.mu, dtype=float), np.asarray(self.sigma, dtype=float)
+        self.contexts = [tuple(c) if isinstance(c, list) else c for c in s["contexts"]]
+        self.values = list(s["values"])
         self.data_steps = s.get("data_steps", 0)  # checkpoints before issue 21 have none
 
 

@@ -26,6 +26,7 @@ import torch
 
 from ..buffer import ReplayBuffer
 from ..sac import SAC
+from .base import as_context
 
 
 @torch.no_grad()
@@ -70,7 +71,7 @@ def probe_rollouts(
     n = len(envs)
     obs = []
     for env, k, s in zip(envs, kappas, seeds, strict=True):
-        env.set_kappa(float(k))
+        env.set_kappa(as_context(k))
         obs.append(env.reset(seed=int(s))[0])
     obs_np = np.stack(obs).astype(np.float32)
     space = envs[0].action_space

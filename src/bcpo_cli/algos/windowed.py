@@ -21,7 +21,7 @@ from ..config import RunConfig
 from ..encoders import WINDOW
 from ..envs import TaskSpec
 from ..sac import SACBatch
-from .base import ContextSet, SACAgent
+from .base import Contexts, SACAgent
 
 
 class WindowedSACAgent(SACAgent):
@@ -29,7 +29,7 @@ class WindowedSACAgent(SACAgent):
 
     window = WINDOW
 
-    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: ContextSet,
+    def __init__(self, cfg: RunConfig, task: TaskSpec, device: torch.device, train_set: Contexts,
                  feature_dim: int) -> None:
         # SACAgent builds the SAC for obs_dim inputs; build it here for the augmented input instead.
         self.feature_dim = feature_dim

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -10,10 +12,12 @@ from rich.table import Table
 from ..algos import ALGOS
 from ..algos.base import has_code
 from ..config import ConfigError
-from ..envs import TASKS
+from ..envs import TASKS, TaskSpec
+from ..limits import MAX_ROLLOUTS
 from ..policy import PolicyError, run_config
 from ..posthoc import (
     CONTEXTS,
+    PAIR_SPLIT,
     STRESS_PER_KAPPA,
     STRESS_POINTS,
     STRESS_SPLIT,
@@ -103,8 +107,9 @@ def eval_cmd(
 
 
 def stress_cmd(
-    kappa: str = typer.Option(
-        "0.1:5.0", "--kappa", help=f"kappa grid A:B[:N], N evenly spaced values (default {STRESS_POINTS})."
+    kappa: str | None = typer.Option(
+        None, "--kappa", help=f"kappa grid A:B[:N], N evenly spaced values (default 0.1:5.0:{STRESS_POINTS}; "
+        "a task with dims: each dim's own stress range, N values each)."
     ),
     episodes: int = typer.Option(
         STRESS_PER_KAPPA, "--episodes", help="Rollouts per kappa (default: 5, see docs)."
@@ -121,13 +126,17 @@ def stress_cmd(
 ) -> None:
     """The stress test of Fig. 5: every finished run (or those matching the filters) on a kappa grid far
     beyond training, stored as split 'stress' ('stress@<mode>' with --latent); runs that already hold it
-    are skipped (--force: again)."""
+    are skipped (--force: again).  A run on a task with dims is rolled out along each dim (the others
+    nominal) and, if its task names a stress_pair, on that pair's 2-D grid too (split 'stress2d')."""
     try:
-        plan = EvalPlan(STRESS_SPLIT, grid=KappaGrid.parse(kappa), episodes=episodes, latent=latent,
-                        stress=True)
+        grid = KappaGrid.parse(kappa or "0.1:5.0")
+        plan = EvalPlan(STRESS_SPLIT, grid=grid, episodes=episodes, latent=latent, stress=True,
+                        own_ranges=kappa is None)
+        pair = dataclasses.replace(plan, label=PAIR_SPLIT, pair=True)
     except ConfigError as e:
         bad_input(str(e))
     _run_plan(plan, run, algo, env, tag, db, device, artifacts, force)
+    _run_plan(pair, run, algo, env, tag, db, device, artifacts, force)
 
 
 def select_runs(
@@ -157,7 +166,20 @@ def _holds_grid(store: ResultStore, rec: RunRecord, plan: EvalPlan) -> bool:
     except ConfigError:
         return False
     return already_evaluated(store, rec, stored_split(plan.label, cfg, plan.latent, plan.stress),
-                             plan.grid_kappas())
+                             plan.kappas(None, cfg.taskspec))
+
+
+def _spec(rec: RunRecord) -> TaskSpec | None:
+    try:
+        return run_config(rec.config_json).taskspec
+    except ConfigError:
+        return None
+
+
+def _stress_pair(rec: RunRecord) -> tuple[str, ...] | None:
+    """The run's task's stress_pair (None: its task has no dims; () dims without a pair)."""
+    spec = _spec(rec)
+    return None if spec is None or not spec.dims else spec.stress_pair
 
 
 def _run_plan(
@@ -169,6 +191,10 @@ def _run_plan(
     store = open_existing_store(db)
     try:
         recs = select_runs(store, refs, algo, env, tag)
+        if plan.pair:  # the 2-D grids: only runs whose task names a stress_pair have one (quiet if none)
+            recs = [r for r in recs if _stress_pair(r)]
+            if not recs:
+                return
         if not recs:
             console.print("no COMPLETED run matches; nothing to evaluate")
             return
@@ -186,6 +212,10 @@ def _run_plan(
                           f"{', '.join(sorted(CODED))} runs (select them with --algo)")
             # never the training-time rows: a label the run trained with is stored as <label>@posthoc
             split = stored_split(plan.label, cfg, plan.latent, plan.stress)
+            if plan.n_rollouts(cfg.taskspec) > MAX_ROLLOUTS:
+                bad_input(f"run {rec.id}: {plan.n_rollouts(cfg.taskspec):,} rollouts on its task's "
+                          f"{cfg.taskspec.ndim} dims; valid: at most {MAX_ROLLOUTS:,} (fewer --episodes "
+                          "or grid points)")
             if force or not already_evaluated(store, rec, split, plan.kappas(agent.train_set, cfg.taskspec)):
                 todo.append(rec)
                 splits.add(split)
@@ -197,13 +227,18 @@ def _run_plan(
             return
         results: list[EvalResult] = []
         what = f"kappa {plan.grid}" if plan.grid else f"{plan.contexts} contexts"
-        console.print(f"evaluating {len(recs)} run(s) on {what}: {plan.n_rollouts()} rollouts each, "
+        if plan.pair:
+            what = "the 2-D grid of each task's stress_pair"
+        elif plan.grid and plan.own_ranges and any(_stress_pair(r) is not None for r in recs):
+            what += " (a task with dims: along each dim's own stress range)"
+        n_each = sorted({plan.n_rollouts(_spec(r)) for r in recs})
+        console.print(f"evaluating {len(recs)} run(s) on {what}: {'/'.join(map(str, n_each))} rollouts each, "
                       f"stored as split {' / '.join(map(repr, sorted(splits)))}")
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=console) as bar:
             for rec in recs:
                 tid = bar.add_task(f"run {rec.id} {rec.algo}/{rec.env} s{rec.seed}",
-                                   total=plan.n_rollouts())
+                                   total=plan.n_rollouts(_spec(rec)))
                 try:
                     res = evaluate_run(store, rec, plan, root, dev,
                                        lambda n, t=tid: bar.advance(t, n))

@@ -38,15 +38,15 @@ def check(
         out.print_json(json.dumps([{**r.__dict__, "ok": r.ok, "takes_effect": r.takes_effect}
                                    for r in rows], default=str))
     else:
-        t = Table(title=f"task {spec.name}: context at its stress ends, κ ∈ [{rows[0].ends[0]:g}, "
-                        f"{rows[0].ends[1]:g}]")
-        for c in ("dimension", "scales", "field error", "reset error", "divergence (low, high end)",
-                  "verdict"):
+        t = Table(title=f"task {spec.name}: each context dimension at its stress ends"
+                        + (" (the other dims nominal)" if len(rows) > 1 else ""))
+        for c in ("dimension", "scales", "ends", "field error", "reset error",
+                  "divergence (low, high end)", "verdict"):
             t.add_column(c, overflow="fold", no_wrap=c == "verdict")  # folds, never "…"
         for r in rows:
             field = "n/a" if math.isnan(r.field_error) else f"{r.field_error:.2g}"
             verdict = ("ok" if r.ok else "does nothing" if not r.takes_effect else "wrong fields")
-            t.add_row(r.name, r.what, field, f"{r.reset_error:.2g}",
+            t.add_row(r.name, r.what, f"{r.ends[0]:g}, {r.ends[1]:g}", field, f"{r.reset_error:.2g}",
                       f"{r.divergence[0]:.3g}, {r.divergence[1]:.3g} ({r.steps} steps)", verdict)
         out.print(t)
         out.print(f"field and reset errors must be <= {FIELD_TOL:g} (against a model compiled from the "

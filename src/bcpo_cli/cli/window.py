@@ -29,14 +29,15 @@ from .common import bad_input
 def random_buffer(env: str | TaskSpec, episodes: int, horizon: int, seed: int) -> ReplayBuffer:
     """``episodes`` uniform-random-action episodes per discrete training context."""
     task = resolve_task(env)
-    buf = ReplayBuffer(episodes * len(task.discrete_train) * horizon + 1, task.obs_dim, task.act_dim,
+    contexts = task.discrete_points if task.dims else task.discrete_train
+    buf = ReplayBuffer(episodes * len(contexts) * horizon + 1, task.obs_dim, task.act_dim,
                        task.context_dim, "cpu")
     rng = np.random.default_rng(seed)
     e = make_env(task, max_episode_steps=horizon)
     n = 0
     for _ in range(episodes):
-        for kappa in task.discrete_train:
-            e.set_kappa(float(kappa))
+        for kappa in contexts:
+            e.set_kappa(kappa)
             obs, _ = e.reset(seed=seed * 100_003 + n)
             n += 1
             start, done = buf.t, False
@@ -69,10 +70,16 @@ def window(
                   "2 <= horizon <= 100,000, 4 <= per_context <= 100,000")
     torch.manual_seed(seed)
     buf = random_buffer(task, episodes, horizon, seed)
-    values = torch.as_tensor(task.discrete_train, dtype=torch.float32)
-    n = len(values)
-    kappa = buf.get(torch.arange(buf.t)).context[:, 0] / float(make_env(task).context[0])
-    labels = (kappa.unsqueeze(1) - values).abs().argmin(1)
+    context = buf.get(torch.arange(buf.t)).context
+    if task.dims:  # the context is the point itself: its label is the nearest discrete point
+        points = torch.as_tensor(task.discrete_points, dtype=torch.float32)
+        n = len(points)
+        labels = torch.cdist(context, points).argmin(1)
+    else:
+        values = torch.as_tensor(task.discrete_train, dtype=torch.float32)
+        n = len(values)
+        kappa = context[:, 0] / float(make_env(task).context[0])
+        labels = (kappa.unsqueeze(1) - values).abs().argmin(1)
     g = torch.Generator().manual_seed(seed)
     idx = torch.cat([torch.nonzero(labels == c).squeeze(1)[
         torch.randperm(int((labels == c).sum()), generator=g)[:per_context]] for c in range(n)])

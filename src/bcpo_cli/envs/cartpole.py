@@ -27,12 +27,15 @@ Per-step reward in [0, 1]::
 so 500 is the ceiling of a 500-step episode.  The episode terminates when the cart leaves the track
 (``|x| > x_threshold``) or the pole spins faster than ``theta_dot_threshold`` (cloud_edge's failure test),
 and is truncated (not terminated) after ``max_episode_steps``.
-The context ``kappa`` multiplies pole mass, pole length and cart mass together.
+The context ``kappa`` multiplies pole mass, pole length and cart mass together; with ``params`` (a task
+file's ``[[dims]]``, ``envs.tasks.CARTPOLE_PARAMS``) each named parameter has its own scale, the others
+stay nominal, and the context is the vector of those scales.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -56,8 +59,11 @@ class ContextualCartPole(gym.Env):
     x_threshold = 0.3  # m, Quanser track half-length (cloud_edge)
     theta_dot_threshold = 15.0  # rad/s
 
-    def __init__(self, kappa: float = 1.0, max_episode_steps: int = 500) -> None:
+    def __init__(self, kappa: float | Sequence[float] = 1.0, max_episode_steps: int = 500,
+                 params: Sequence[str] = ()) -> None:
         self.max_episode_steps = max_episode_steps
+        self.params = tuple(params)
+        """The parameters with their own scale (``[[dims]]``); empty: one kappa scales all three."""
         self._t = 0
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -65,18 +71,31 @@ class ContextualCartPole(gym.Env):
         self.set_kappa(kappa)
 
     # -- context -----------------------------------------------------------------------------------------
-    def set_kappa(self, kappa: float) -> None:
-        """Scale pole mass, pole length and cart mass by ``kappa``; takes effect immediately."""
-        if not kappa > 0:
+    def set_kappa(self, kappa: float | Sequence[float]) -> None:
+        """Scale pole mass, pole length and cart mass by ``kappa`` (with ``params``: a point, one scale per
+        parameter, or one number for all); takes effect immediately."""
+        if self.params:
+            scales = np.broadcast_to(np.asarray(kappa, dtype=float), (len(self.params),)).copy()
+            if not (scales > 0).all():
+                raise ValueError(f"every scale must be > 0, got {scales.tolist()}")
+            self.scales = scales
+            by = dict(zip(self.params, scales.tolist(), strict=True))
+            self.mass_pole = NOMINAL_POLE_MASS * by.get("pole_mass", 1.0)
+            self.length = NOMINAL_POLE_LENGTH * by.get("pole_length", 1.0)
+            self.mass_cart = NOMINAL_CART_MASS * by.get("cart_mass", 1.0)
+            return
+        if not kappa > 0:  # type: ignore[operator]
             raise ValueError(f"kappa must be > 0, got {kappa}")
-        self.kappa = float(kappa)
+        self.kappa = float(kappa)  # type: ignore[arg-type]
         self.mass_pole = NOMINAL_POLE_MASS * kappa
         self.length = NOMINAL_POLE_LENGTH * kappa
         self.mass_cart = NOMINAL_CART_MASS * kappa
 
     @property
     def context(self) -> np.ndarray:
-        """The physical context vector (pole mass, pole length, cart mass)."""
+        """The physical context vector (pole mass, pole length, cart mass); with ``params``, their scales."""
+        if self.params:
+            return self.scales.copy()
         return np.array([self.mass_pole, self.length, self.mass_cart])
 
     # -- gym API -----------------------------------------------------------------------------------------

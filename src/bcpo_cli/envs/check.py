@@ -2,7 +2,8 @@
 
 Contextual-RL users report contexts that silently do nothing or the wrong thing (CARL #126 and #137;
 brax #446: randomisation drawn once when the env is wrapped, not per episode; CARL's Brax friction set in
-one column only).  For a task's context at each end of its stress range this measures:
+one column only).  For a task's context at each end of its stress range (a task with dims: each dim at
+its own stress ends, the other dims nominal, one row per dim) this measures:
 
 1. **Fields** (MuJoCo tasks): every field the targets scale, and what MuJoCo derives from them at
    ``mj_setConst`` (subtree masses, inverse weights, actuator acceleration), against a model compiled
@@ -24,11 +25,13 @@ Imports nothing of bcpo-cli outside ``envs``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .targets import Target
 from .tasks import TaskError, TaskSpec, build_env
 
 FIELD_TOL = 1e-9
@@ -98,17 +101,17 @@ def _diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> float:
     return max(float(np.abs(a[k] - b[k]).max()) if a[k].size else 0.0 for k in a)
 
 
-def _at(env: Any, kappa: float, seed: int = 0) -> Any:
+def _at(env: Any, kappa: Any, seed: int = 0) -> Any:
     env.set_kappa(kappa)
     return env.reset(seed=seed)[0]
 
 
-def reference_fields(spec: TaskSpec, env: Any, kappa: float) -> dict[str, np.ndarray]:
-    """The fields of a model compiled from the task's XML with every target edited by hand (× kappa)."""
+def reference_fields(targets: Sequence[Target], env: Any, kappa: float) -> dict[str, np.ndarray]:
+    """The fields of a model compiled from the task's XML with every target edited by hand (x kappa)."""
     import mujoco
 
     s = mujoco.MjSpec.from_file(env.unwrapped.fullpath)
-    for t in spec.targets:
+    for t in targets:
         if t.kind == "gravity":
             s.option.gravity = np.array(s.option.gravity) * kappa
         for name in t.names:
@@ -134,7 +137,7 @@ def reference_fields(spec: TaskSpec, env: Any, kappa: float) -> dict[str, np.nda
     return _model_fields(s.compile())
 
 
-def _trajectory(env: Any, kappa: float, actions: np.ndarray) -> np.ndarray:
+def _trajectory(env: Any, kappa: Any, actions: np.ndarray) -> np.ndarray:
     obs = [np.asarray(_at(env, kappa), dtype=float)]
     for a in actions:
         o, _, term, trunc, _ = env.step(a)
@@ -145,62 +148,76 @@ def _trajectory(env: Any, kappa: float, actions: np.ndarray) -> np.ndarray:
 
 
 def check_task(spec: TaskSpec, steps: int = STEPS) -> list[DimCheck]:
-    """Fields, resets and dynamics of ``spec``'s context at its stress ends (one row per dimension);
-    ``steps = 0`` skips the dynamics (``divergence`` nan), as ``bcpo train`` does before a file task."""
-    lo, hi = spec.stress_range
+    """Fields, resets and dynamics of ``spec``'s context at its stress ends, one row per dimension (a
+    task with dims: each dim at its own stress ends, the others nominal); ``steps = 0`` skips the
+    dynamics (``divergence`` nan), as ``bcpo train`` does before a file task."""
     env = build_env(spec)
     try:
-        mujoco_task = _model(env) is not None and spec.targets
-        # 1. fields against the hand-edited model (a non-MuJoCo task has none: n/a)
-        _at(env, 1.0)
-        nominal = _snapshot(env)
-        errors = []
-        for k in (lo, hi):
-            _at(env, k)
-            if mujoco_task:
-                errors.append(_diff(_snapshot(env), reference_fields(spec, env, k)))
-        field_error = max(errors) if errors else float("nan")
-        # 2. resets: no compounding, a new context at each reset
-        _at(env, lo)
-        after_a = _snapshot(env)
-        _at(env, hi)
-        after_b = _snapshot(env)
-        env.reset(seed=1)
-        again = _snapshot(env)
-        want_a = _scaled(spec, env, nominal, lo, mujoco_task)
-        want_b = _scaled(spec, env, nominal, hi, mujoco_task)
-        reset_error = max(_diff(after_a, want_a), _diff(after_b, want_b), _diff(again, want_b))
-        # 3. dynamics: the same actions from the same start at kappa = 1 and at each end
-        if steps == 0:
-            return [DimCheck("kappa", _what(spec), (lo, hi), field_error, reset_error,
-                             (math.nan, math.nan), 0)]
-        rng = np.random.default_rng(0)
-        space = env.action_space
-        actions = rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(space.dtype)
-        base = _trajectory(env, 1.0, actions)
-        div = []
-        for k in (lo, hi):
-            other = _trajectory(env, k, actions)
-            n = min(len(base), len(other))
-            div.append(float(np.linalg.norm(base[:n] - other[:n], axis=1).max()))
-        n_steps = len(base) - 1
+        return [_check_dim(spec, env, j, steps) for j in (range(len(spec.dims)) if spec.dims else [None])]
     finally:
         env.close()
-    return [DimCheck("kappa", _what(spec), (lo, hi), field_error, reset_error, (div[0], div[1]), n_steps)]
 
 
-def _what(spec: TaskSpec) -> str:
-    if spec.targets:
-        return "; ".join(f"{t.kind} {', '.join(t.names) or '(vector)'}" for t in spec.targets)
+def _check_dim(spec: TaskSpec, env: Any, j: int | None, steps: int) -> DimCheck:
+    """One row of ``check_task``: dimension ``j`` of a task with dims, or (None) the task's one kappa."""
+    dim = spec.dims[j] if j is not None else None
+    name, targets = (dim.name, dim.targets) if dim else ("kappa", spec.targets)
+    lo, hi = dim.stress if dim else spec.stress_range
+
+    def point(k: float) -> Any:  # the context with this dimension at k, every other one nominal
+        if j is None:
+            return k
+        p = [1.0] * len(spec.dims)
+        p[j] = k
+        return tuple(p)
+
+    mujoco_task = _model(env) is not None and bool(targets)
+    # 1. fields against the hand-edited model (a non-MuJoCo task has none: n/a)
+    _at(env, 1.0)
+    nominal = _snapshot(env)
+    errors = []
+    for k in (lo, hi):
+        _at(env, point(k))
+        if mujoco_task:
+            errors.append(_diff(_snapshot(env), reference_fields(targets, env, k)))
+    field_error = max(errors) if errors else float("nan")
+    # 2. resets: no compounding, a new context at each reset
+    _at(env, point(lo))
+    after_a = _snapshot(env)
+    _at(env, point(hi))
+    after_b = _snapshot(env)
+    env.reset(seed=1)
+    again = _snapshot(env)
+
+    def want(k: float) -> dict[str, np.ndarray]:  # the hand-edited model's fields, else nominal x point
+        if mujoco_task:
+            return reference_fields(targets, env, k)
+        return {"context": nominal["context"] * np.asarray(point(k))}
+
+    want_b = want(hi)
+    reset_error = max(_diff(after_a, want(lo)), _diff(after_b, want_b), _diff(again, want_b))
+    what = _what(spec, targets, dim.name if dim else "")
+    if steps == 0:
+        return DimCheck(name, what, (lo, hi), field_error, reset_error, (math.nan, math.nan), 0)
+    # 3. dynamics: the same actions from the same start at the nominal context and at each end
+    rng = np.random.default_rng(0)
+    space = env.action_space
+    actions = rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(space.dtype)
+    base = _trajectory(env, 1.0, actions)
+    div = []
+    for k in (lo, hi):
+        other = _trajectory(env, point(k), actions)
+        n = min(len(base), len(other))
+        div.append(float(np.linalg.norm(base[:n] - other[:n], axis=1).max()))
+    return DimCheck(name, what, (lo, hi), field_error, reset_error, (div[0], div[1]), len(base) - 1)
+
+
+def _what(spec: TaskSpec, targets: Sequence[Target], param: str = "") -> str:
+    if targets:
+        return "; ".join(f"{t.kind} {', '.join(t.names) or '(vector)'}" for t in targets)
+    if param:  # a built-in model's own parameter (a cartpole dim)
+        return f"{spec.builtin} {param}"
     return spec.builtin or spec.entry_point or spec.name
-
-
-def _scaled(spec: TaskSpec, env: Any, nominal: dict[str, np.ndarray], kappa: float,
-            mujoco_task: bool) -> dict[str, np.ndarray]:
-    """What the fields must be at ``kappa``: the hand-edited model's (MuJoCo), else nominal × kappa."""
-    if mujoco_task:
-        return reference_fields(spec, env, kappa)
-    return {"context": nominal["context"] * kappa}
 
 
 def check_context(spec: TaskSpec) -> None:

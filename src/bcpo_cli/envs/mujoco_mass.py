@@ -93,47 +93,63 @@ class ScaledMujocoEnv(gym.Wrapper):
     """Wrap a gymnasium MuJoCo env so that ``set_kappa`` scales ``targets`` before the next reset.
 
     Each target (``bcpo_cli.envs.targets.Target``) multiplies one kind of model field of its named elements
-    by kappa, all from a saved nominal copy; several targets scale together (one kappa)."""
+    by kappa, all from a saved nominal copy; several targets scale together (one kappa).  With ``dims``
+    (one tuple of targets per context dimension, a task file's ``[[dims]]``) each dimension's targets
+    scale by its own entry of the context point, and ``context`` is that point; no element may belong to
+    two dims (the task file refuses it), so each field is nominal x its one dim's scale."""
 
-    def __init__(self, env: gym.Env, targets: Sequence[Any], kappa: float = 1.0) -> None:
+    def __init__(self, env: gym.Env, targets: Sequence[Any], kappa: float | Sequence[float] = 1.0,
+                 dims: Sequence[Sequence[Any]] = ()) -> None:
         super().__init__(env)
         model = env.unwrapped.model  # type: ignore[attr-defined]
-        self.targets = tuple(targets)
-        self._rows = {t.kind: _rows(model, t.kind, t.names) for t in self.targets
-                      if t.kind != "gravity"}
+        self.dims = tuple(tuple(g) for g in dims)
+        self.targets = tuple(t for g in self.dims for t in g) if self.dims else tuple(targets)
+        groups = self.dims or (self.targets,)
+        self._groups = [[(t.kind, None if t.kind == "gravity" else _rows(model, t.kind, t.names))
+                         for t in g] for g in groups]
+        """Per dimension: (kind, the rows of its field(s) it scales) of each of its targets."""
         self._nominal = {f: getattr(model, f).copy() for t in self.targets
                          for f in _KINDS[t.kind][0].split()}
         self._gravity0 = model.opt.gravity.copy()
-        self.kappa = float(kappa)
-        self._pending = True
+        self.scales = np.ones(len(groups))
+        self.set_kappa(kappa)
 
     @property
     def bodies(self) -> tuple[str, ...]:
         return next((t.names for t in self.targets if t.kind == "body_mass"), ())
 
-    def set_kappa(self, kappa: float) -> None:
-        """Choose the scale applied at the next ``reset``."""
-        if not kappa > 0:
-            raise ValueError(f"kappa must be > 0, got {kappa}")
-        self.kappa = float(kappa)
+    def set_kappa(self, kappa: float | Sequence[float]) -> None:
+        """Choose the scale applied at the next ``reset``: one number, or (with ``dims``) a point of one
+        scale per dimension (a number then scales every dimension)."""
+        if self.dims:
+            scales = np.broadcast_to(np.asarray(kappa, dtype=float), self.scales.shape).copy()
+            if not (scales > 0).all():
+                raise ValueError(f"every scale must be > 0, got {scales.tolist()}")
+            self.scales, self.kappa = scales, tuple(scales.tolist())
+        else:
+            if not kappa > 0:  # type: ignore[operator]
+                raise ValueError(f"kappa must be > 0, got {kappa}")
+            self.kappa = float(kappa)  # type: ignore[arg-type]
+            self.scales = np.array([self.kappa])
         self._pending = True
 
     @property
     def context(self) -> np.ndarray:
-        return np.array([self.kappa])
+        return self.scales.copy()
 
     def _apply(self) -> None:
         model = self.env.unwrapped.model  # type: ignore[attr-defined]
         data = self.env.unwrapped.data  # type: ignore[attr-defined]
-        for t in self.targets:
-            if t.kind == "gravity":
-                model.opt.gravity[:] = self._gravity0 * self.kappa
-                continue
-            rows = self._rows[t.kind]
-            for f in _KINDS[t.kind][0].split():
-                field, nominal = getattr(model, f), self._nominal[f]
-                field[:] = nominal
-                field[rows] = nominal[rows] * self.kappa
+        for f, nominal in self._nominal.items():
+            getattr(model, f)[:] = nominal
+        model.opt.gravity[:] = self._gravity0
+        for group, scale in zip(self._groups, self.scales.tolist(), strict=True):
+            for kind, rows in group:
+                if kind == "gravity":
+                    model.opt.gravity[:] = self._gravity0 * scale
+                    continue
+                for f in _KINDS[kind][0].split():
+                    getattr(model, f)[rows] = self._nominal[f][rows] * scale
         # Masses, gears and damping enter body_subtreemass, dof_invweight0 and actuator_acc0, which only
         # mj_setConst recomputes (at qpos0, overwriting mjData: hence before reset).
         mujoco.mj_setConst(model, data)

@@ -25,3 +25,21 @@ class Target:
 
     kind: str
     names: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Dim:
+    """One independent dimension of a task's context (a task file's ``[[dims]]`` table): its own scale of
+    its own targets, with its own context sets.  A MuJoCo task's dims name ``targets``; a built-in model's
+    dims name one of its own parameters (``name``, e.g. CartPole's ``pole_mass``) and have none.
+
+    The context of a task with dims is the vector of the dims' scales, in file order; the training
+    distribution is the product of the ``train`` ranges, the discrete set the product of the ``discrete``
+    values (or the file's own points), and so on for ``test`` and ``stress`` (``docs/tasks.md``)."""
+
+    name: str
+    targets: tuple[Target, ...]
+    train: tuple[float, float]
+    discrete: tuple[float, ...]
+    test: tuple[float, float]
+    stress: tuple[float, float]

@@ -14,17 +14,18 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.metadata
+import itertools
 import math
 import stat
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import tomllib
 
-from .targets import TARGET_KINDS, Target
+from .targets import TARGET_KINDS, Dim, Target
 
 # Context sets of the paper (Sec. 7.1 "Task and context specifications").
 TRAIN_RANGE: tuple[float, float] = (0.75, 2.0)
@@ -42,6 +43,24 @@ proportional to kappa) and episodes truncated at ``max_episode_steps`` (docs/tas
 BUILTINS: tuple[str, ...] = ("cartpole", "pendulum")
 """Non-MuJoCo models a task file may name with ``builtin = ...``: the paper's contextual CartPole (kappa
 scales pole mass, pole length and cart mass) and gymnasium's Pendulum (kappa scales the pendulum mass)."""
+
+HASH_NEUTRAL = "hash_neutral"
+"""Field metadata key of a field added after runs were stored whose default reproduces those runs: the
+run's hash leaves it out while it holds its default (``bcpo_cli.config.NEUTRAL`` is this key)."""
+
+CARTPOLE_PARAMS: tuple[str, ...] = ("pole_mass", "pole_length", "cart_mass")
+"""What a ``builtin = "cartpole"`` task's ``[[dims]]`` may name: the paper's three CartPole parameters,
+which a one-dimensional CartPole scales together (``envs.cartpole``)."""
+MAX_DIMS = 8
+"""Most dimensions of a task's context."""
+MAX_CONTEXT_POINTS = 1024
+"""Most points of a task's discrete training set (the product of its dims' discrete values, or its own
+list): BCPO labels with one cell, SPaCE and RR keep one instance, PEARL one replay buffer per point, so
+the run's memory grows with this number."""
+PAIR_POINTS = 10
+"""Grid points per axis of the 2-D stress grid (``stress_pair``) unless the file sets ``pair_points``."""
+MAX_PAIR_POINTS = 50
+
 
 class TaskError(ValueError):
     """A task name, task file or target is invalid; the message says what is valid."""
@@ -71,6 +90,41 @@ class TaskSpec:
     stress_range: tuple[float, float] = STRESS_RANGE
     encoder_hidden: tuple[int, ...] = (512, 512, 128)
     latent: int = 4
+    dims: tuple[Dim, ...] = field(default=(), metadata={HASH_NEUTRAL: True})
+    """Independent context dimensions (a task file's ``[[dims]]``); empty: one kappa scales ``targets``
+    (every built-in task, and a file without dims, whose runs keep their hashes)."""
+    points: tuple[tuple[float, ...], ...] = field(default=(), metadata={HASH_NEUTRAL: True})
+    """A task with dims: its discrete training set as listed points (empty: the product of the dims'
+    discrete values, ``discrete_points``)."""
+    stress_pair: tuple[str, ...] = field(default=(), metadata={HASH_NEUTRAL: True})
+    """A task with dims: the two dims ``bcpo stress`` also rolls out on a 2-D grid (empty: none)."""
+    pair_points: int = field(default=PAIR_POINTS, metadata={HASH_NEUTRAL: True})
+    """Points per axis of that grid."""
+
+    @property
+    def ndim(self) -> int:
+        """Dimensions of the context: the dims' count, or 1 (one kappa)."""
+        return len(self.dims) or 1
+
+    @property
+    def dim_names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self.dims) or ("kappa",)
+
+    def box(self, split: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(lows, highs), one per dimension, of the ``train``, ``test`` or ``stress`` set."""
+        if self.dims:
+            ranges = [getattr(d, split) for d in self.dims]
+        else:
+            ranges = [{"train": self.train_range, "test": self.test_range,
+                       "stress": self.stress_range}[split]]
+        return tuple(r[0] for r in ranges), tuple(r[1] for r in ranges)
+
+    @property
+    def discrete_points(self) -> tuple[tuple[float, ...], ...]:
+        """The discrete training set as points (one value each without dims)."""
+        if not self.dims:
+            return tuple((k,) for k in self.discrete_train)
+        return self.points or tuple(itertools.product(*(d.discrete for d in self.dims)))
 
     @property
     def default_bodies(self) -> tuple[str, ...]:
@@ -81,12 +135,22 @@ class TaskSpec:
     def from_dict(cls, d: Mapping[str, Any]) -> TaskSpec:
         """The spec of a stored run (``dataclasses.asdict`` of one): lists back to tuples."""
         kw = {f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d}
-        kw["targets"] = tuple(Target(t["kind"], tuple(t.get("names", ()))) for t in kw.get("targets", ()))
+        kw["targets"] = _stored_targets(kw.get("targets", ()))
         for k in ("hidden", "discrete_train", "train_range", "test_range", "stress_range",
-                  "encoder_hidden"):
+                  "encoder_hidden", "stress_pair"):
             if k in kw:
                 kw[k] = tuple(kw[k])
+        if "points" in kw:
+            kw["points"] = tuple(tuple(p) for p in kw["points"])
+        if "dims" in kw:
+            kw["dims"] = tuple(Dim(d["name"], _stored_targets(d["targets"]), tuple(d["train"]),
+                                   tuple(d["discrete"]), tuple(d["test"]), tuple(d["stress"]))
+                               for d in kw["dims"])
         return cls(**kw)
+
+
+def _stored_targets(ts: Sequence[Any]) -> tuple[Target, ...]:
+    return tuple(Target(t["kind"], tuple(t.get("names", ()))) for t in ts)
 
 
 def paper_sizes(obs_dim: int) -> tuple[tuple[int, ...], tuple[int, ...], int]:
@@ -120,8 +184,11 @@ def check_gym_id(gym_id: str) -> None:
 
 # -- task files --------------------------------------------------------------------------------------------
 _TOP = ("name", "description", "gym_id", "builtin", "entry_point", "max_episode_steps", "targets",
-        "contexts", "sizes")
+        "dims", "contexts", "sizes")
 _CONTEXTS = ("train", "discrete", "test", "stress")
+_DIM = ("name", "targets", *_CONTEXTS)
+_DIM_CONTEXTS = ("points", "stress_pair", "pair_points")
+"""[contexts] of a file with [[dims]] (each dim has its own sets)."""
 _SIZES = ("hidden", "encoder_hidden", "latent")
 _TARGET = ("kind", "names")
 
@@ -228,10 +295,13 @@ def task_from_mapping(raw: Mapping[str, Any], default_name: str) -> TaskSpec:
     if isinstance(cap, bool) or not isinstance(cap, int) or not 1 <= cap <= 100_000:
         raise TaskError(f"max_episode_steps must be an integer in [1, 100000], got {cap!r}")
 
-    targets = _targets(raw.get("targets"), "gym_id" in raw)
     ctx = raw.get("contexts", {})
     if not isinstance(ctx, Mapping):
         raise TaskError("[contexts] must be a table")
+    if "dims" in raw:
+        spec = _dims_task(raw, ctx, name, cap)
+        return with_sizes(spec, raw.get("sizes", {}))
+    targets = _targets(raw.get("targets"), "gym_id" in raw)
     _strict(ctx, _CONTEXTS, "[contexts]")
     train = _range(ctx["train"], "contexts.train") if "train" in ctx else TRAIN_RANGE
     test = _range(ctx["test"], "contexts.test") if "test" in ctx else TEST_RANGE
@@ -248,6 +318,116 @@ def task_from_mapping(raw: Mapping[str, Any], default_name: str) -> TaskSpec:
         raise TaskError(f"unknown builtin {spec.builtin!r}; valid: {', '.join(BUILTINS)}")
     spec = with_sizes(spec, raw.get("sizes", {}))
     return spec
+
+
+def _dims_task(raw: Mapping[str, Any], ctx: Mapping[str, Any], name: str, cap: int) -> TaskSpec:
+    """A task file with ``[[dims]]``: each dim its own targets and sets (``Dim``); [contexts] may list the
+    discrete points, the pair of dims of the 2-D stress grid and its size."""
+    if "targets" in raw:
+        raise TaskError("with [[dims]], each dim lists its own targets; move the top-level [[targets]] "
+                        "into the dims")
+    builtin = raw.get("builtin", "")
+    if "gym_id" not in raw and builtin != "cartpole":
+        raise TaskError("[[dims]] apply to gym_id (MuJoCo) tasks and builtin = \"cartpole\"; an "
+                        "entry_point or other builtin task has one kappa (its own set_kappa)")
+    v = raw["dims"]
+    if not isinstance(v, list) or not v or not all(isinstance(d, Mapping) for d in v):
+        raise TaskError("dims must be [[dims]] tables, each with a name (and targets for a gym_id task)")
+    if len(v) > MAX_DIMS:
+        raise TaskError(f"{len(v)} dims; valid: at most {MAX_DIMS}")
+    _strict(ctx, _DIM_CONTEXTS, "[contexts] (with [[dims]]: each dim has its own train, discrete, test "
+                                "and stress)")
+    dims: list[Dim] = []
+    for i, d in enumerate(v):
+        where = f"dims[{i}]"
+        _strict(d, _DIM, where)
+        dname = d.get("name")
+        if not isinstance(dname, str) or not dname or not all(c.isalnum() or c in "-_" for c in dname) \
+                or len(dname) > 24:
+            raise TaskError(f"{where}.name must be 1-24 characters of letters, digits, - _, got {dname!r}")
+        if dname in [x.name for x in dims]:
+            raise TaskError(f"{where}: dim name {dname!r} is used twice; give each dim its own name")
+        where = f"dims[{i}] ({dname})"
+        if builtin == "cartpole":
+            if dname not in CARTPOLE_PARAMS:
+                raise TaskError(f"{where}: a cartpole dim is named by the parameter it scales; valid: "
+                                f"{', '.join(CARTPOLE_PARAMS)}")
+            if "targets" in d:
+                raise TaskError(f"{where}: a cartpole dim scales its named parameter and takes no targets")
+            targets: tuple[Target, ...] = ()
+        else:
+            if "targets" not in d:
+                raise TaskError(f"{where} has no targets; valid: targets = [{{kind = \"body_mass\", "
+                                f"names = [\"torso\"]}}], kinds {', '.join(TARGET_KINDS)}")
+            try:
+                targets = _targets(d["targets"], True)
+            except TaskError as e:
+                raise TaskError(f"{where}: {e}") from None
+        train = _range(d["train"], f"{where}.train") if "train" in d else TRAIN_RANGE
+        discrete = (_values(d["discrete"], f"{where}.discrete", train) if "discrete" in d
+                    else default_discrete(train, False))
+        dims.append(Dim(dname, targets,
+                        train, discrete,
+                        _range(d["test"], f"{where}.test") if "test" in d else TEST_RANGE,
+                        _range(d["stress"], f"{where}.stress") if "stress" in d else STRESS_RANGE))
+    seen: dict[tuple[str, str], str] = {}
+    for dim in dims:
+        for t in dim.targets:
+            for n in t.names or ("",):
+                if (t.kind, n) in seen:
+                    raise TaskError(f"dims {seen[t.kind, n]!r} and {dim.name!r} both scale {t.kind} "
+                                    f"{n or '(the vector)'}; each field may belong to one dim")
+                seen[t.kind, n] = dim.name
+    points: tuple[tuple[float, ...], ...] = ()
+    if "points" in ctx:
+        points = _points(ctx["points"], dims)
+    else:
+        n = math.prod(len(dim.discrete) for dim in dims)
+        if n > MAX_CONTEXT_POINTS:
+            raise TaskError(f"the dims' discrete values make {n:,} points (their product); valid: at most "
+                            f"{MAX_CONTEXT_POINTS:,} (one cell, instance or replay buffer each): list "
+                            "fewer discrete values per dim, or the points themselves in [contexts] points")
+    pair: tuple[str, ...] = ()
+    if "stress_pair" in ctx:
+        pair = tuple(ctx["stress_pair"]) if isinstance(ctx["stress_pair"], list) else ()
+        names = [dim.name for dim in dims]
+        if len(pair) != 2 or len(set(pair)) != 2 or not all(x in names for x in pair):
+            raise TaskError(f"contexts.stress_pair must name two different dims, got "
+                            f"{ctx['stress_pair']!r}; valid names: {', '.join(names)}")
+    pair_points = ctx.get("pair_points", PAIR_POINTS)
+    if isinstance(pair_points, bool) or not isinstance(pair_points, int) \
+            or not 2 <= pair_points <= MAX_PAIR_POINTS:
+        raise TaskError(f"contexts.pair_points must be an integer in [2, {MAX_PAIR_POINTS}], got "
+                        f"{pair_points!r}")
+    spec = TaskSpec(name=name, gym_id=raw.get("gym_id"), obs_dim=0, act_dim=0, context_dim=0, hidden=(),
+                    targets=tuple(t for dim in dims for t in dim.targets), discrete_train=(),
+                    max_episode_steps=cap, builtin=builtin, train_range=dims[0].train,
+                    test_range=dims[0].test, stress_range=dims[0].stress, encoder_hidden=(), latent=0,
+                    dims=tuple(dims), points=points, stress_pair=pair, pair_points=pair_points)
+    if spec.builtin and spec.builtin not in BUILTINS:
+        raise TaskError(f"unknown builtin {spec.builtin!r}; valid: {', '.join(BUILTINS)}")
+    return spec
+
+
+def _points(v: Any, dims: Sequence[Dim]) -> tuple[tuple[float, ...], ...]:
+    d = len(dims)
+    if (not isinstance(v, list) or not v or not all(
+            isinstance(p, list) and len(p) == d
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in p) for p in v)):
+        raise TaskError(f"contexts.points must be a non-empty list of points of {d} numbers each (one per "
+                        f"dim: {', '.join(x.name for x in dims)}), got {v!r}")
+    if len(v) > MAX_CONTEXT_POINTS:
+        raise TaskError(f"contexts.points lists {len(v):,} points; valid: at most {MAX_CONTEXT_POINTS:,}")
+    pts = tuple(tuple(float(x) for x in p) for p in v)
+    for p in pts:
+        out = [f"{dim.name} = {x:g} not in [{dim.train[0]:g}, {dim.train[1]:g}]"
+               for dim, x in zip(dims, p, strict=True)
+               if not (math.isfinite(x) and dim.train[0] <= x <= dim.train[1])]
+        if out:
+            raise TaskError(f"contexts.points: {list(p)} is outside the training box ({'; '.join(out)})")
+    if len(set(pts)) != len(pts):
+        raise TaskError("contexts.points lists a point more than once; give each once")
+    return pts
 
 
 def _targets(v: Any, mujoco: bool) -> tuple[Target, ...]:
@@ -350,17 +530,22 @@ def entry_point_task(name: str) -> TaskSpec:
 
 
 # -- building --------------------------------------------------------------------------------------------
-def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | None = None,
-              max_episode_steps: int | None = None) -> Any:
-    """The gymnasium env of ``spec`` at ``kappa`` (``bodies`` overrides the body-mass target's names)."""
+def build_env(spec: TaskSpec, kappa: float | Sequence[float] = 1.0, *,
+              bodies: Sequence[str] | None = None, max_episode_steps: int | None = None) -> Any:
+    """The gymnasium env of ``spec`` at ``kappa`` (``bodies`` overrides the body-mass target's names).  A
+    task with dims takes a point (one scale per dim) or one number, which scales every dim."""
     import gymnasium as gym
 
     from .cartpole import ContextualCartPole
     from .mujoco_mass import ScaledMujocoEnv, ScaledPendulum, model_warnings
 
     horizon = max_episode_steps or spec.max_episode_steps
+    if bodies is not None and spec.dims:
+        raise TaskError(f"{spec.name} has [[dims]]: each dim names its own bodies, so env.scaled_bodies "
+                        "does not apply")
     if spec.builtin == "cartpole":
-        return ContextualCartPole(kappa, max_episode_steps=horizon)
+        return ContextualCartPole(kappa, max_episode_steps=horizon,
+                                  params=tuple(d.name for d in spec.dims))
     if spec.entry_point:
         return _entry_point_env(spec.entry_point, kappa, horizon)
     if spec.builtin == "pendulum":
@@ -385,7 +570,7 @@ def build_env(spec: TaskSpec, kappa: float = 1.0, *, bodies: Sequence[str] | Non
         if not spec.default_bodies:
             raise TaskError(f"{spec.name} scales no body mass, so env.scaled_bodies does not apply")
         targets = tuple(Target(t.kind, tuple(bodies)) if t.kind == "body_mass" else t for t in targets)
-    return ScaledMujocoEnv(base, targets, kappa)
+    return ScaledMujocoEnv(base, targets, kappa, dims=tuple(d.targets for d in spec.dims))
 
 
 def _one_line(e: BaseException) -> str:

@@ -194,7 +194,12 @@ def figure(store: ResultStore, name: str, sel: Selection, band: str | None = Non
                              "Training performance: training-context return vs. steps (Fig. 8)",
                              notes=C.panel_notes(store, "train", sel)), ""
     if name == "stress":
-        return P.plot_stress(F.stress_bands(store, sel, b), notes=C.panel_notes(store, "stress", sel)), ""
+        try:
+            grid = F.stress_grid(store, sel)
+        except NoData:  # no task with a 2-D stress grid: the lines alone
+            grid = None
+        return P.plot_stress(F.stress_bands(store, sel, b), notes=C.panel_notes(store, "stress", sel),
+                             grid=grid), ""
     if name == "beta":
         return P.plot_beta(*F.beta_frames(store, sel, b)), ""
     if name == "embedding":

@@ -46,9 +46,9 @@ REPORT_METRICS: tuple[str, ...] = (
 """Every metric key a report reads (SQL LIKE patterns).  ``metric_frame`` refuses any other key, so a
 report that starts reading a new key must add it here, and ``bcpo runs prune`` (which keeps only these)
 stays in step with the reports."""
-REPORT_SPLITS: tuple[str, ...] = ("stress",)
-"""The evaluation-row splits a report reads (Fig. 5, the stress claim); the others are summarised by the
-``eval/{split}_return`` metrics."""
+REPORT_SPLITS: tuple[str, ...] = ("stress", "stress2d")
+"""The evaluation-row splits a report reads (Fig. 5, the stress claim, and the 2-D stress grid of a task
+with dims); the others are summarised by the ``eval/{split}_return`` metrics."""
 
 
 def _reported(key: str, like: bool) -> bool:
@@ -197,20 +197,46 @@ def curves(store: ResultStore, runs: pd.DataFrame, split: str) -> pd.DataFrame:
     return m.drop(columns="key")
 
 
-def evaluation_rows(store: ResultStore, runs: pd.DataFrame, split: str) -> pd.DataFrame:
+def evaluation_rows(store: ResultStore, runs: pd.DataFrame, split: str,
+                    context: bool = False) -> pd.DataFrame:
     """Every rollout of ``split`` at each run's last step of that split:
-    ``run_id, algo, env, seed, step, kappa, episode_return``."""
-    cols = ["run_id", "algo", "env", "seed", "step", "kappa", "episode_return"]
+    ``run_id, algo, env, seed, step, kappa, episode_return`` (and, with ``context``, the stored context
+    vector as a list: a task with dims stores the point, one scale per dim)."""
+    cols = ["run_id", "algo", "env", "seed", "step", "kappa", "episode_return"] + (["context"] * context)
     if split not in REPORT_SPLITS:
         raise ValueError(f"evaluation split {split!r} is not in REPORT_SPLITS; add it there")
     if runs.empty:
         return pd.DataFrame(columns=cols)
-    q = select(Evaluation.run_id, Evaluation.step, Evaluation.kappa, Evaluation.episode_return).where(
+    fields = [Evaluation.run_id, Evaluation.step, Evaluation.kappa, Evaluation.episode_return]
+    q = select(*fields, *([Evaluation.context] if context else [])).where(
         Evaluation.run_id.in_([int(i) for i in runs.run_id]), Evaluation.split == split)
     with store.engine.connect() as c:
         e = pd.read_sql(q, c)
     if e.empty:
         return pd.DataFrame(columns=cols)
+    if context:
+        e["context"] = [json.loads(v) for v in e.context]
     last = e.groupby("run_id").step.transform("max")
     e = e[e.step == last].merge(runs[["run_id", "algo", "env", "seed"]], on="run_id")
     return e[cols].reset_index(drop=True)
+
+
+def task_dims(runs: pd.DataFrame) -> dict[str, list[dict[str, Any]]]:
+    """Per task with dims (a task file's ``[[dims]]``, stored in its runs' ``spec``): its dims as stored
+    (``name``, ``train``, ``stress``, ...), in file order; tasks with one kappa are absent."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for env, g in runs.groupby("env"):
+        dims = g.params.iloc[0].get("spec.dims")
+        if dims:
+            out[str(env)] = list(dims)
+    return out
+
+
+def task_pair(runs: pd.DataFrame) -> dict[str, tuple[str, str]]:
+    """Per task with a 2-D stress grid: the pair of dims it names (``spec.stress_pair``)."""
+    out: dict[str, tuple[str, str]] = {}
+    for env, g in runs.groupby("env"):
+        pair = g.params.iloc[0].get("spec.stress_pair")
+        if pair:
+            out[str(env)] = (pair[0], pair[1])
+    return out

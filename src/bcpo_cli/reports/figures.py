@@ -32,7 +32,18 @@ from ..ablation import BETA_VARIANTS, DEFAULT_BETA_VARIANT, TAG_KEY
 from ..config import SACConfig
 from ..envs import STRESS_RANGE, TASKS, TRAIN_RANGE
 from ..store import ResultStore
-from .data import NoData, Selection, completed, curves, evaluation_rows, load_runs, metric_frame, order_envs
+from .data import (
+    NoData,
+    Selection,
+    completed,
+    curves,
+    evaluation_rows,
+    load_runs,
+    metric_frame,
+    order_envs,
+    task_dims,
+    task_pair,
+)
 
 CI = 0.95
 BANDS: dict[str, str] = {
@@ -143,28 +154,84 @@ def sac_bands(store: ResultStore, sel: Selection = Selection(),
 def stress_bands(store: ResultStore, sel: Selection = Selection(),
                  band: str = FIGURE_BANDS["stress"]) -> pd.DataFrame:
     """Fig. 5: return against κ from the ``stress`` split at each run's final step (rollouts averaged
-    per κ within a run, then the seed mean and CI): ``algo, env, kappa, mean, lo, hi, n``."""
+    per κ within a run, then the seed mean and CI): ``algo, env, dim, kappa, mean, lo, hi, n``.  ``dim``
+    is empty for a task with one κ; a task with dims has one line per dim (``stress_lines``), its κ that
+    dim's scale."""
     runs = completed(load_runs(store, sel))
-    e = evaluation_rows(store, runs, "stress")
+    e = evaluation_rows(store, runs, "stress", context=True)
     if e.empty:
         raise NoData("no stress evaluations stored; run `bcpo stress --kappa 0.1:5.0`" + _hint(sel))
+    e = stress_lines(e, task_dims(runs))
     e = e.assign(kappa=e.kappa.round(6))
-    per_run = e.groupby(["run_id", "algo", "env", "kappa"], as_index=False).episode_return.mean()
-    bands = _banded(per_run.rename(columns={"episode_return": "value"}), ["algo", "env"], "kappa", band)
-    return bands.merge(task_ranges(runs), on="env", how="left")
+    per_run = e.groupby(["run_id", "algo", "env", "dim", "kappa"], as_index=False).episode_return.mean()
+    bands = _banded(per_run.rename(columns={"episode_return": "value"}), ["algo", "env", "dim"], "kappa",
+                    band)
+    return bands.merge(task_ranges(runs), on=["env", "dim"], how="left")
+
+
+def stress_lines(e: pd.DataFrame, dims: dict[str, list[dict]]) -> pd.DataFrame:
+    """``evaluation_rows(..., context=True)`` of the stress split as lines: a task with one κ as it is
+    (``dim`` empty); a task with dims (``data.task_dims``): each rollout on the line of every dim it
+    varies alone (the other dims at their nominal 1), with ``kappa`` that dim's scale and ``dim`` its
+    name (the all-nominal point lies on every line)."""
+    parts = [e[~e.env.isin(list(dims))].assign(dim="")]
+    for env, ds in dims.items():
+        g = e[e.env == env]
+        if g.empty:
+            continue
+        pts = np.array(g.context.tolist(), dtype=float)
+        for j, d in enumerate(ds):
+            on = np.isclose(np.delete(pts, j, axis=1), 1.0, rtol=0, atol=1e-9).all(axis=1)
+            parts.append(g[on].assign(dim=d["name"], kappa=pts[on, j]))
+    return pd.concat(parts, ignore_index=True).drop(columns="context")
+
+
+def stress_grid(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:
+    """The 2-D stress grid of each task with a ``stress_pair`` (split ``stress2d``): per (algo, env) and
+    grid point, the seed mean of each run's mean return there: ``algo, env, x_dim, y_dim, x, y, mean,
+    n``, with the pair's training box (``x_train_low`` ... ``y_train_high``)."""
+    cols = ["algo", "env", "x_dim", "y_dim", "x", "y", "mean", "n", "x_train_low", "x_train_high",
+            "y_train_low", "y_train_high"]
+    runs = completed(load_runs(store, sel))
+    pairs, dims = task_pair(runs), task_dims(runs)
+    e = evaluation_rows(store, runs, "stress2d", context=True)
+    e = e[e.env.isin(list(pairs))]
+    if e.empty:
+        raise NoData("no 2-D stress grid stored (a task file's contexts.stress_pair); run `bcpo stress`"
+                     + _hint(sel))
+    out = []
+    for env, g in e.groupby("env"):
+        names = [d["name"] for d in dims[str(env)]]
+        i, j = (names.index(x) for x in pairs[str(env)])
+        pts = np.array(g.context.tolist(), dtype=float)
+        g = g.assign(x=pts[:, i].round(6), y=pts[:, j].round(6))
+        per_run = g.groupby(["run_id", "algo", "x", "y"], as_index=False).episode_return.mean()
+        cell = per_run.groupby(["algo", "x", "y"], as_index=False).episode_return.agg(["mean", "count"])
+        di, dj = dims[str(env)][i], dims[str(env)][j]
+        out.append(cell.rename(columns={"count": "n"}).assign(
+            env=env, x_dim=names[i], y_dim=names[j], x_train_low=di["train"][0], x_train_high=di["train"][1],
+            y_train_low=dj["train"][0], y_train_high=dj["train"][1]))
+    return pd.concat(out, ignore_index=True)[cols]
 
 
 def task_ranges(runs: pd.DataFrame) -> pd.DataFrame:
-    """Per task, the training and stress ranges its runs were made with (a task file's ``contexts``,
-    stored in the run's ``spec``; the paper's for the built-in tasks): ``env, train_low, train_high,
-    stress_low, stress_high``."""
+    """Per task (and dim, for a task with dims), the training and stress ranges its runs were made with
+    (a task file's ``contexts`` or ``[[dims]]``, stored in the run's ``spec``; the paper's for the
+    built-in tasks): ``env, dim, train_low, train_high, stress_low, stress_high``."""
     rows = []
     for env, g in runs.groupby("env"):
         p = g.params.iloc[0]
-        train, stress = p.get("spec.train_range") or TRAIN_RANGE, p.get("spec.stress_range") or STRESS_RANGE
-        rows.append({"env": env, "train_low": float(train[0]), "train_high": float(train[1]),
-                     "stress_low": float(stress[0]), "stress_high": float(stress[1])})
-    return pd.DataFrame(rows, columns=["env", "train_low", "train_high", "stress_low", "stress_high"])
+        for i, d in enumerate(p.get("spec.dims") or [None]):
+            if d is None:
+                train = p.get("spec.train_range") or TRAIN_RANGE
+                stress, name = p.get("spec.stress_range") or STRESS_RANGE, ""
+            else:
+                train, stress, name = d["train"], d["stress"], d["name"]
+            rows.append({"env": env, "dim": name, "dim_index": i, "train_low": float(train[0]),
+                         "train_high": float(train[1]), "stress_low": float(stress[0]),
+                         "stress_high": float(stress[1])})
+    return pd.DataFrame(rows, columns=["env", "dim", "dim_index", "train_low", "train_high", "stress_low",
+                                       "stress_high"])
 
 
 # -- Fig. 6: the beta ablation --------------------------------------------------------------------------

@@ -849,8 +849,9 @@ def robustness_grids(t: pd.DataFrame) -> list[Grid]:
                  "percentile-bootstrap CI over runs (none for one run); (n=k): a cell of k runs."]
         if stat == "worst":
             w = t[(t.stat == "worst")].drop_duplicates(["algo", "env"])
-            where = ", ".join(f"{env_label(e)} κ = {_g(float(w[w.env == e]['where'].mode().iloc[0]), '.3g')}"
-                              for e in envs)
+            modes = {e: w[w.env == e]["where"].mode().iloc[0] for e in envs}
+            where = ", ".join(f"{env_label(e)} " + (m if isinstance(m, str) else f"κ = {_g(float(m), '.3g')}")
+                              for e, m in modes.items())
             notes.append(f"Where the worst case lies most often (all methods): {where}.")
         grids.append(_plain_grid(title, f"tab:robustness-{stat}", ["Method", *[env_label(e) for e in envs]],
                                  rows, notes))

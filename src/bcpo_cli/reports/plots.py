@@ -284,37 +284,90 @@ def stress_ticks(train: tuple[float, float], stress: tuple[float, float]) -> lis
     return ticks
 
 
+def _stress_panels(bands: pd.DataFrame) -> list[tuple[str, str, str]]:
+    """Fig. 5's panels: (key, task, dim): one per task with one κ, one per dim of a task with dims (in
+    the task file's order); ``key`` names the panel in ``bands.panel``."""
+    out = []
+    for env in order_envs(bands.env):
+        g = bands[bands.env == env]
+        dims = g.sort_values("dim_index").dim.unique() if "dim_index" in g else g.dim.unique()
+        out += [(env if not d else f"{env} · {d}", env, str(d)) for d in dims]
+    return out
+
+
+HEAT_CMAP = "viridis"
+"""The 2-D stress grid's colour map (perceptually uniform, readable in grey)."""
+BOX_EDGE = {"fill": False, "edgecolor": "white", "linestyle": "--", "linewidth": 1.2}
+"""The training box drawn on a heat map."""
+
+
 @_rc
-def plot_stress(bands: pd.DataFrame, notes: pd.DataFrame | None = None) -> Figure:
+def plot_stress(bands: pd.DataFrame, notes: pd.DataFrame | None = None,
+                grid: pd.DataFrame | None = None) -> Figure:
     """Fig. 5: return against κ; training interval shaded grey, the OOD regime hatched; each panel's
-    corner gives the boundary-retention claim (``notes``, claims.panel_notes)."""
-    envs = order_envs(bands.env)
-    fig, axes = _figure(len(envs))
-    ranges = {env: _ranges(bands[bands.env == env]) for env in envs}
+    corner gives the boundary-retention claim (``notes``, claims.panel_notes).  A task with dims has a
+    panel per dim (that dim's scale, the others nominal) and, with ``grid`` (``figures.stress_grid``), a
+    heat map per method of the seed mean return over its 2-D stress grid, the training box dashed."""
+    bands = bands.assign(dim=bands.dim.fillna("")) if "dim" in bands else bands.assign(dim="")
+    bands = bands.assign(panel=np.where(bands.dim == "", bands.env, bands.env + " · " + bands.dim))
+    panels = _stress_panels(bands)
+    heat = ([] if grid is None or grid.empty else
+            [(env, algo) for env in order_envs(grid.env) for algo in order_algos(grid[grid.env == env].algo)])
+    fig, axes = _figure(len(panels) + len(heat))
+    by_panel = bands.assign(env=bands.panel)
+    ranges = {key: _ranges(by_panel[by_panel.env == key]) for key, _, _ in panels}
     text, rival = _notes(notes)
-    for ax, env in zip(axes, envs, strict=True):
-        (t_lo, t_hi), (lo, hi) = ranges[env]
+    for ax, (key, env, dim) in zip(axes, panels, strict=False):
+        (t_lo, t_hi), (lo, hi) = ranges[key]
         ax.axvspan(lo, t_lo, **OOD_SHADE)
         ax.axvspan(t_hi, hi, **OOD_SHADE)
         ax.axvspan(t_lo, t_hi, **TRAIN_SHADE)
-        _methods(ax, bands, env, "kappa", rival.get(env))
+        _methods(ax, by_panel, key, "kappa", rival.get(env))
         ax.set_xlim(lo, hi)
         ax.set_xticks(stress_ticks((t_lo, t_hi), (lo, hi)))
         ax.xaxis.set_major_formatter(lambda v, _: f"{v:g}")
-        _panel_title(ax, env_label(env), bands[bands.env == env])
-        _style(ax, "Context scale κ", "Return", steps=False)
-    handles, labels = _unique_handles(axes)
-    _panel_notes(axes, envs, text, labels)
+        _panel_title(ax, env_label(env) + (f": {dim}" if dim else ""), by_panel[by_panel.env == key])
+        _style(ax, f"Scale of {dim} (others nominal)" if dim else "Context scale κ", "Return", steps=False)
+    line_axes = axes[:len(panels)]
+    handles, labels = _unique_handles(line_axes)
+    _panel_notes(line_axes, [k for k, _, _ in panels], text, labels)
     handles += [Patch(**TRAIN_SHADE), Patch(**OOD_SHADE)]
     if len(set(ranges.values())) == 1:
         (t_lo, t_hi), (lo, hi) = next(iter(ranges.values()))
         labels += [f"training interval [{t_lo:g}, {t_hi:g}]", f"OOD regime [{lo:g}, {hi:g}]"]
     else:  # tasks with ranges of their own (task files): each panel shades its task's
         labels += ["training interval (each task's)", "OOD regime (each task's)"]
+    for ax, (env, algo) in zip(axes[len(panels):], heat, strict=True):
+        _heat_map(fig, ax, grid, env, algo)  # type: ignore[arg-type]
+    if heat:
+        handles.append(Patch(**{**BOX_EDGE, "edgecolor": "0.3"}))
+        labels.append("training box (heat maps)")
     _legend(fig, handles, labels, ncol=min(len(labels), 6))
+    heat_note = "; heat maps: seed mean return over the 2-D stress grid" if heat else ""
     _suptitle(fig, f"Stress test (Fig. 5): return vs. κ of the final policy\n{band_note(bands)}"
-              f"{_crowd_note(bands)}{_note_key(text)}")
+              f"{_crowd_note(bands)}{heat_note}{_note_key(text)}")
     return fig
+
+
+def _heat_map(fig: Figure, ax, grid: pd.DataFrame, env: str, algo: str) -> None:
+    """One method's seed mean return over a task's 2-D stress grid; one colour scale per task, so its
+    methods' maps compare by colour."""
+    from matplotlib.patches import Rectangle
+
+    task = grid[grid.env == env]
+    g = task[task.algo == algo]
+    piv = g.pivot(index="y", columns="x", values="mean")
+    mesh = ax.pcolormesh(piv.columns.to_numpy(), piv.index.to_numpy(), piv.to_numpy(), shading="nearest",
+                         cmap=HEAT_CMAP, vmin=float(task["mean"].min()), vmax=float(task["mean"].max()))
+    fig.colorbar(mesh, ax=ax, label="Return")
+    r = g.iloc[0]
+    ax.add_patch(Rectangle((r.x_train_low, r.y_train_low), r.x_train_high - r.x_train_low,
+                           r.y_train_high - r.y_train_low, **BOX_EDGE))
+    ax.plot([1.0], [1.0], marker="+", color="white", markersize=8)  # the nominal context
+    n = int(g.n.min())
+    ax.set_title(f"{env_label(env)}: {algo_label(algo)} ({n} seed{'s' if n != 1 else ''})")
+    ax.set_xlabel(f"Scale of {r.x_dim}")
+    ax.set_ylabel(f"Scale of {r.y_dim}")
 
 
 VARIANT_DASHES: dict[str, object] = {

@@ -19,6 +19,7 @@ from .data import (
     load_runs,
     order_algos,
     order_envs,
+    task_dims,
 )
 
 LAST_K = 5
@@ -206,18 +207,21 @@ ROBUST_COLUMNS = ["algo", "env", "n", "contexts", "stat", "mean", "lo", "hi", "w
 def stress_scores(stress: pd.DataFrame, share: float = CVAR_SHARE) -> pd.DataFrame:
     """Per run of ``evaluation_rows(..., "stress")``: ``worst`` (the lowest per-κ mean return over its
     stress set, rollouts averaged within each κ), ``worst_kappa`` (where), ``cvar`` (the mean of the
-    ``ceil(share K)`` lowest per-κ returns), ``average`` (the mean over all K) and ``contexts`` (K)."""
+    ``ceil(share K)`` lowest per-κ returns), ``average`` (the mean over all K) and ``contexts`` (K).  With
+    a ``point`` column (a task with dims: each rollout's context point, ``robustness``) the contexts are
+    the points and ``worst_kappa`` names the worst one."""
     cols = ["run_id", "algo", "env", "seed", "worst", "worst_kappa", "cvar", "average", "contexts"]
     if stress.empty:
         return pd.DataFrame(columns=cols)
-    per = (stress.assign(kappa=stress.kappa.round(6))
-           .groupby(["run_id", "algo", "env", "seed", "kappa"], as_index=False).episode_return.mean())
+    key = "point" if "point" in stress else "kappa"
+    per = (stress.assign(kappa=stress.kappa.round(6)).rename(columns={key: "where"})
+           .groupby(["run_id", "algo", "env", "seed", "where"], as_index=False).episode_return.mean())
     rows = []
     for (rid, algo, env, seed), g in per.groupby(["run_id", "algo", "env", "seed"]):
         v = g.sort_values("episode_return")
         k = max(1, int(np.ceil(share * len(v) - 1e-9)))
         rows.append({"run_id": rid, "algo": algo, "env": env, "seed": seed,
-                     "worst": float(v.episode_return.iloc[0]), "worst_kappa": float(v.kappa.iloc[0]),
+                     "worst": float(v.episode_return.iloc[0]), "worst_kappa": v["where"].iloc[0],
                      "cvar": float(v.episode_return.iloc[:k].mean()),
                      "average": float(v.episode_return.mean()), "contexts": len(v)})
     return pd.DataFrame(rows, columns=cols)
@@ -238,9 +242,19 @@ def bootstrap_mean_ci(x: np.ndarray, reps: int = ROBUST_REPS, seed: int = ROBUST
 def robustness(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame:
     """``bcpo report --table robustness``: per (algo, env) with stress evaluations, for each statistic
     (``stat``: ``worst``, ``cvar``, ``average``) the mean over runs with its bootstrap CI, ``n`` runs,
-    ``contexts`` (K per run) and ``where`` (the κ at which the runs' worst case most often lies)."""
+    ``contexts`` (K per run) and ``where`` (the κ at which the runs' worst case most often lies).  On a task
+    with dims the stress set is every point of its per-dim lines and of its 2-D grid, and ``where`` the
+    worst point, as ``name=scale, ...``."""
     runs = completed(load_runs(store, sel))
-    scores = stress_scores(evaluation_rows(store, runs, "stress"))
+    stress = evaluation_rows(store, runs, "stress", context=True)
+    dims = task_dims(runs)
+    if dims:
+        grid = evaluation_rows(store, runs, "stress2d", context=True)
+        stress = pd.concat([stress, grid[grid.env.isin(list(dims))]], ignore_index=True)
+        stress["point"] = [
+            ", ".join(f"{d['name']}={x:g}" for d, x in zip(dims[env], c, strict=True)) if env in dims else k
+            for env, c, k in zip(stress.env, stress.context, stress.kappa.round(6), strict=True)]
+    scores = stress_scores(stress.drop(columns="context"))
     if scores.empty:
         raise NoData("no stress evaluations stored; run `bcpo stress --kappa 0.1:5.0`")
     rows = []
@@ -249,7 +263,8 @@ def robustness(store: ResultStore, sel: Selection = Selection()) -> pd.DataFrame
             g = scores[(scores.algo == algo) & (scores.env == env)]
             if g.empty:
                 continue
-            where = float(g.worst_kappa.mode().iloc[0])
+            where = g.worst_kappa.mode().iloc[0]
+            where = where if isinstance(where, str) else float(where)
             for stat in ("worst", "cvar", "average"):
                 lo, hi = bootstrap_mean_ci(g[stat].to_numpy())
                 rows.append({"algo": algo, "env": env, "n": len(g), "contexts": int(g.contexts.min()),
