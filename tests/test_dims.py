@@ -267,3 +267,18 @@ def test_the_stress_figure_draws_a_panel_per_dim_and_a_heat_map(tmp_path, monkey
     assert r.exit_code == 0 and "K = 109 stress contexts" in " ".join(r.output.split()), r.output
     r = CliRunner().invoke(app, ["stress", "--episodes", "1", "--db", db])
     assert r.exit_code == 0 and r.output.count("already hold this evaluation") == 2, r.output
+
+
+def test_every_stored_run_of_the_example_keeps_its_hash():
+    """The dims fields are hash-neutral: each run of results.db.example, rebuilt from its stored config
+    by this code, has the hash it was stored under."""
+    import json
+    import sqlite3
+
+    from bcpo_cli.experiment import config_from_dict
+
+    c = sqlite3.connect(f"file:{ROOT / 'results.db.example'}?mode=ro", uri=True)
+    rows = c.execute("SELECT config_hash, config_json FROM runs").fetchall()
+    c.close()
+    assert len(rows) > 100
+    assert [h for h, js in rows if config_from_dict(json.loads(js)).config_hash() != h] == []

@@ -19,6 +19,8 @@ has p = 0.05.  The ``n`` column shows the runs.
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 import numpy as np
 import pandas as pd
 
@@ -40,6 +42,7 @@ from .data import (
     metric_frame,
     order_algos,
     order_envs,
+    task_dims,
 )
 from .figures import embedding_frame
 from .tables import LAST_K, REFERENCE, THRESHOLD, asymptotic_returns, sample_efficiency, summarize
@@ -294,12 +297,18 @@ def boundary_retention(stress: pd.DataFrame) -> pd.DataFrame:
     return m.dropna(subset=["value"])
 
 
-def bcpo_graceful_stress(stress: pd.DataFrame, envs: list[str]) -> list[dict]:
+def bcpo_graceful_stress(stress: pd.DataFrame, envs: list[str], dims: Collection[str] = ()) -> list[dict]:
     """No collapse at the train-OOD boundary: BCPO's boundary retention (boundary_retention) has its IQM
-    CI above RETENTION_OK; DR's shown beside it."""
-    ret = boundary_retention(stress)
+    CI above RETENTION_OK; DR's shown beside it.  ``dims``: tasks with several context dimensions, whose
+    stress rows are per-dim lines (not one κ axis): not resolved here, the stress figure's panels show
+    each dim."""
+    ret = boundary_retention(stress[~stress.env.isin(list(dims))])
     out = []
     for env in envs:
+        if env in dims:
+            out.append(_missing("bcpo-graceful-stress", env, "a task with several context dimensions: one "
+                                "panel per dim in the stress figure, no one κ boundary"))
+            continue
         by = _by_algo(ret, env, "value")
         if "bcpo" not in by:
             out.append(_missing("bcpo-graceful-stress", env,
@@ -552,7 +561,7 @@ def claims(store: ResultStore, sel: Selection = Selection(), k: int = LAST_K) ->
     stress = evaluation_rows(store, runs, "stress")
     stress = stress.groupby(["run_id", "algo", "env", "seed", "kappa"], as_index=False).episode_return.mean()
     rows = (bcpo_ahead_of_dr(test, envs) + mse_degrades_ood(test, train, envs) + obsaug_strong(test, envs)
-            + bcpo_graceful_stress(stress, envs) + latent_clusters(store, runs, envs)
+            + bcpo_graceful_stress(stress, envs, task_dims(runs)) + latent_clusters(store, runs, envs)
             + nce_approaches_log_n(store, runs, envs) + latent_use(store, runs, envs)
             + dr_needs_more_data(test_curve, envs, k))
     t = pd.DataFrame(rows, columns=CLAIM_COLUMNS)
@@ -651,7 +660,7 @@ def panel_notes(store: ResultStore, split: str, sel: Selection = Selection(),
         if not stress.empty:
             stress = stress.groupby(["run_id", "algo", "env", "seed", "kappa"],
                                     as_index=False).episode_return.mean()
-            graceful = {r["env"]: r for r in bcpo_graceful_stress(stress, envs)}
+            graceful = {r["env"]: r for r in bcpo_graceful_stress(stress, envs, task_dims(runs))}
     scores = asymptotic_returns(curves(store, runs, "train"), k) if split == "train" else test
     rows = []
     for env in envs:

@@ -217,11 +217,16 @@ def curve_panel(store: ResultStore, split: str, sel: Selection, band: str) -> di
 
 
 def stress_panel(store: ResultStore, sel: Selection, band: str) -> dict[str, Any]:
-    """Fig. 5 for one task: return against κ at each run's final policy, the report's ``stress_bands``."""
+    """Fig. 5 for one task: return against κ at each run's final policy, the report's ``stress_bands``
+    (a task with dims: along its first dim, the others nominal; the stress figure has every dim)."""
     b = F.stress_bands(store, sel, band)
+    dims = [d for d in dict.fromkeys(b.sort_values("dim_index").dim) if d]
+    if dims:
+        b = b[b.dim == dims[0]]
+    where = f": along {dims[0]} (the others nominal; every dim in the stress figure)" if dims else ""
     fig = {"data": band_traces(b, "kappa", order_algos(b.algo)),
-           "layout": _layout(f"{env_label(str(sel.env))}: stress test; {F.BANDS[band]}",
-                             "κ (context scale)", "return")}
+           "layout": _layout(f"{env_label(str(sel.env))}: stress test{where}; {F.BANDS[band]}",
+                             f"scale of {dims[0]}" if dims else "κ (context scale)", "return")}
     r = b.iloc[0]
     shapes = []
     for lo, hi in ((r.train_low, r.train_high),):
