@@ -249,6 +249,10 @@ def test_the_stress_figure_draws_a_panel_per_dim_and_a_heat_map(tmp_path, monkey
     r = CliRunner().invoke(app, ["train", "--algo", "dr", "--env", CONTRACT, "--steps", "300", "--config",
                                  "tiny.toml", "--db", db])
     assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["runs", "show", "1", "--db", db])
+    text = " ".join(r.output.replace("│", " ").split())
+    assert r.exit_code == 0 and "mass: body_mass of torso; train [0.8, 1.6]" in text, r.output
+    assert "train_range" not in text  # the one-kappa fields a task with dims does not use
     r = CliRunner().invoke(app, ["stress", "--episodes", "1", "--db", db])
     assert r.exit_code == 0, r.output
     assert "stress2d" in r.output
@@ -282,3 +286,38 @@ def test_every_stored_run_of_the_example_keeps_its_hash():
     c.close()
     assert len(rows) > 100
     assert [h for h, js in rows if config_from_dict(json.loads(js)).config_hash() != h] == []
+
+
+def _agent(algo: str, task: str = HMF):
+    from bcpo_cli.algos import ALGOS
+
+    cfg = make_run_config(algo, task, 0, 1000)
+    return ALGOS[algo].build(cfg, cfg.taskspec, torch.device("cpu")), cfg.taskspec
+
+
+def test_dr_draws_each_dim_uniformly_and_independently_on_the_box():
+    agent, task = _agent("dr")
+    rng = np.random.default_rng(0)
+    pts = np.array([agent.next_context(rng) for _ in range(2000)])
+    (l0, l1), (h0, h1) = task.box("train")
+    assert pts[:, 0].min() >= l0 and pts[:, 0].max() <= h0 and pts[:, 1].min() >= l1 and pts[:, 1].max() <= h1
+    assert abs(pts[:, 0].mean() - (l0 + h0) / 2) < 0.03 and abs(pts[:, 1].mean() - (l1 + h1) / 2) < 0.03
+    assert abs(np.corrcoef(pts.T)[0, 1]) < 0.06
+
+
+def test_rr_cycles_the_points_and_spdrl_samples_inside_the_box():
+    rr, task = _agent("rr")
+    rng = np.random.default_rng(0)
+    assert [rr.next_context(rng) for _ in range(10)] == [task.discrete_points[i % 9] for i in range(10)]
+    sp, _ = _agent("spdrl")
+    assert sp.mu.tolist() == [1.0, 1.0] and sp.sigma.tolist() == [0.1, 0.1]
+    pts = np.array([sp.next_context(rng) for _ in range(500)])
+    assert (pts >= np.array(task.box("train")[0])).all() and (pts <= np.array(task.box("train")[1])).all()
+    assert abs(pts[:, 0].std() - 0.1) < 0.02 and abs(pts[:, 1].std() - 0.1) < 0.02  # one sigma per dim
+    assert np.allclose(sp.target[0], [1.375, 1.0]) and np.allclose(sp.target[1], [1.25, 1.0] / np.sqrt(12))
+
+
+def test_mse_normalises_each_dim_over_its_own_training_range():
+    mse, task = _agent("mse")
+    lows, highs = (torch.tensor(b, dtype=torch.float32) for b in task.box("train"))
+    assert torch.allclose(mse.normalise(torch.stack([lows, highs])), torch.tensor([[-1.0, -1.0], [1.0, 1.0]]))

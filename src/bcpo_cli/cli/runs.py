@@ -101,11 +101,23 @@ def task_of(config: dict[str, Any]) -> dict[str, Any] | None:
     return dataclasses.asdict(spec) if spec is not None else None
 
 
+ONE_KAPPA_FIELDS = ("discrete_train", "train_range", "test_range", "stress_range")
+DIMS_FIELDS = ("dims", "points", "stress_pair", "pair_points")
+
+
+def _targets_value(v: list[dict[str, Any]]) -> str:
+    return "; ".join(f"{t['kind']}" + (f" of {', '.join(t['names'])}" if t["names"] else "") for t in v)
+
+
 def _task_value(v: Any) -> str:
-    if isinstance(v, list) and v and isinstance(v[0], dict):  # targets
-        return "; ".join(f"{t['kind']}" + (f" of {', '.join(t['names'])}" if t["names"] else "")
-                         for t in v)
-    return str(v) if v not in ("", None) else "-"
+    if isinstance(v, list) and v and isinstance(v[0], dict):
+        if "kind" in v[0]:  # targets
+            return _targets_value(v)
+        # dims: each with its targets (none for a built-in model's parameter) and its own sets
+        return " | ".join(f"{d['name']}: {_targets_value(d['targets']) or 'its parameter'}; train "
+                          f"{d['train']}, discrete {d['discrete']}, test {d['test']}, stress {d['stress']}"
+                          for d in v)
+    return str(v) if v not in ("", None, []) else "-"
 
 
 @app.command("show")
@@ -144,8 +156,11 @@ def show_run(
         out.print("tags: " + ", ".join(f"{k}={v}" for k, v in detail["tags"].items()), highlight=False)
     if detail["task"]:
         t = Table(show_header=False, title=f"task {rec.env}")
+        # a task with dims: each dim's sets stand for the one-kappa ones; without: no dims fields
+        hidden = (ONE_KAPPA_FIELDS if detail["task"].get("dims") else DIMS_FIELDS)
         for k, v in detail["task"].items():
-            t.add_row(k, _task_value(v))
+            if k not in hidden:
+                t.add_row(k, _task_value(v))
         out.print(t)
     a = Table(title="artifacts")
     for c in ("kind", "step", "size", "path"):

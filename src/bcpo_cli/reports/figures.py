@@ -294,7 +294,8 @@ def variant_label(name: str) -> str:
 
 
 # -- Fig. 7: the latent embedding -----------------------------------------------------------------------
-_LATENT = re.compile(r"^latent/c(\d+)/(mean(\d+)|cov(\d+)_(\d+)|sigma(\d+)|kappa|n)$")
+_LATENT = re.compile(r"^latent/c(\d+)/(mean(\d+)|cov(\d+)_(\d+)|sigma(\d+)|kappa(?:/([\w-]+))?|n)$")
+"""A cell's snapshot metrics; ``kappa/<dim>`` on a task with dims (the cell's centre, one per dim)."""
 
 
 def embedding_frame(store: ResultStore, sel: Selection = Selection(), run_id: int | None = None,
@@ -327,6 +328,11 @@ def embedding_frame(store: ResultStore, sel: Selection = Selection(), run_id: in
     parsed = m.key.str.extract(_LATENT)
     m = m.assign(ctx=parsed[0], what=parsed[1], d=parsed[2], e1=parsed[3], e2=parsed[4], sd=parsed[5])
     m = m.dropna(subset=["ctx"])
+    dims = run.params.get("spec.dims") or []
+    if dims:  # a task with dims: a cell is placed by its first dim's centre
+        first = f"kappa/{dims[0]['name']}"
+        m = m[~m.what.str.startswith("kappa/") | (m.what == first)]
+        m = m.assign(what=m.what.where(m.what != first, "kappa"))
     dim = int(m.d.dropna().astype(int).max()) + 1
     rows = []
     for (step, ctx), g in m.groupby(["step", "ctx"]):

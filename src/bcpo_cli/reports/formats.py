@@ -842,10 +842,10 @@ def robustness_grids(t: pd.DataFrame) -> list[Grid]:
                 cells.append(f"{_g(r['mean'], '.4g')}{ci}" + (f" (n={r.n})" if r.n < RANK_MIN_RUNS else ""))
             rows.append((algo_label(a), cells))
         contexts = sorted(set(int(c) for c in t.contexts))
-        share = "the mean of each run's ceil(0.1 K) lowest per-κ returns" if stat == "cvar" else \
-            "each run's lowest per-κ mean return"
+        share = "the mean of each run's ceil(0.1 K) lowest per-context returns" if stat == "cvar" else \
+            "each run's lowest per-context mean return"
         notes = [f"Per run, {share} over its K = {'/'.join(map(str, contexts))} stress contexts (rollouts "
-                 "averaged within each κ, each run's final policy); mean over runs with its 95 % "
+                 "averaged within each context, each run's final policy); mean over runs with its 95 % "
                  "percentile-bootstrap CI over runs (none for one run); (n=k): a cell of k runs."]
         if stat == "worst":
             w = t[(t.stat == "worst")].drop_duplicates(["algo", "env"])
