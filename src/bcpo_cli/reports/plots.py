@@ -326,7 +326,7 @@ def plot_stress(bands: pd.DataFrame, notes: pd.DataFrame | None = None,
         ax.set_xlim(lo, hi)
         ax.set_xticks(stress_ticks((t_lo, t_hi), (lo, hi)))
         ax.xaxis.set_major_formatter(lambda v, _: f"{v:g}")
-        _panel_title(ax, env_label(env) + (f": {dim}" if dim else ""), by_panel[by_panel.env == key])
+        _panel_title(ax, env_label(env) + (f"\n{dim}" if dim else ""), by_panel[by_panel.env == key])
         _style(ax, f"Scale of {dim} (others nominal)" if dim else "Context scale κ", "Return", steps=False)
     line_axes = axes[:len(panels)]
     handles, labels = _unique_handles(line_axes)
@@ -365,7 +365,7 @@ def _heat_map(fig: Figure, ax, grid: pd.DataFrame, env: str, algo: str) -> None:
                            r.y_train_high - r.y_train_low, **BOX_EDGE))
     ax.plot([1.0], [1.0], marker="+", color="white", markersize=8)  # the nominal context
     n = int(g.n.min())
-    ax.set_title(f"{env_label(env)}: {algo_label(algo)} ({n} seed{'s' if n != 1 else ''})")
+    ax.set_title(f"{env_label(env)}\n{algo_label(algo)} ({n} seed{'s' if n != 1 else ''})")
     ax.set_xlabel(f"Scale of {r.x_dim}")
     ax.set_ylabel(f"Scale of {r.y_dim}")
 
