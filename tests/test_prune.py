@@ -55,7 +55,11 @@ def test_pruned_copy_keeps_exactly_what_reports_read_and_renders_the_same(tmp_pa
     assert "loss/critic" not in keys and "time/update_s" not in keys and "eval/test_return" in keys
     assert "time/sps" in keys  # the cost table's
     assert any(k.startswith("latent/") for k in keys) and "ib/beta" in keys
-    assert splits == set(REPORT_SPLITS) and statuses == {"COMPLETED"}
+    src = sqlite3.connect(tmp_path / "full.db")
+    src_splits = {s for (s,) in src.execute("SELECT DISTINCT split FROM evaluations")}
+    src.close()
+    assert "stress" in splits and statuses == {"COMPLETED"}
+    assert splits == set(REPORT_SPLITS) & src_splits  # every split a report reads, and only those
     assert ids == [r.id for r in full.list_runs(status="COMPLETED")]  # ids kept
     assert applied == {name for name, _ in MIGRATIONS}  # the current schema
     pruned = ResultStore(f"sqlite:///{dst}", migrate=False)

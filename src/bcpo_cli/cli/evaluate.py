@@ -126,8 +126,10 @@ def stress_cmd(
 ) -> None:
     """The stress test of Fig. 5: every finished run (or those matching the filters) on a kappa grid far
     beyond training, stored as split 'stress' ('stress@<mode>' with --latent); runs that already hold it
-    are skipped (--force: again).  A run on a task with dims is rolled out along each dim (the others
-    nominal) and, if its task names a stress_pair, on that pair's 2-D grid too (split 'stress2d')."""
+    are skipped (--force: again).
+
+    A run on a task with dims is rolled out along each dim (the others nominal) and, if its task names a
+    stress_pair, on that pair's 2-D grid too (split 'stress2d')."""
     try:
         grid = KappaGrid.parse(kappa or "0.1:5.0")
         plan = EvalPlan(STRESS_SPLIT, grid=grid, episodes=episodes, latent=latent, stress=True,
