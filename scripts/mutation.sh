@@ -18,8 +18,11 @@ modules=("$@")
 if [ ${#modules[@]} -eq 0 ]; then
   modules=(sac fastsac ib fastib encoders buffer training algos envs.mujoco_mass)
 fi
+mkdir -p mutants
 for m in "${modules[@]}"; do
   echo "== bcpo_cli.$m: $(date -u +%H:%M:%S)"
-  mutmut run --max-children "${JOBS:-1}" "bcpo_cli.$m*" > /dev/null || true  # results are read below
+  # mutmut's progress line goes to mutants/run-MODULE.log (`tail -c 200` it to watch); results are read below
+  mutmut run --max-children "${JOBS:-1}" "bcpo_cli.$m*" > "mutants/run-$m.log" 2>&1 || true
+  tr '\r' '\n' < "mutants/run-$m.log" | grep -E '[0-9]+/[0-9]+ ' | tail -n 1 || true
 done
 python scripts/mutation_summary.py "${modules[@]}" | tee mutants/summary.txt

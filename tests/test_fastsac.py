@@ -335,6 +335,30 @@ def test_flat_adam_resumes_a_torch_adam_checkpoint():
     assert _max_diff(ref, fast) < 1e-6
 
 
+def test_flat_adam_resumes_a_never_stepped_torch_adam_checkpoint():
+    # A run killed before its first update saved torch.optim.Adam states with no moments yet: it resumes
+    # with zero moments at step 0, the same updates as a run never interrupted.
+    ref, fast = _pair(7, 3, (16, 16))
+    fast.load_optim_state(ref.optim_state())
+    for i, b in enumerate(_batches(7, 3, 3)):
+        torch.manual_seed(i)
+        ref.update(b)
+        torch.manual_seed(i)
+        fast.update(b)
+    assert _max_diff(ref, fast) < 1e-6
+
+
+def test_flat_adam_refuses_a_state_with_entries_missing():
+    """A state of fewer tensors than the optimiser holds (another network's) is an error, never a state
+    loaded in part with the rest left as it was."""
+    from bcpo_cli.fastsac import FlatAdam
+
+    p = [(torch.zeros(3), torch.zeros(3)), (torch.zeros(2), torch.zeros(2))]
+    s = FlatAdam(p, 1e-3).state_dict()
+    with pytest.raises(ValueError):
+        FlatAdam(p, 1e-3).load_state_dict({**s, "step": s["step"][:1]})
+
+
 def test_encoder_backbone_gradients_are_independent_of_the_thread_count():
     """MSE's and PEARL's encoders train through autograd: the backbone's layer norm must not make their
     gradients depend on torch's threads (``nn.LayerNorm``'s weight gradient did, at Table 5's sizes)."""

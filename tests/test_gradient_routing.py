@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from bcpo_cli.config import SACConfig
@@ -53,3 +55,16 @@ def test_update_returns_detached_tensors():
     sac, b = _sac()
     stats = sac.update(b)
     assert all(isinstance(v, torch.Tensor) and not v.requires_grad for v in stats)
+
+
+def test_update_leaves_the_critics_gradient_from_the_critic_loss_alone():
+    """The actor's loss reaches the actor only (``backward(inputs=actor params)``): after ``update`` the
+    critics hold exactly the critic loss's gradient at the pre-step weights, nothing of the actor's loss."""
+    sac, b = _sac()
+    ref = copy.deepcopy(sac)
+    torch.manual_seed(1)
+    sac.update(b)
+    torch.manual_seed(1)
+    critic_loss(ref.critic, ref.critic_target, ref.actor, b, ref.cfg.gamma, ref.cfg.alpha).loss.backward()
+    for got, want in zip(sac.critic.parameters(), ref.critic.parameters(), strict=True):
+        assert torch.equal(got.grad, want.grad)

@@ -150,3 +150,22 @@ def test_actor_step_raises_q_on_a_known_critic():
         opt.step()
     after = actor.act(obs, True).mean().item()
     assert abs(after - 0.5) < abs(before - 0.5) - 0.1, (before, after)
+
+
+def test_act_deterministic_is_tanh_of_the_mean_and_exploring_is_a_sample():
+    torch.manual_seed(0)
+    sac = SAC(4, 2, (16, 16), SACConfig(), torch.device("cpu"))
+    obs = torch.randn(32, 4)
+    mean, _ = sac.actor.dist(obs)
+    assert torch.equal(sac.act(obs, True), torch.tanh(mean).detach())
+    assert not torch.allclose(sac.act(obs, False), torch.tanh(mean), atol=1e-3)
+
+
+def test_adam_is_the_fused_kernel_on_the_cpu():
+    """``make_adam`` picks the fused kernel on CPU and CUDA (+10-13 % here); elsewhere torch's default."""
+    from bcpo_cli.sac import make_adam
+
+    p = [torch.nn.Parameter(torch.zeros(3))]
+    assert make_adam(p, 1e-3, torch.device("cpu")).defaults["fused"] is True
+    assert make_adam(p, 1e-3, torch.device("cuda")).defaults["fused"] is True  # CPU params: no GPU needed
+    assert make_adam(p, 1e-3, torch.device("meta")).defaults["fused"] is False
