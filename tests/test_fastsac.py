@@ -348,6 +348,14 @@ def test_flat_adam_resumes_a_never_stepped_torch_adam_checkpoint():
     assert _max_diff(ref, fast) < 1e-6
 
 
+def test_fast_sac_target_networks_take_no_gradient():
+    """The flat re-homing keeps each module's ``requires_grad``: the targets never take a gradient (as in
+    ``sac.SAC``), the actor and critics do."""
+    _, fast = _pair(7, 3, (16, 16))
+    assert not any(p.requires_grad for p in fast.critic_target.parameters())
+    assert all(p.requires_grad for p in [*fast.actor.parameters(), *fast.critic.parameters()])
+
+
 def test_flat_adam_refuses_a_state_with_entries_missing():
     """A state of fewer tensors than the optimiser holds (another network's) is an error, never a state
     loaded in part with the rest left as it was."""
