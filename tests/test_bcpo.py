@@ -234,6 +234,7 @@ def test_gradient_routing():
     assert any(not torch.equal(a, p) for a, p in zip(critic0, ag.sac.critic.parameters(), strict=True))
 
 
+@pytest.mark.trains
 def test_encoder_separates_cartpole_contexts_from_random_windows():
     """Encoder-only: random-policy windows of the 8 CartPole contexts, 1,500 IB steps (Table 5 encoder,
     batch 128): a nearest-mean probe on z must be far above chance (1/8)."""
@@ -299,6 +300,7 @@ probe_per_context = 8
 """
 
 
+@pytest.mark.trains
 @pytest.mark.parametrize("env", PAPER_TASKS)
 def test_cli_smoke_reaches_encoder_and_sac_updates(tmp_path, monkeypatch, env):
     monkeypatch.chdir(tmp_path)

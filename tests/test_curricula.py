@@ -234,6 +234,7 @@ def test_spdrl_alpha_schedule():
     assert alpha_schedule(26, 1.0, 0.0, 1.1, 25) == 1e5
 
 
+@pytest.mark.trains
 def test_spdrl_alpha_turns_on_at_the_sources_iteration_and_the_buffer_waits_for_the_first_update():
     """Updates from iteration 5 on, one per iteration: alpha is first > 0 at iteration 29 (the 25th
     teacher update), and the first update reads every episode since the start."""
@@ -340,6 +341,7 @@ def test_spdrl_agent_samples_clipped_and_updates_each_iteration():
 CURRICULUM_KEY = {"rr": "curriculum/index", "space": "curriculum/mean_value", "spdrl": "curriculum/mu"}
 
 
+@pytest.mark.trains
 @pytest.mark.parametrize("env", ["cartpole", "hopper"])
 @pytest.mark.parametrize("algo", ["rr", "space", "spdrl"])
 def test_short_training_reaches_updates_and_records_the_curriculum(db_url, algo, env):
@@ -357,6 +359,7 @@ def test_short_training_reaches_updates_and_records_the_curriculum(db_url, algo,
         assert [v for _, v in trace] == [float(i % n) for i in range(len(trace))]
 
 
+@pytest.mark.trains
 @pytest.mark.parametrize("algo", ["space", "spdrl"])
 def test_resume_restores_the_curriculum_exactly(db_url, algo, monkeypatch):
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)

@@ -235,6 +235,7 @@ def test_shuffle_donors_of_points_are_half_the_order_away():
     assert (pts[donors, 0] != pts[:, 0]).all()  # the first scale always differs
 
 
+@pytest.mark.trains
 def test_the_stress_figure_draws_a_panel_per_dim_and_a_heat_map(tmp_path, monkeypatch):
     """Through the CLI: DR on the contract's 2-D task, stressed (lines and the 3 x 3 grid), then the
     figure, the robustness table and the bands' lines as data."""

@@ -308,6 +308,7 @@ def test_pearl_kl_weight_defaults_to_oysters_balance():
 
 
 # -- smoke on every task ---------------------------------------------------------------------------------
+@pytest.mark.trains
 @pytest.mark.parametrize("env", PAPER_TASKS)
 def test_smoke_every_task_reaches_updates(db_url, env):
     torch.set_num_threads(1)

@@ -10,13 +10,17 @@ import torch
 from bcpo_cli.encoders import Gaussian, kl_to_standard_normal
 from bcpo_cli.ib import (
     bilinear_logits,
+    binary_entropy,
     clipped_importance_weights,
     fano_threshold,
     ib_loss,
     info_nce,
+    nearest_mean_hits,
     nearest_mean_probe,
     processing_gap_bound,
     sample_pairs,
+    sample_pairs_dense,
+    split_accuracy,
     window_probe_error,
 )
 
@@ -243,3 +247,54 @@ def test_sample_pairs_uses_the_grouped_sampler_only_when_every_anchor_has_enough
     ibm.sample_pairs(torch.arange(64) % 4, 3, 8)
     ibm.sample_pairs(torch.arange(64) % 4, 3)
     assert used == ["grouped", "dense", "grouped", "grouped"]
+
+
+def test_nearest_mean_hits_known_answer():
+    """Fit on the first half (rows 0-2: class 0 at x = 0, class 1 at x = 10), scored on the second half
+    (rows 3-5); a class absent from the fit half (2) is an error wherever it appears."""
+    z = torch.tensor([[0.0], [1.0], [10.0], [0.4], [9.0], [0.6]])
+    labels = torch.tensor([0, 0, 1, 0, 1, 2])
+    assert nearest_mean_hits(z, labels).tolist() == [True, True, False]
+    # one class in the fit half: every row is predicted as it
+    assert nearest_mean_hits(z[:2], torch.tensor([0, 0])).tolist() == [True]
+    assert nearest_mean_hits(z[:2], torch.tensor([0, 1])).tolist() == [False]
+    assert nearest_mean_hits(z[:1], labels[:1]) is None  # nothing to fit on
+    assert math.isnan(nearest_mean_probe(z[:1], labels[:1]))
+    assert nearest_mean_probe(z, labels) == pytest.approx(2 / 3)
+
+
+def test_split_accuracy_known_answer():
+    hits = torch.tensor([True, False, True, True, False])
+    group = torch.tensor([0, 0, 1, 2, 2])
+    got = split_accuracy(hits, group, 4)
+    assert got[:3] == [0.5, 1.0, 0.5] and math.isnan(got[3])  # group 3 has no row
+
+
+def test_binary_entropy_and_the_gap_bound_at_the_ends():
+    assert binary_entropy(0.0) == 0.0 and binary_entropy(1.0) == 0.0
+    assert binary_entropy(0.5) == pytest.approx(math.log(2))
+    # one context: nothing lies outside the window but the error's own entropy
+    assert processing_gap_bound(0.2, 1) == pytest.approx(binary_entropy(0.2))
+
+
+def test_an_anchor_with_exactly_n_neg_other_windows_is_valid():
+    p = sample_pairs_dense(torch.tensor([0, 0, 1, 2]), 2, 3)
+    assert p.valid.tolist() == [True, True, False, False]  # labels 1 and 2 have no positive
+    assert all(set(p.neg[i].tolist()) == {2, 3} for i in (0, 1))
+
+
+@pytest.mark.parametrize("sampler", ["dense", "grouped"])
+def test_anchors_draw_their_negatives_independently(sampler):
+    """Two anchors of one label, with the same candidates, pick the same negative set only as often as
+    two independent draws do: sum over label pairs of P(pair)^2 / (count product) = 0.0972 here."""
+    from bcpo_cli.ib import sample_pairs_grouped
+
+    labels = torch.tensor([0, 0, 0, 1, 1, 2, 2, 2, 2, 3])
+    count = torch.bincount(labels, minlength=6)
+    draw = {"dense": lambda: sample_pairs_dense(labels, 2, 6),
+            "grouped": lambda: sample_pairs_grouped(labels, 2, count)}[sampler]
+    torch.manual_seed(0)
+    reps = 4000
+    same = sum(set(p.neg[0].tolist()) == set(p.neg[1].tolist()) for p in (draw() for _ in range(reps)))
+    want = (1 / 3) ** 2 * (1 / 2 * 1 / 4 + 1 / 2 * 1 + 1 / 4 * 1)
+    assert abs(same / reps - want) < 0.02, same / reps
