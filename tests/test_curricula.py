@@ -359,7 +359,6 @@ def test_short_training_reaches_updates_and_records_the_curriculum(db_url, algo,
         assert [v for _, v in trace] == [float(i % n) for i in range(len(trace))]
 
 
-@pytest.mark.trains
 @pytest.mark.parametrize("algo", ["space", "spdrl"])
 def test_resume_restores_the_curriculum_exactly(db_url, algo, monkeypatch):
     monkeypatch.setattr(training, "LOG_INTERVAL", 50)
