@@ -22,6 +22,9 @@ store records (a fenced write) is ever resumed (``_save_checkpoint``).
 On completion the run keeps only its final policy (``policy.pt``, see ``bcpo_cli.policy``) as artifact
 kind ``policy``; the resume checkpoint and its replay chunks are deleted (a paper-budget Humanoid buffer
 is about 1.4 GB, and a COMPLETED run is never resumed).
+
+Mutation testing (docs/testing.md) covers the transition path, ``Trainer._loop`` and
+``Trainer._begin_episode``; the bookkeeping around it carries ``# pragma: no mutate block``.
 """
 
 from __future__ import annotations
@@ -85,7 +88,7 @@ class NonFiniteLoss(RuntimeError):
     pass
 
 
-class ArtifactWriteError(RuntimeError):
+class ArtifactWriteError(RuntimeError):  # pragma: no mutate block
     """The artifacts directory is unwritable or full: the run fails with this reason, no traceback."""
 
     def __init__(self, where: Path, err: OSError) -> None:
@@ -95,12 +98,12 @@ class ArtifactWriteError(RuntimeError):
         )
 
 
-def _chunk_end(name: str) -> int:
+def _chunk_end(name: str) -> int:  # pragma: no mutate block
     """``buffer-<start>-<end>[-a<attempt>].pt`` -> end (the replay index one past its last row)."""
     return int(name.removesuffix(".pt").split("-")[2])
 
 
-def _file_attempt(name: str) -> int:
+def _file_attempt(name: str) -> int:  # pragma: no mutate block
     """The claim that wrote a checkpoint file, from its ``-a<attempt>.pt[.tmp]`` suffix (0 for the names
     before 2026-12-15, which carry none)."""
     tail = name.removesuffix(".tmp").removesuffix(".pt").rsplit("-", 1)[-1]
@@ -130,7 +133,7 @@ DEFAULT_ARTIFACTS = "bcpo-artifacts"
 """The artifacts folder (in the current directory) of a database that is not a SQLite file."""
 
 
-def resolve_artifacts(option: str | Path | None, sqlite_path: Path | None) -> Path:
+def resolve_artifacts(option: str | Path | None, sqlite_path: Path | None) -> Path:  # pragma: no mutate block
     """The artifacts root, as an absolute path: ``option`` (``--artifacts``), else ``$BCPO_ARTIFACTS``,
     else ``<db>.artifacts/`` beside a SQLite file, else ``./bcpo-artifacts``.
 
@@ -144,14 +147,14 @@ def resolve_artifacts(option: str | Path | None, sqlite_path: Path | None) -> Pa
     return Path(DEFAULT_ARTIFACTS).resolve()
 
 
-def artifacts_root(store: ResultStore, option: str | Path | None = None) -> Path:
+def artifacts_root(store: ResultStore, option: str | Path | None = None) -> Path:  # pragma: no mutate block
     """``resolve_artifacts`` for ``store``'s database."""
     return resolve_artifacts(option, store.sqlite_path)
 
 
 def register(
     cfg: RunConfig, store: ResultStore, device: str, tags: dict[str, str] | None = None,
-) -> tuple[int, str | None]:
+) -> tuple[int, str | None]:  # pragma: no mutate block
     """Find or create (QUEUED) the run of ``cfg`` and attach ``tags``; return its id and why it would be
     skipped, if so."""
     rec, skip = _register(cfg, store, device, tags)
@@ -161,7 +164,7 @@ def register(
 def _register(
     cfg: RunConfig, store: ResultStore, device: str, tags: dict[str, str] | None = None,
     code: dict[str, Any] | None = None,
-) -> tuple[RunRecord, str | None]:
+) -> tuple[RunRecord, str | None]:  # pragma: no mutate block
     """``register``, returning the run's record as read (what ``ResultStore.claim_run`` compares);
     ``code``: this process's ``provenance``, if the caller has it already."""
     rec = store.find_run(cfg.config_hash())
@@ -187,7 +190,7 @@ RUNNING_ELSEWHERE = "running in another process"
 def run(
     cfg: RunConfig, url: str, *, device: str = "cpu", progress: Progress | None = None,
     threads: int | None = None, store: Any = None, artifacts: Path | None = None,
-) -> RunResult:
+) -> RunResult:  # pragma: no mutate block
     """Train ``cfg`` into the store at ``url``: skip if COMPLETED, resume if interrupted.
 
     ``threads``: torch threads for this run; ``None`` shares the host's cores with the other runs training
@@ -236,14 +239,14 @@ def run(
         store.close()
 
 
-def code_label(prov: dict[str, Any]) -> str:
+def code_label(prov: dict[str, Any]) -> str:  # pragma: no mutate block
     """``<commit 12>[+dirty]`` of a ``provenance`` dict, or ``bcpo-cli-<version>`` outside a git checkout."""
     if prov.get("git_commit"):
         return str(prov["git_commit"])[:12] + ("+dirty" if prov.get("git_dirty") else "")
     return "bcpo-cli-" + str(json.loads(prov.get("versions") or "{}").get("bcpo-cli"))
 
 
-def code_history(previous: str, code: str, step: int) -> str:
+def code_history(previous: str, code: str, step: int) -> str:  # pragma: no mutate block
     """``CODE_TAG``'s new value when ``code`` trains the run from ``step``: entries at or after ``step``
     describe rows the resume has just rewound, so they go; ``code`` is appended if it differs from the
     code of the rows that remain."""
@@ -253,7 +256,7 @@ def code_history(previous: str, code: str, step: int) -> str:
     return " ".join(kept)
 
 
-class _StopOnSignal:
+class _StopOnSignal:  # pragma: no mutate block
     """While training in the main thread, SIGINT and SIGTERM only *request* a stop: the handler records
     the first signal and the training loop raises at the next env step.  Nothing is
     ever interrupted mid-write (an exception raised inside a SQLite transaction could leave its write lock
@@ -281,12 +284,14 @@ class _StopOnSignal:
             signal.signal(signal.SIGTERM, self._old[1])
 
 
-def _first_line(e: BaseException) -> str:
+def _first_line(e: BaseException) -> str:  # pragma: no mutate block
     text = str(getattr(e, "orig", None) or e).strip()
     return f"{type(e).__name__}: {text.splitlines()[0] if text else ''}"
 
 
-def recorded_checkpoint(store: ResultStore, run_id: int, ckpt_dir: Path) -> tuple[Path, int] | None:
+def recorded_checkpoint(
+    store: ResultStore, run_id: int, ckpt_dir: Path,
+) -> tuple[Path, int] | None:  # pragma: no mutate block
     """The file and env step of the checkpoint the store records for a run, if its file is still in the
     run's checkpoint directory ``ckpt_dir`` (``<artifacts>/<config hash>``); None when the run has none
     or its file is gone (it then trains from step 0).  ``Trainer`` loads it and ``bcpo train``'s estimate
@@ -305,7 +310,7 @@ class Trainer:
         self, cfg: RunConfig, store: ResultStore, run_id: int, ckpt_dir: Path,
         device: torch.device, progress: Progress | None, attempt: int | None = None,
         code: str | None = None,
-    ) -> None:
+    ) -> None:  # pragma: no mutate block
         self.cfg, self.store, self.run_id, self.ckpt_dir = cfg, store, run_id, ckpt_dir
         self.attempt = attempt
         """The claim this process holds on the run; every write is fenced by it (``None``: unfenced)."""
@@ -352,18 +357,18 @@ class Trainer:
             self.agent.keepalive = self._keepalive
 
     # -- bookkeeping -------------------------------------------------------------------------------------
-    def _metric(self, key: str, value: float, step: int | None = None) -> None:
+    def _metric(self, key: str, value: float, step: int | None = None) -> None:  # pragma: no mutate block
         self.pending_metrics.append(
             MetricRow(key, self.step if step is None else step, float(value), time.time())
         )
 
-    def _flush(self) -> None:
+    def _flush(self) -> None:  # pragma: no mutate block
         self.store.record(self.run_id, self.pending_metrics, self.pending_evals, self.step,
                           attempt=self.attempt)
         self.pending_metrics, self.pending_evals = [], []
         self._last_flush = time.monotonic()
 
-    def _keepalive(self) -> None:
+    def _keepalive(self) -> None:  # pragma: no mutate block
         """Called by an agent inside a long phase between env steps (BCPO's inner loop: 20 encoder steps
         per SAC update, a minute or more per episode end).  A requested stop (Ctrl-C, SIGTERM) is raised
         here, as at the next env step: the run resumes from its last checkpoint either way, so stopping
@@ -383,11 +388,11 @@ class Trainer:
         if self.cores is not None:
             self.cores.refresh()
 
-    def _raise_if_stopped(self) -> None:
+    def _raise_if_stopped(self) -> None:  # pragma: no mutate block
         if self.stop is not None and self.stop.signum is not None:
             raise KeyboardInterrupt if self.stop.signum == signal.SIGINT else RunKilled("SIGTERM")
 
-    def _report(self, sps: float, **extra: Any) -> None:
+    def _report(self, sps: float, **extra: Any) -> None:  # pragma: no mutate block
         """Tell the parent's progress bar (``bcpo_cli.eta``): the step, the warm-up's length (the ETA
         counts the training rate only), the last evaluation; ``pretraining=True`` inside the first
         update (BCPO's encoder pre-training, minutes without an env step)."""
@@ -396,10 +401,10 @@ class Trainer:
                            "warmup": self.cfg.sac.warmup_steps, "sps": sps, **self.last_eval, **extra})
 
     # -- checkpoints -------------------------------------------------------------------------------------
-    def _tag(self) -> str:
+    def _tag(self) -> str:  # pragma: no mutate block
         return f"a{self.attempt or 0}"
 
-    def _save_checkpoint(self) -> None:
+    def _save_checkpoint(self) -> None:  # pragma: no mutate block
         """Flush the metrics, write the replay rows added since the last checkpoint as a new chunk, then
         the state, whose ``chunks`` list is the manifest of the chunks it needs; recording the state file
         (a fenced write) is the commit point.
@@ -442,7 +447,7 @@ class Trainer:
         self.saved_rows, self.chunks, self.state_file = self.buffer.t, live, state_file
         self.ckpt_step, self._last_ckpt = self.step, time.monotonic()
 
-    def _recorded_checkpoint(self) -> tuple[dict, Path] | None:
+    def _recorded_checkpoint(self) -> tuple[dict, Path] | None:  # pragma: no mutate block
         """The state of the checkpoint the store records for this run, with its ``chunks`` manifest, and
         the state's file; or None (no checkpoint recorded: a new run, one killed before its first
         checkpoint, or a checkpoint of another database sharing the artifacts root; or its file is gone).
@@ -465,7 +470,7 @@ class Trainer:
                                  if _chunk_end(f.name) <= state["buffer_t"])
         return state, path
 
-    def _load_checkpoint(self) -> bool:
+    def _load_checkpoint(self) -> bool:  # pragma: no mutate block
         """Restore the recorded checkpoint, or start from step 0; either way the store forgets every row
         written after the step training continues from (a run killed before its first checkpoint has
         flushed rows that its re-run writes again).  Then the files of the directory that the checkpoint
@@ -498,7 +503,7 @@ class Trainer:
         self.ckpt_step = self.step
         return True
 
-    def _delete_unneeded_files(self) -> None:
+    def _delete_unneeded_files(self) -> None:  # pragma: no mutate block
         """Delete the checkpoint files the resumed checkpoint does not need, except those of a later
         claim: claims only increase, so such a file is a newer owner's, written while this process
         stalled after its fenced rewind (it learns it lost the run at its next write)."""
@@ -509,14 +514,14 @@ class Trainer:
                 if f.name not in keep and _file_attempt(f.name) <= mine:
                     f.unlink(missing_ok=True)
 
-    def _record_code(self) -> None:
+    def _record_code(self) -> None:  # pragma: no mutate block
         """Add this process's code to the run's ``CODE_TAG`` from the step training resumes at."""
         if self.code is not None:
             old = self.store.tags(self.run_id).get(CODE_TAG, "")
             self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)},
                                 attempt=self.attempt)
 
-    def _check_artifacts_writable(self) -> None:
+    def _check_artifacts_writable(self) -> None:  # pragma: no mutate block
         """Fail at once (not at the first checkpoint, minutes later) if checkpoints cannot be written."""
         probe = self.ckpt_dir / ".write-test"
         try:
@@ -527,10 +532,10 @@ class Trainer:
             raise ArtifactWriteError(self.ckpt_dir, e) from None
 
     # -- evaluation --------------------------------------------------------------------------------------
-    def _split_set(self, split: str) -> Contexts:
+    def _split_set(self, split: str) -> Contexts:  # pragma: no mutate block
         return self.agent.train_set if split == "train" else split_set(self.task, split)
 
-    def _evaluate(self) -> None:
+    def _evaluate(self) -> None:  # pragma: no mutate block
         for split in self.cfg.eval.splits:
             kappas = self._split_set(split).stratified(self.cfg.eval.episodes)
             rolls = evaluate(self.agent, self.eval_envs, kappas, self.cfg.seed, split, self.device)
@@ -548,7 +553,7 @@ class Trainer:
         self._flush()
 
     # -- the loop ----------------------------------------------------------------------------------------
-    def train(self) -> tuple[str, str]:
+    def train(self) -> tuple[str, str]:  # pragma: no mutate block
         """Resume (or start) and train the run, which the caller has claimed (``ResultStore.claim_run``):
         only the claim's winner may load the checkpoint, as loading rewinds the store."""
         try:
@@ -581,12 +586,12 @@ class Trainer:
             return "SKIPPED", f"stopped at step {self.step}: {e}"
         return "COMPLETED", ""
 
-    def _resumes_from(self) -> str:
+    def _resumes_from(self) -> str:  # pragma: no mutate block
         if self.ckpt_step:
             return f"it resumes from step {self.ckpt_step}, its last checkpoint"
         return "no checkpoint yet: it starts over"
 
-    def _finish_completed(self) -> None:
+    def _finish_completed(self) -> None:  # pragma: no mutate block
         """Keep the final policy, mark COMPLETED, then drop the replay chunks (in that order: a crash in
         between leaves either a resumable run or a completed one with some disk still to free)."""
         self._flush()
@@ -600,7 +605,7 @@ class Trainer:
         for f in [f for pattern in CHECKPOINT_FILES for f in self.ckpt_dir.glob(pattern)]:
             f.unlink(missing_ok=True)
 
-    def _finish_safely(self, status: str, reason: str) -> tuple[str, str]:
+    def _finish_safely(self, status: str, reason: str) -> tuple[str, str]:  # pragma: no mutate block
         """Record the final ``status`` with ``reason``; returns ``(status, reason)`` plus what could not be
         written.  A flush that fails (the database's disk is full too, or it is unreachable) loses only
         the metrics since the last flush; the status is still written if it can be, and if it cannot the
