@@ -867,3 +867,83 @@ def test_the_loop_stores_terminated_and_never_a_time_limit_truncation(db_url, mo
     assert first.status == "KILLED"
     again, _, resumed = _routing_run(cfg, other, monkeypatch)
     assert again.status == "COMPLETED" and torch.equal(resumed["terminated"], captured["terminated"])
+
+
+def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
+    """What the loop does on which step, at settings whose defaults hide it (Table 4's schedule): no
+    update during the warm-up and ``updates_per_step`` (3, not 1) after it; the policy acts only once the
+    warm-up is over; each loss row is the mean of the updates since the last log step; each episode's
+    return and length rows are the sums of what the env gave, at the step the episode ended; evaluations
+    every ``eval.interval`` steps and at the end.  The agent's update is a spy that returns its step."""
+    from bcpo_cli.store.models import Metric
+
+    warmup, steps, interval = 50, 2100, 700
+    over = {**tiny_overrides(warmup_steps=warmup, updates_per_step=3),
+            "eval": {"interval": interval, "episodes": 1}}
+    cfg = make_run_config("dr", "cartpole", 0, steps, over)
+    updates: list[int] = []
+    acts: list[int] = []
+    env_steps: list[tuple[float, bool, bool]] = []
+    real_init, real_make = training.Trainer.__init__, training.make_env
+
+    def init(self, *a, **k):
+        real_init(self, *a, **k)
+        act = self.agent.act
+
+        def update(buf, step):
+            updates.append(step)
+            return {"loss/probe": torch.tensor(float(step)), "loss/count": torch.tensor(1.0)}
+
+        def spy_act(o, w, deterministic):
+            if not deterministic:
+                acts.append(self.step)
+            return act(o, w, deterministic)
+
+        self.agent.update, self.agent.act = update, spy_act
+
+    def make(*a, **k):
+        env = real_make(*a, **k)
+        step = env.step
+
+        def recorded(action):
+            out = step(action)
+            env_steps.append((float(out[1]), bool(out[2]), bool(out[3])))
+            return out
+
+        env.step = recorded
+        return env
+
+    monkeypatch.setattr(training.Trainer, "__init__", init)
+    monkeypatch.setattr(training, "make_env", make)
+    res = training.run(cfg, db_url, threads=1)
+    assert res.status == "COMPLETED"
+
+    assert updates == [s for s in range(warmup + 1, steps + 1) for _ in range(3)]
+    assert acts == list(range(warmup, steps))  # self.step before the step is taken
+    store = ResultStore(db_url)
+    with store.engine.connect() as c:
+        from sqlalchemy import select
+        rows = c.execute(select(Metric.key, Metric.step, Metric.value).where(Metric.run_id == res.run_id)
+                         .order_by(Metric.key, Metric.step)).all()
+    store.close()
+    by = {}
+    for k, s, v in rows:
+        by.setdefault(k, []).append((s, v))
+    log_steps = [1000, 2000, 2100]
+    spans = [(warmup + 1, 1000), (1001, 2000), (2001, 2100)]
+    assert by["loss/probe"] == [(s, pytest.approx(np.mean(np.arange(a, b + 1)))) for s, (a, b) in
+                                zip(log_steps, spans, strict=True)]
+    assert by["loss/count"] == [(s, 1.0) for s in log_steps]  # a mean, not a sum
+    assert [s for s, _ in by["time/sps"]] == log_steps
+
+    ends, rets, lens, ret, n = [], [], [], 0.0, 0
+    for i, (r, term, trunc) in enumerate(env_steps, start=1):
+        ret, n = ret + r, n + 1
+        if term or trunc:
+            ends.append(i), rets.append(ret), lens.append(n)
+            ret, n = 0.0, 0
+    assert len(env_steps) == steps and len(ends) >= 21  # 100-step episodes at most
+    assert by["train/episode_return"] == [(s, pytest.approx(r)) for s, r in zip(ends, rets, strict=True)]
+    assert by["train/episode_length"] == [(s, float(n)) for s, n in zip(ends, lens, strict=True)]
+    evals = ResultStore(db_url).evaluations(res.run_id)
+    assert sorted({e["step"] for e in evals}) == [700, 1400, 2100]
