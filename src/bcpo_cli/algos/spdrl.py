@@ -80,7 +80,7 @@ teacher-update count (restored on resume).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -212,27 +212,40 @@ def spdrl_update(
         m, s2 = float(x[0]), math.exp(2.0 * float(x[1]))
         return np.array([[(m - mu) / s2, 1.0 - (so2 + (mu - m) ** 2) / s2]])
 
-    x0 = np.array([mu, math.log(sigma)])
+    x, f0, f1, success, ok = _kl_constrained_step(
+        objective, kl_step, kl_step_jac, np.array([mu, math.log(sigma)]), eps, std_lower_bound)
+    m1, s1 = float(x[0]), math.exp(float(x[1]))
+    info = UpdateInfo(kl_step(x), gauss_kl(m1, s1, mt, st), f0, f1, success, ok)
+    return m1, s1, info
+
+
+def _kl_constrained_step(
+    objective: Callable[[np.ndarray], tuple[float, np.ndarray]], kl_step: Callable[[np.ndarray], float],
+    kl_step_jac: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, eps: float, std_lower_bound: float,
+) -> tuple[np.ndarray, float, float, bool, bool]:
+    """The solver both updates share, over x = (means, log stds) of d dims: spdl's trust-constr call
+    (minimise ``objective`` s.t. ``kl_step(x) <= eps``, log stds >= log ``std_lower_bound``), an overshoot
+    pulled back inside the trust region, and the old point kept unless the new one is feasible, finite
+    and the solver succeeded or improved.  Returns (x, f(x0), f(x), solver success, accepted)."""
+    d = len(x0) // 2
     f0 = objective(x0)[0]
     lb = math.log(std_lower_bound)
     res = minimize(
         objective, x0, jac=True, hess=BFGS(), method="trust-constr",
         constraints=[NonlinearConstraint(kl_step, -np.inf, eps, jac=kl_step_jac, hess=BFGS())],
-        bounds=Bounds([-np.inf, lb], [np.inf, np.inf]),
+        bounds=Bounds([-np.inf] * d + [lb] * d, [np.inf] * (2 * d)),
         options={"gtol": 1e-4, "xtol": 1e-6},
     )
-    x = np.array([res.x[0], max(res.x[1], lb)])
+    x = np.concatenate([res.x[:d], np.maximum(res.x[d:], lb)])
     for _ in range(60):  # pull an overshoot (solver tolerance) back inside the trust region
         if kl_step(x) <= eps:
             break
         x = x0 + 0.5 * (x - x0)
     f1 = objective(x)[0]
-    ok = kl_step(x) <= eps and np.isfinite(f1) and (bool(res.success) or f1 < f0)
+    ok = bool(kl_step(x) <= eps and np.isfinite(f1) and (bool(res.success) or f1 < f0))
     if not ok:
         x, f1 = x0, f0
-    m1, s1 = float(x[0]), math.exp(float(x[1]))
-    info = UpdateInfo(kl_step(x), gauss_kl(m1, s1, mt, st), f0, f1, bool(res.success), bool(ok))
-    return m1, s1, info
+    return x, f0, f1, bool(res.success), ok
 
 
 def diag_kl(m0: np.ndarray, s0: np.ndarray, m1: np.ndarray, s1: np.ndarray) -> float:
@@ -275,26 +288,10 @@ def spdrl_update_diag(
         m, s2 = x[:d], np.exp(2.0 * x[d:])
         return np.concatenate([(m - mu) / s2, 1.0 - (so2 + (mu - m) ** 2) / s2])[None, :]
 
-    x0 = np.concatenate([mu, np.log(sigma)])
-    f0 = objective(x0)[0]
-    lb = math.log(std_lower_bound)
-    res = minimize(
-        objective, x0, jac=True, hess=BFGS(), method="trust-constr",
-        constraints=[NonlinearConstraint(kl_step, -np.inf, eps, jac=kl_step_jac, hess=BFGS())],
-        bounds=Bounds([-np.inf] * d + [lb] * d, [np.inf] * (2 * d)),
-        options={"gtol": 1e-4, "xtol": 1e-6},
-    )
-    x = np.concatenate([res.x[:d], np.maximum(res.x[d:], lb)])
-    for _ in range(60):  # pull an overshoot (solver tolerance) back inside the trust region
-        if kl_step(x) <= eps:
-            break
-        x = x0 + 0.5 * (x - x0)
-    f1 = objective(x)[0]
-    ok = kl_step(x) <= eps and np.isfinite(f1) and (bool(res.success) or f1 < f0)
-    if not ok:
-        x, f1 = x0, f0
+    x, f0, f1, success, ok = _kl_constrained_step(
+        objective, kl_step, kl_step_jac, np.concatenate([mu, np.log(sigma)]), eps, std_lower_bound)
     m1, s1 = x[:d].copy(), np.exp(x[d:])
-    info = UpdateInfo(kl_step(x), diag_kl(m1, s1, mt, st), f0, f1, bool(res.success), bool(ok))
+    info = UpdateInfo(kl_step(x), diag_kl(m1, s1, mt, st), f0, f1, success, ok)
     return m1, s1, info
 
 
