@@ -1,7 +1,8 @@
 """The per-module summary of a mutmut run (``scripts/mutation.sh``): killed, survived, timeout, no tests,
-equivalent (listed in docs/testing.md) and the score, (killed + timeout) / (killed + survived + timeout):
-a mutant that makes the tests run past mutmut's time limit (an endless loop) is caught too, and the
-equivalent ones are left out.  Read from ``mutmut results --all true``.
+equivalent (listed in docs/testing.md) and the score, (killed + timeout) / (killed + survived + timeout +
+no tests): a mutant that makes the tests run past mutmut's time limit (an endless loop) is caught too, one
+that no test reaches is missed as a survivor is, and the equivalent ones are left out.
+Read from ``mutmut results --all true``.
 
     python scripts/mutation_summary.py [MODULE ...]     # e.g. buffer sac algos
 """
@@ -62,7 +63,7 @@ def main(modules: list[str]) -> int:
 
 
 def _row(name: str, c: Counter, cols: list[str]) -> str:
-    judged = c["killed"] + c["survived"] + c["timeout"]
+    judged = c["killed"] + c["survived"] + c["timeout"] + c["no tests"]
     score = f"{100 * (c['killed'] + c['timeout']) / judged:.1f}%" if judged else "-"
     return f"{name:<20}" + "".join(f"{c[k]:>12}" for k in cols) + f"{score:>8}"
 
