@@ -46,6 +46,20 @@ def test_rr_cycles_the_discrete_set_in_fixed_order(env, values):
     assert b.next_context(rng) == a.next_context(rng) == values[1]
 
 
+@pytest.mark.parametrize(("env", "values"), [("cartpole", CARTPOLE_DISCRETE), ("hopper", MUJOCO_DISCRETE)])
+def test_rr_starts_where_told_and_traces_each_episodes_index_and_kappa(env, values):
+    """``algo.start`` = 2 (the default 0 hides the offset); the trace names the episode that just ended."""
+    a = _agent("rr", env, start=2)
+    rng = np.random.default_rng(0)
+    for i in [2, 3, 0 if len(values) == 4 else 4]:
+        k = a.next_context(rng)
+        assert k == values[i]
+        assert a.on_episode_end(_ep(k, 10), None) == {"curriculum/index": float(i), "curriculum/kappa": k}
+    b = _agent("rr", env)
+    b.load_state_dict(a.state_dict())
+    assert b.current == a.current and b.next_context(rng) == a.next_context(rng)
+
+
 # -- SPaCE --------------------------------------------------------------------------------------------------
 def test_space_step_known_answer_on_a_scripted_value_sequence():
     """N = 4, eta = 0.1, kappa = 1, ascending (absolute) order; the answers are worked by hand."""

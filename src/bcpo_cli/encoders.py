@@ -12,7 +12,6 @@ transition separately and combines the Gaussians (its own module).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -129,7 +128,3 @@ def kl_to_standard_normal(q: Gaussian) -> torch.Tensor:
     ``0.5 * sum(mu^2 + sigma^2 - 1 - 2 log sigma)`` (Kingma & Welling 2013, App. B)."""
     var = (2 * q.log_std).exp()
     return 0.5 * (q.mean.pow(2) + var - 1.0 - 2 * q.log_std).sum(-1)
-
-
-def gaussian_entropy(q: Gaussian) -> torch.Tensor:
-    return (q.log_std + 0.5 * math.log(2 * math.pi * math.e)).sum(-1)
