@@ -163,3 +163,42 @@ def test_the_environment_layer_imports_nothing_of_ours_and_has_no_import_cycle()
 
     cycles = sorted(m for m in graph if m != "__init__" and m in reach(m, set()))
     assert not cycles, f"import cycle through {cycles}"
+
+
+def test_mass_scaled_env_scales_exactly_the_named_bodies():
+    """The public ``MassScaledEnv`` (the paper's torso scaling as a wrapper of any MuJoCo env)."""
+    import gymnasium as gym
+
+    from bcpo_cli.envs import MassScaledEnv
+
+    env = MassScaledEnv(gym.make("Hopper-v5", disable_env_checker=True), ["torso", "foot"], kappa=2.5)
+    model = env.unwrapped.model
+    nominal = env._nominal["body_mass"].copy()
+    env.reset(seed=0)
+    assert env.bodies == ("torso", "foot") and env.kappa == 2.5
+    assert np.array_equal(env.context, [2.5])
+    scaled = [model.body(b).id for b in ("torso", "foot")]
+    expect = nominal.copy()
+    expect[scaled] *= 2.5
+    assert np.array_equal(model.body_mass, expect)  # the named bodies, and no other
+    env.reset(seed=0, options={"kappa": 1.0})
+    assert np.array_equal(model.body_mass, nominal)
+
+
+def test_scaled_pendulum_scales_the_mass_and_rejects_a_non_positive_kappa():
+    import gymnasium as gym
+
+    from bcpo_cli.envs import ScaledPendulum
+
+    env = make_env("pendulum", 0.5)
+    assert isinstance(env, ScaledPendulum)
+    m0 = gym.make("Pendulum-v1").unwrapped.m
+    assert env.unwrapped.m == pytest.approx(0.5 * m0) and np.array_equal(env.context, [0.5])
+    env.reset(seed=0, options={"kappa": 3.0})
+    assert env.kappa == 3.0 and env.unwrapped.m == pytest.approx(3.0 * m0)
+    env.reset(seed=0)  # no options: the scale stays
+    assert env.unwrapped.m == pytest.approx(3.0 * m0)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="kappa must be > 0"):
+            env.set_kappa(bad)
+    assert env.kappa == 3.0
