@@ -154,3 +154,19 @@ def test_algorithm_ranges(algo, over, needle):
 def test_log_std_bounds_are_ordered():
     with pytest.raises(ConfigError, match=r"log_std_min must be < sac\.log_std_max"):
         build(SACConfig, {"log_std_min": 3.0}, "sac")
+
+
+def test_the_registry_binds_a_name_to_its_config_and_builder_once(monkeypatch):
+    from bcpo_cli import algos
+
+    monkeypatch.setattr(algos, "ALGOS", dict(algos.ALGOS))
+
+    def build_probe(cfg, task, device):
+        return "probe"
+
+    assert algos.register("probe", SACConfig, "a probe")(build_probe) is build_probe
+    assert algos.ALGOS["probe"] == algos.AlgoSpec("probe", SACConfig, build_probe, "a probe")
+    with pytest.raises(ValueError, match="algorithm 'probe' registered twice"):
+        algos.register("probe", EvalConfig, "again")(build_probe)
+    assert algos.ALGOS["probe"].config_cls is SACConfig
+    assert list(ALGOS) == ["dr", "bcpo", "rr", "space", "spdrl", "mse", "obsaug", "pearl", "sac"]
