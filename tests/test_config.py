@@ -170,3 +170,104 @@ def test_the_registry_binds_a_name_to_its_config_and_builder_once(monkeypatch):
         algos.register("probe", EvalConfig, "again")(build_probe)
     assert algos.ALGOS["probe"].config_cls is SACConfig
     assert list(ALGOS) == ["dr", "bcpo", "rr", "space", "spdrl", "mse", "obsaug", "pearl", "sac"]
+
+
+_BCPO_1 = "algo.enc_batch must be >= 2, enc_lr > 0"
+_BCPO_2 = "algo.enc_ratio must be in [0, 1,000], n_pretrain >= 0"
+_BCPO_3 = "algo.enc_batch and negatives must be <= 65,536"
+_BCPO_4 = "algo.recency in (0, 1], min_recent >= 1"
+_BCPO_CUR = "algo.eps_ctx > 0, curriculum_ema in (0, 1], curriculum_floor in [0, 1]"
+_BCPO_DIAG = "algo.diag_interval >= 0, probe_per_context >= 2"
+_SPDRL_S = "algo sigma0/std_lower_bound must be > 0"
+_SPDRL_IT = "algo.steps_per_iter >= 0 (0 = run / iterations), iterations >= 1, buffer_size >= 1"
+_SPDRL_MIN = "algo.min_episodes in [1, buffer_size], min_steps >= 0"
+_PEARL_1 = "algo.latent, kl_weight >= 0; lr, recent_steps > 0"
+_PEARL_H = "algo.encoder_hidden sizes must be > 0 and <= 65,536"
+_PEARL_W = "algo.latent and contexts_per_task must be <= 65,536"
+_MSE_2 = "algo.lr and algo.encoder_hidden sizes must be > 0"
+_LATENT = "algo.sac_latent / act_latent must be 'mean' or 'sample'"
+_MASS = "algo.low must be > 0 and < algo.high (kappa scales a mass)"
+# (algo, the last valid value, the first invalid one beyond it, the message): each bound of every
+# algorithm's own checks, on both sides, and each operand of a check that joins several
+ALGO_BOUNDS = [
+    ("bcpo", {"enc_batch": 2}, {"enc_batch": 1}, _BCPO_1),
+    ("bcpo", {"enc_lr": 1e-9}, {"enc_lr": 0.0}, _BCPO_1),
+    ("bcpo", {"enc_ratio": 0.0}, {"enc_ratio": -0.5}, _BCPO_2),
+    ("bcpo", {"enc_ratio": 1000.0}, {"enc_ratio": 1000.5}, _BCPO_2),
+    ("bcpo", {"n_pretrain": 0}, {"n_pretrain": -1}, _BCPO_2),
+    ("bcpo", {"enc_batch": 65_536}, {"enc_batch": 65_537}, _BCPO_3),
+    ("bcpo", {"negatives": 65_536}, {"negatives": 65_537}, _BCPO_3),
+    ("bcpo", {"recency": 1e-6}, {"recency": 0.0}, _BCPO_4),
+    ("bcpo", {"recency": 1.0}, {"recency": 1.01}, _BCPO_4),
+    ("bcpo", {"min_recent": 1}, {"min_recent": 0}, _BCPO_4),
+    ("bcpo", {"beta_start": 0.0}, {"beta_start": -1e-9}, "algo.beta_start/end must be >= 0"),
+    ("bcpo", {"beta_end": 0.0}, {"beta_end": -1e-9}, "algo.beta_start/end must be >= 0"),
+    ("bcpo", {"beta_schedule": "geometric"}, {"beta_schedule": "step"},
+     "algo.beta_schedule must be one of linear, constant, cosine, geometric"),
+    ("bcpo", {"beta_horizon": 0}, {"beta_horizon": -1},
+     "algo.beta_horizon must be >= 0 (0 = the run's own length)"),
+    ("bcpo", {"negatives": 0}, {"negatives": -1}, "algo.negatives must be >= 0"),
+    ("bcpo", {"iw_clip": 0.0}, {"iw_clip": -0.1}, "algo.iw_clip must be in [0, 1) (0 = off)"),
+    ("bcpo", {"iw_clip": 0.99}, {"iw_clip": 1.0}, "algo.iw_clip must be in [0, 1) (0 = off)"),
+    ("bcpo", {"sac_latent": "mean"}, {"sac_latent": "mode"}, _LATENT),
+    ("bcpo", {"act_latent": "mean"}, {"act_latent": "mode"}, _LATENT),
+    ("bcpo", {"eps_ctx": 1e-6}, {"eps_ctx": 0.0}, _BCPO_CUR),
+    ("bcpo", {"curriculum_ema": 1e-6}, {"curriculum_ema": 0.0}, _BCPO_CUR),
+    ("bcpo", {"curriculum_ema": 1.0}, {"curriculum_ema": 1.01}, _BCPO_CUR),
+    ("bcpo", {"curriculum_floor": 0.0}, {"curriculum_floor": -0.01}, _BCPO_CUR),
+    ("bcpo", {"curriculum_floor": 1.0}, {"curriculum_floor": 1.01}, _BCPO_CUR),
+    ("bcpo", {"ctx_explore": 1e-6}, {"ctx_explore": 0.0}, "algo.ctx_explore must be in (0, 1]"),
+    ("bcpo", {"ctx_explore": 1.0}, {"ctx_explore": 1.01}, "algo.ctx_explore must be in (0, 1]"),
+    ("bcpo", {"diag_interval": 0}, {"diag_interval": -1}, _BCPO_DIAG),
+    ("bcpo", {"probe_per_context": 2}, {"probe_per_context": 1}, _BCPO_DIAG),
+    ("bcpo", {"snapshots": [0.0, 1.0]}, {"snapshots": [0.5, 1.01]}, "algo.snapshots are fractions in [0, 1]"),
+    ("bcpo", {"snapshots": [0.0]}, {"snapshots": [-0.01]}, "algo.snapshots are fractions in [0, 1]"),
+    ("spdrl", {"low": 1.99}, {"low": 2.0}, "algo.low must be < algo.high"),
+    ("spdrl", {"sigma0": 1e-6}, {"sigma0": 0.0}, _SPDRL_S),
+    ("spdrl", {"std_lower_bound": 1e-6}, {"std_lower_bound": 0.0}, _SPDRL_S),
+    ("spdrl", {"eps": 1e-9}, {"eps": 0.0}, "algo.eps must be > 0"),
+    ("spdrl", {"zeta": 0.0}, {"zeta": -0.1}, "algo.zeta must be >= 0"),
+    ("spdrl", {"alpha_offset": 0}, {"alpha_offset": -1}, "algo offsets must be >= 0"),
+    ("spdrl", {"offset": 0}, {"offset": -1}, "algo offsets must be >= 0"),
+    ("spdrl", {"steps_per_iter": 0}, {"steps_per_iter": -1}, _SPDRL_IT),
+    ("spdrl", {"iterations": 1}, {"iterations": 0}, _SPDRL_IT),
+    ("spdrl", {"buffer_size": 1, "min_episodes": 1}, {"buffer_size": 0, "min_episodes": 1}, _SPDRL_IT),
+    ("spdrl", {"min_episodes": 1}, {"min_episodes": 0}, _SPDRL_MIN),
+    ("spdrl", {"min_episodes": 1000}, {"min_episodes": 1001}, _SPDRL_MIN),
+    ("spdrl", {"min_steps": 0}, {"min_steps": -1}, _SPDRL_MIN),
+    ("spdrl", {"value": "critic"}, {"value": "advantage"}, "algo.value must be return or critic"),
+    ("space", {"eta": 0.0}, {"eta": -0.1}, "algo.eta must be >= 0"),
+    ("space", {"kappa": 1}, {"kappa": 0}, "algo.kappa must be >= 1"),
+    ("space", {"order": "rel-improvement"}, {"order": "random"},
+     "algo.order 'random' invalid; valid: absolute, improvement, rel-improvement"),
+    ("space", {"iteration": "fixed"}, {"iteration": "never"}, "algo.iteration must be adaptive or fixed"),
+    ("space", {"fixed_steps": 1}, {"fixed_steps": 0}, "algo.fixed_steps must be >= 1"),
+    ("space", {"probe_steps": 0}, {"probe_steps": -1}, "algo.probe_steps must be >= 0"),
+    ("pearl", {"latent": 0}, {"latent": -1}, _PEARL_1),
+    ("pearl", {"kl_weight": 0.0}, {"kl_weight": -0.1}, _PEARL_1),
+    ("pearl", {"lr": 1e-9}, {"lr": 0.0}, _PEARL_1),
+    ("pearl", {"recent_steps": 1}, {"recent_steps": 0}, _PEARL_1),
+    ("pearl", {"contexts_per_task": 1}, {"contexts_per_task": 0}, "algo.contexts_per_task must be >= 1"),
+    ("pearl", {"encoder_hidden": [1]}, {"encoder_hidden": [8, 0]}, _PEARL_H),
+    ("pearl", {"encoder_hidden": [65_536]}, {"encoder_hidden": [65_537]}, _PEARL_H),
+    ("pearl", {"latent": 65_536}, {"latent": 65_537}, _PEARL_W),
+    ("pearl", {"contexts_per_task": 65_536}, {"contexts_per_task": 65_537}, _PEARL_W),
+    ("mse", {"low": 1.99}, {"low": 2.0}, "algo.high must be > algo.low"),
+    ("mse", {"lr": 1e-9}, {"lr": 0.0}, _MSE_2),
+    ("mse", {"encoder_hidden": [1]}, {"encoder_hidden": [8, 0]}, _MSE_2),
+    ("obsaug", {"low": 1e-6}, {"low": 0.0}, _MASS),
+    ("obsaug", {"low": 1.99}, {"low": 2.0}, _MASS),
+    ("dr", {"low": 1e-6}, {"low": 0.0}, _MASS),
+    ("dr", {"low": 1.99}, {"low": 2.0}, _MASS),
+    ("rr", {"start": 0}, {"start": -1}, "algo.start must be >= 0 (an index into the discrete set)"),
+]
+
+
+@pytest.mark.parametrize(("algo", "ok", "bad", "message"), ALGO_BOUNDS,
+                         ids=[f"{a}-{'-'.join(b)}-{next(iter(b.values()))}" for a, _, b, _ in ALGO_BOUNDS])
+def test_each_algorithm_bound_holds_on_both_sides_with_its_message(algo, ok, bad, message):
+    cls = ALGOS[algo].config_cls
+    assert build(cls, ok, "algo") == cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in ok.items()})
+    with pytest.raises(ConfigError) as e:
+        build(cls, bad, "algo")
+    assert str(e.value) == message
