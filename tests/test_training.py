@@ -947,3 +947,82 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     assert by["train/episode_length"] == [(s, float(n)) for s, n in zip(ends, lens, strict=True)]
     evals = ResultStore(db_url).evaluations(res.run_id)
     assert sorted({e["step"] for e in evals}) == [700, 1400, 2100]
+
+
+def _spied_agent(monkeypatch, update=None, on_end=None, act=None):
+    """Replace the agent's ``update`` / ``on_episode_end`` / ``act`` once the Trainer has built it, so a
+    test sees the loop alone, without the cost of real SAC or encoder steps."""
+    real_init = training.Trainer.__init__
+
+    def init(self, *a, **k):
+        real_init(self, *a, **k)
+        ag = self.agent
+        if update is not None:
+            ag.update = update
+        if on_end is not None:
+            ag.on_episode_end = on_end
+        if act is not None:
+            real = ag.act
+            ag.act = lambda o, w, d: act(self, real, o, w, d)
+
+    monkeypatch.setattr(training.Trainer, "__init__", init)
+
+
+@pytest.mark.parametrize("where", ["loss", "return"])
+def test_the_loop_fails_a_run_whose_losses_or_returns_stop_being_finite(db_url, monkeypatch, where):
+    """A loss mean that is not finite at a log step, or an episode return that is not, fails the run
+    with the key and the step (a spy update makes the loss NaN from step 1,500; a NaN reward, the
+    return, in the episode that holds step 1,234)."""
+    _spied_agent(monkeypatch, update=lambda buf, step: {
+        "loss/probe": torch.tensor(float("nan") if where == "loss" and step > 1500 else 1.0)})
+    real_make = training.make_env
+    n = {"t": 0}
+
+    def make(*a, **k):
+        env = real_make(*a, **k)
+        step = env.step
+
+        def poisoned(action):
+            o, r, term, trunc, info = step(action)
+            n["t"] += 1
+            return o, float("nan") if where == "return" and n["t"] == 1234 else r, term, trunc, info
+
+        env.step = poisoned
+        return env
+
+    monkeypatch.setattr(training, "make_env", make)
+    over = {**tiny_overrides(warmup_steps=50), "eval": {"interval": 5000, "episodes": 1}}
+    res = training.run(make_run_config("dr", "cartpole", 0, 3000, over), db_url, threads=1)
+    rec = ResultStore(db_url).get_run(str(res.run_id))
+    assert res.status == rec.status == "FAILED"
+    if where == "loss":
+        assert rec.failure_reason.startswith("NonFiniteLoss: loss/probe became nan by step 2000")
+    else:
+        reason = rec.failure_reason
+        assert reason.startswith("NonFiniteLoss: train/episode_return became nan by step "), reason
+        assert 1234 <= int(reason.split("by step ")[1].split()[0]) <= 1334  # the end of that episode
+
+
+def test_the_loop_hands_act_the_current_episodes_window(db_url, monkeypatch):
+    """The fast twin of test_training_loop_acts_on_the_buffers_window (no real update or encoder step):
+    each window the loop hands to act() at buffer row t is the buffer's own window of row t, reset at
+    each episode's start."""
+    seen: list[tuple[int, torch.Tensor, torch.Tensor]] = []
+    hold: dict = {}
+
+    def act(trainer, real, o, w, deterministic):
+        if not deterministic:
+            hold["buf"] = trainer.buffer
+            seen.append((trainer.buffer.t, w.sar.clone(), w.mask.clone()))
+        return real(o, w, deterministic)
+
+    _spied_agent(monkeypatch, update=lambda buf, step: {"loss/probe": torch.tensor(0.0)},
+                 on_end=lambda ep, buf: {}, act=act)
+    res = training.run(_bcpo_cfg(600), db_url, threads=1)
+    assert res.status == "COMPLETED", ResultStore(db_url).get_run(str(res.run_id)).failure_reason
+    buf = hold["buf"]
+    assert len(seen) == 500 and sum(not m.any() for _, _, m in seen) >= 3  # episode starts: empty
+    assert any(m.any() and not m.all() for _, _, m in seen)
+    for t, sar, mask in seen:
+        w = buf.get(torch.tensor([t]), window=10).window
+        assert torch.equal(mask, w.mask) and torch.equal(sar, w.sar), t
