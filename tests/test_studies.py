@@ -3,6 +3,7 @@ committed before the first run tagged ``study=<name>`` was created."""
 
 from __future__ import annotations
 
+import math
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
@@ -52,3 +53,36 @@ def test_every_plan_precedes_its_studys_runs(plan):
     early = runs_before(store, plan.parent.name, when)
     store.close()
     assert not early, f"runs {early} were created before {plan.relative_to(ROOT)} was committed ({when})"
+
+
+def _study_module(name: str, file: str):
+    import importlib.util
+
+    path = ROOT / "studies" / name / file
+    spec = importlib.util.spec_from_file_location(f"study_{name.replace('-', '_')}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_hopper_ratio_beta_rules_known_answers():
+    """The plan's rules 1-4 and its default-ratio rule on arms built to meet each (SE 1 per arm of 4:
+    noise = 2 · sqrt(2) ≈ 2.83 between two arms)."""
+    import numpy as np
+
+    m = _study_module("hopper-ratio-beta", "summarize.py")
+    base = np.array([-1.0, -1.0, 1.0, 1.0]) * math.sqrt(3)  # mean 0, SE 1 at n 4
+    assert m._se(base) == pytest.approx(1.0)
+    arms = lambda a, b, c: {"A": base + a, "B": base + b, "C": base + c}  # noqa: E731
+    assert m.rule(arms(10, 0, 10)).startswith("rule 1")
+    assert m.rule(arms(0, 0, 10)).startswith("rule 2")
+    assert m.rule(arms(0, 2, 1)).startswith("rule 3")
+    assert m.rule(arms(10, 0, 20)).startswith("rule 4")  # both 1's first part and 2
+    assert m.rule(arms(0, 10, 0)).startswith("rule 4")  # B above A
+    assert m.default_ratio(arms(3, 0, 0)).startswith("20 (A − B = +3.0 > noise 2.8)")
+    assert m.default_ratio(arms(0, 0.5, 0)).startswith("stays 5")
+    assert m.default_ratio(arms(2, 0, 0)).startswith("20, not resolved at this n")
+    assert m.arm_of("bcpo", {"arm": "hopper-ratio-20"}) == "A" and m.arm_of("bcpo", {}) == "B"
+    assert m.arm_of("bcpo", {"arm": "beta-over-run"}) == "C" and m.arm_of("bcpo", {"arm": "other"}) is None
+    assert m.arm_of("dr", {}) == "DR" and m.arm_of("sac", {}) == "SAC"
+    assert m.arm_of("dr", {"arm": "x"}) is None
