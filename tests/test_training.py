@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from datetime import datetime
 from pathlib import Path
@@ -874,7 +875,9 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     update during the warm-up and ``updates_per_step`` (3, not 1) after it; the policy acts only once the
     warm-up is over; each loss row is the mean of the updates since the last log step; each episode's
     return and length rows are the sums of what the env gave, at the step the episode ended; evaluations
-    every ``eval.interval`` steps and at the end.  The agent's update is a spy that returns its step."""
+    every ``eval.interval`` steps and at the end; the warm-up's uniform actions and their log-density;
+    what each episode's info and reset hold; a checkpoint at the first episode end after each evaluation
+    but the last.  The agent's update is a spy that returns its step."""
     from bcpo_cli.store.models import Metric
 
     warmup, steps, interval = 50, 2100, 700
@@ -884,11 +887,17 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     updates: list[int] = []
     acts: list[int] = []
     env_steps: list[tuple[float, bool, bool]] = []
+    resets: list[np.ndarray] = []
+    infos: list = []
+    saves: list[int] = []
+    reported: list[int] = []
+    hold: dict = {}
     real_init, real_make = training.Trainer.__init__, training.make_env
+    real_save, real_finish = training.Trainer._save_checkpoint, training.Trainer._finish_completed
 
     def init(self, *a, **k):
         real_init(self, *a, **k)
-        act = self.agent.act
+        act, on_end = self.agent.act, self.agent.on_episode_end
 
         def update(buf, step):
             updates.append(step)
@@ -899,27 +908,56 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
                 acts.append(self.step)
             return act(o, w, deterministic)
 
-        self.agent.update, self.agent.act = update, spy_act
+        def spy_end(info, buf):
+            infos.append(info)
+            return {**on_end(info, buf), "probe/episode_step": info.step}
+
+        self.agent.update, self.agent.act, self.agent.on_episode_end = update, spy_act, spy_end
 
     def make(*a, **k):
         env = real_make(*a, **k)
-        step = env.step
+        step, reset = env.step, env.reset
 
         def recorded(action):
             out = step(action)
             env_steps.append((float(out[1]), bool(out[2]), bool(out[3])))
             return out
 
-        env.step = recorded
+        def recorded_reset(**kw):
+            out = reset(**kw)
+            resets.append(out[0].copy())
+            return out
+
+        env.step, env.reset = recorded, recorded_reset
         return env
 
+    def save(self):
+        saves.append(self.step)
+        real_save(self)
+
+    def finish(self):
+        b = self.buffer
+        hold["action"] = b.data[: len(b), b.column("act")].clone()
+        hold["log_prob"] = b.data[: len(b), b.column("log_prob")].squeeze(-1).clone()
+        real_finish(self)
+
     monkeypatch.setattr(training.Trainer, "__init__", init)
+    monkeypatch.setattr(training.Trainer, "_save_checkpoint", save)
+    monkeypatch.setattr(training.Trainer, "_finish_completed", finish)
     monkeypatch.setattr(training, "make_env", make)
-    res = training.run(cfg, db_url, threads=1)
+    res = training.run(cfg, db_url, threads=1, progress=lambda info: reported.append(info["step"]))
     assert res.status == "COMPLETED"
 
     assert updates == [s for s in range(warmup + 1, steps + 1) for _ in range(3)]
     assert acts == list(range(warmup, steps))  # self.step before the step is taken
+    # the warm-up's actions are U[-1, 1] with that density's log-prob; DR's policy keeps none (0)
+    a, lp = hold["action"], hold["log_prob"]
+    assert len(a) == steps and bool((a[:warmup].abs() <= 1).all()) and float(a[:warmup].abs().max()) > 0.8
+    assert float(a[:warmup].min()) < -0.5 < 0.5 < float(a[:warmup].max())
+    assert torch.equal(lp[:warmup], torch.full((warmup,), -math.log(2.0)))
+    assert not lp[warmup:].any()
+    # the progress line: the first update, each log step, each evaluation
+    assert {warmup + 1, 1000, 2000, 700, 1400, 2100} <= set(reported)
     store = ResultStore(db_url)
     with store.engine.connect() as c:
         from sqlalchemy import select
@@ -945,6 +983,15 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     assert len(env_steps) == steps and len(ends) >= 21  # 100-step episodes at most
     assert by["train/episode_return"] == [(s, pytest.approx(r)) for s, r in zip(ends, rets, strict=True)]
     assert by["train/episode_length"] == [(s, float(n)) for s, n in zip(ends, lens, strict=True)]
+    assert by["probe/episode_step"] == [(s, float(s)) for s in ends]  # the agent's metrics, as given
+    assert [(s, v) for s, v in by["train/kappa"]] == [(i.step, float(i.kappa)) for i in infos]
+    assert [(i.step, i.length) for i in infos] == list(zip(ends, lens, strict=True))
+    assert [i.episode_return for i in infos] == pytest.approx(rets)
+    # each episode starts from its own reset (seeded by the episode's index), and the info names it
+    assert len(resets) >= len(infos) and len({r.tobytes() for r in resets}) == len(resets)
+    assert all(np.array_equal(i.first_obs, r) for i, r in zip(infos, resets, strict=False))
+    # a checkpoint at the first episode end after each evaluation but the last
+    assert saves == [next(e for e in ends if e >= 700), next(e for e in ends if e >= 1400)]
     evals = ResultStore(db_url).evaluations(res.run_id)
     assert sorted({e["step"] for e in evals}) == [700, 1400, 2100]
 
