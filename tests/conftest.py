@@ -117,3 +117,34 @@ def quick_bootstrap(monkeypatch):
 
     monkeypatch.setattr(stats, "IQM_REPS", 300)
     monkeypatch.setattr(stats, "POI_REPS", 50)
+
+
+def assert_spdl_gradients(update, args: tuple, points: list) -> None:
+    """Run SPDRL's ``update(*args)`` (``spdrl_update`` or ``spdrl_update_diag``) with scipy's
+    ``minimize`` spied on, and check the analytic gradients it hands trust-constr, of the objective and
+    of the KL trust-region constraint, against finite differences (``scipy.optimize.check_grad``) at
+    each of ``points`` (x = means, then log stds)."""
+    import numpy as np
+    from scipy.optimize import check_grad
+
+    from bcpo_cli.algos import spdrl as mod
+
+    captured = {}
+    real = mod.minimize
+
+    def spy(fun, x0, **kw):
+        captured["f"], captured["con"] = fun, kw["constraints"][0]
+        return real(fun, x0, **kw)
+
+    mod.minimize = spy
+    try:
+        update(*args)
+    finally:
+        mod.minimize = real
+    f, con = captured["f"], captured["con"]
+    for x in points:
+        x = np.asarray(x, dtype=float)
+        err = check_grad(lambda y: f(y)[0], lambda y: f(y)[1], x)
+        assert err < 1e-5 * max(1.0, np.abs(f(x)[1]).max()), (x, err)
+        cerr = check_grad(lambda y: con.fun(y), lambda y: con.jac(y)[0], x)
+        assert cerr < 1e-5 * max(1.0, np.abs(con.jac(x)).max()), (x, cerr)

@@ -18,7 +18,7 @@ from bcpo_cli.algos.spdrl import alpha_schedule, gauss_kl, spdrl_update
 from bcpo_cli.envs import CARTPOLE_DISCRETE, MUJOCO_DISCRETE, TASKS
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.store import ResultStore
-from conftest import interrupted_and_resumed, tiny_overrides
+from conftest import assert_spdl_gradients, interrupted_and_resumed, tiny_overrides
 
 TARGET = (1.375, 1.25 / math.sqrt(12.0))
 SHORT = {"space": {}, "spdrl": {"steps_per_iter": 100, "offset": 1, "min_episodes": 1, "min_steps": 0},
@@ -307,31 +307,11 @@ def test_spdrl_defers_an_update_until_it_has_min_episodes():
 def test_spdrl_gradients_pass_scipy_check_grad():
     """The analytic gradients of the SPDL objective and of the KL trust-region constraint that
     ``spdrl_update`` hands to trust-constr, against finite differences (scipy.optimize.check_grad)."""
-    from scipy.optimize import check_grad
-
-    from bcpo_cli.algos import spdrl as mod
-    captured = {}
-    real = mod.minimize
-
-    def spy(fun, x0, **kw):
-        captured["f"], captured["con"] = fun, kw["constraints"][0]
-        return real(fun, x0, **kw)
-
     rng = np.random.default_rng(3)
     c = np.clip(rng.normal(1.1, 0.2, 50), 0.75, 2.0)
     v = 5.0 - (c - 1.4) ** 2
-    mod.minimize = spy
-    try:
-        spdrl_update(1.1, 0.2, c, v, TARGET, 3.0, 0.05)
-    finally:
-        mod.minimize = real
-    f, con = captured["f"], captured["con"]
-    for x in ([1.1, math.log(0.2)], [1.3, math.log(0.35)], [0.9, math.log(0.05)]):
-        x = np.array(x)
-        err = check_grad(lambda y: f(y)[0], lambda y: f(y)[1], x)
-        assert err < 1e-5 * max(1.0, np.abs(f(x)[1]).max()), err
-        cerr = check_grad(lambda y: con.fun(y), lambda y: con.jac(y)[0], x)
-        assert cerr < 1e-5 * max(1.0, np.abs(con.jac(x)).max()), cerr
+    assert_spdl_gradients(spdrl_update, (1.1, 0.2, c, v, TARGET, 3.0, 0.05),
+                          [[1.1, math.log(0.2)], [1.3, math.log(0.35)], [0.9, math.log(0.05)]])
 
 
 def test_spdrl_agent_samples_clipped_and_updates_each_iteration():

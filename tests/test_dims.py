@@ -27,6 +27,7 @@ from bcpo_cli.envs import TASKS, make_env, resolve_task
 from bcpo_cli.evaluation import half_shift_donors
 from bcpo_cli.experiment import make_run_config
 from bcpo_cli.posthoc import EvalPlan, KappaGrid
+from conftest import assert_spdl_gradients
 
 ROOT = Path(__file__).resolve().parents[1]
 HMF = str(ROOT / "tasks" / "hopper-mass-friction.toml")
@@ -146,31 +147,13 @@ def test_the_diagonal_update_moves_the_dim_the_values_depend_on_within_the_trust
 
 
 def test_the_diagonal_update_gradients_pass_scipy_check_grad():
-    from scipy.optimize import check_grad
-
-    from bcpo_cli.algos import spdrl as mod
-    captured = {}
-    real = mod.minimize
-
-    def spy(fun, x0, **kw):
-        captured["f"], captured["con"] = fun, kw["constraints"][0]
-        return real(fun, x0, **kw)
-
     rng = np.random.default_rng(3)
     c = rng.normal([1.1, 0.9], [0.2, 0.3], (50, 2))
     v = 5.0 - (c[:, 0] - 1.4) ** 2 - 2 * (c[:, 1] - 0.7) ** 2
-    mod.minimize = spy
-    try:
-        spdrl_update_diag(np.array([1.1, 0.9]), np.array([0.2, 0.3]), c, v,
-                          (np.array([1.375, 1.0]), np.array([0.36, 0.29])), 3.0, 0.05)
-    finally:
-        mod.minimize = real
-    f, con = captured["f"], captured["con"]
-    for x in ([1.1, 0.9, math.log(0.2), math.log(0.3)], [1.3, 0.7, math.log(0.35), math.log(0.1)]):
-        x = np.array(x)
-        assert check_grad(lambda y: f(y)[0], lambda y: f(y)[1], x) < 1e-5 * max(1.0, np.abs(f(x)[1]).max())
-        assert check_grad(lambda y: con.fun(y), lambda y: con.jac(y)[0], x) < 1e-5 * max(
-            1.0, np.abs(con.jac(x)).max())
+    target = (np.array([1.375, 1.0]), np.array([0.36, 0.29]))
+    args = (np.array([1.1, 0.9]), np.array([0.2, 0.3]), c, v, target, 3.0, 0.05)
+    assert_spdl_gradients(spdrl_update_diag, args, [[1.1, 0.9, math.log(0.2), math.log(0.3)],
+                                                    [1.3, 0.7, math.log(0.35), math.log(0.1)]])
 
 
 def test_point_cells_cluster_label_and_draw_within_their_resolution():
