@@ -870,14 +870,19 @@ def test_the_loop_stores_terminated_and_never_a_time_limit_truncation(db_url, mo
     assert again.status == "COMPLETED" and torch.equal(resumed["terminated"], captured["terminated"])
 
 
-def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
+@pytest.mark.parametrize("timed", [False, True], ids=["by-steps", "timed"])
+def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
     """What the loop does on which step, at settings whose defaults hide it (Table 4's schedule): no
     update during the warm-up and ``updates_per_step`` (3, not 1) after it; the policy acts only once the
     warm-up is over; each loss row is the mean of the updates since the last log step; each episode's
     return and length rows are the sums of what the env gave, at the step the episode ended; evaluations
     every ``eval.interval`` steps and at the end; the warm-up's uniform actions and their log-density;
     what each episode's info and reset hold; a checkpoint at the first episode end after each evaluation
-    but the last.  The agent's update is a spy that returns its step."""
+    but the last (``timed``: at every episode end, the wall-time limit being 0) and a flush of the
+    metrics every step when their limit is below 0.  The agent's update is a spy that returns its step;
+    the throughput clock is a fake that advances a millisecond a step (so ``time/sps`` is 1,000)."""
+    import types
+
     from bcpo_cli.store.models import Metric
 
     warmup, steps, interval = 50, 2100, 700
@@ -894,9 +899,12 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     hold: dict = {}
     real_init, real_make = training.Trainer.__init__, training.make_env
     real_save, real_finish = training.Trainer._save_checkpoint, training.Trainer._finish_completed
+    real_flush = training.Trainer._flush
+    flushes: list[int] = []
 
     def init(self, *a, **k):
         real_init(self, *a, **k)
+        hold["trainer"] = self
         act, on_end = self.agent.act, self.agent.on_episode_end
 
         def update(buf, step):
@@ -944,7 +952,18 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     monkeypatch.setattr(training.Trainer, "__init__", init)
     monkeypatch.setattr(training.Trainer, "_save_checkpoint", save)
     monkeypatch.setattr(training.Trainer, "_finish_completed", finish)
+    def flush(self):
+        flushes.append(self.step)
+        real_flush(self)
+
+    clock = types.SimpleNamespace(**{k: getattr(time, k) for k in ("monotonic", "time", "sleep")},
+                                  perf_counter=lambda: hold["trainer"].step * 1e-3)
+    monkeypatch.setattr(training, "time", clock)
+    monkeypatch.setattr(training.Trainer, "_flush", flush)
     monkeypatch.setattr(training, "make_env", make)
+    if timed:
+        monkeypatch.setattr(training, "CHECKPOINT_SECONDS", 0.0)
+        monkeypatch.setattr(training, "FLUSH_SECONDS", -1.0)
     res = training.run(cfg, db_url, threads=1, progress=lambda info: reported.append(info["step"]))
     assert res.status == "COMPLETED"
 
@@ -972,7 +991,8 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     assert by["loss/probe"] == [(s, pytest.approx(np.mean(np.arange(a, b + 1)))) for s, (a, b) in
                                 zip(log_steps, spans, strict=True)]
     assert by["loss/count"] == [(s, 1.0) for s in log_steps]  # a mean, not a sum
-    assert [s for s, _ in by["time/sps"]] == log_steps
+    assert by["time/sps"] == [(s, pytest.approx(1000.0)) for s in log_steps]
+    assert len(flushes) >= steps if timed else len(flushes) < 50
 
     ends, rets, lens, ret, n = [], [], [], 0.0, 0
     for i, (r, term, trunc) in enumerate(env_steps, start=1):
@@ -991,7 +1011,10 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch):
     assert len(resets) >= len(infos) and len({r.tobytes() for r in resets}) == len(resets)
     assert all(np.array_equal(i.first_obs, r) for i, r in zip(infos, resets, strict=False))
     # a checkpoint at the first episode end after each evaluation but the last
-    assert saves == [next(e for e in ends if e >= 700), next(e for e in ends if e >= 1400)]
+    if timed:
+        assert saves == [e for e in ends if e < steps]
+    else:
+        assert saves == [next(e for e in ends if e >= 700), next(e for e in ends if e >= 1400)]
     evals = ResultStore(db_url).evaluations(res.run_id)
     assert sorted({e["step"] for e in evals}) == [700, 1400, 2100]
 
