@@ -9,8 +9,10 @@
 # Resumable: mutmut keeps each mutant's result under mutants/, so an interrupted run (Ctrl-C, a closed
 # session) continues where it stopped; a module whose source changed is re-tested.  Run it in the
 # background with `nohup bash scripts/mutation.sh > mutation.log 2>&1 &`.  Ends with a summary per module:
-# killed / survived / timeout / no tests / score, and writes it to mutants/summary.txt.  A mutant listed in
-# docs/testing.md as equivalent (it computes the same thing) is counted apart, not as a survivor.
+# generated / killed / survived / timeout / no tests / not checked / score / time, and writes it to
+# mutants/summary.txt.  A mutant listed in docs/testing.md as equivalent (it computes the same thing) is
+# counted apart, not as a survivor.  A test changed during a run un-checks the mutants it reaches in the
+# modules already done: run the script again to re-check them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v mutmut > /dev/null || { echo "mutmut is not installed: pip install 'mutmut>=3.2,<4'" >&2; exit 2; }
@@ -22,7 +24,9 @@ mkdir -p mutants
 for m in "${modules[@]}"; do
   echo "== bcpo_cli.$m: $(date -u +%H:%M:%S)"
   # mutmut's progress line goes to mutants/run-MODULE.log (`tail -c 200` it to watch); results are read below
+  t0=$(date +%s)
   mutmut run --max-children "${JOBS:-1}" "bcpo_cli.$m*" > "mutants/run-$m.log" 2>&1 || true
+  echo "$m $(( $(date +%s) - t0 ))" >> mutants/times.txt  # the summary's time column
   tr '\r' '\n' < "mutants/run-$m.log" | grep -E '[0-9]+/[0-9]+ ' | tail -n 1 || true
 done
 python scripts/mutation_summary.py "${modules[@]}" | tee mutants/summary.txt

@@ -1,7 +1,8 @@
 """The per-module summary of a mutmut run (``scripts/mutation.sh``): killed, survived, timeout, no tests,
 equivalent (listed in docs/testing.md) and the score, (killed + timeout) / (killed + survived + timeout +
 no tests): a mutant that makes the tests run past mutmut's time limit (an endless loop) is caught too, one
-that no test reaches is missed as a survivor is, and the equivalent ones are left out.
+that no test reaches is missed as a survivor is, and the equivalent ones are left out.  Also: how many
+mutants each module has (generated), how many are not checked yet, and the wall time its runs took.
 Read from ``mutmut results --all true``.
 
     python scripts/mutation_summary.py [MODULE ...]     # e.g. buffer sac algos
@@ -44,6 +45,18 @@ def module_of(name: str, modules: list[str]) -> str | None:
     return None
 
 
+def times() -> Counter:
+    """Wall seconds each module's ``mutmut run`` took, summed over sittings (``mutants/times.txt``, one
+    ``MODULE SECONDS`` line per run that ``scripts/mutation.sh`` wrote)."""
+    out: Counter = Counter()
+    path = ROOT / "mutants" / "times.txt"
+    for line in path.read_text().splitlines() if path.exists() else []:
+        m, _, sec = line.partition(" ")
+        if sec.strip().isdigit():
+            out[m] += int(sec)
+    return out
+
+
 def main(modules: list[str]) -> int:
     eq = equivalent()
     counts: dict[str, Counter] = defaultdict(Counter)
@@ -51,21 +64,24 @@ def main(modules: list[str]) -> int:
         m = module_of(name, modules)
         if m is not None:
             counts[m]["equivalent" if name in eq and status == "survived" else status] += 1
-    cols = ["killed", "survived", "timeout", "no tests", "equivalent"]
-    print(f"{'module':<20}" + "".join(f"{c:>12}" for c in cols) + f"{'score':>8}")
+            counts[m]["generated"] += 1
+    spent = times()
+    cols = ["generated", "killed", "survived", "timeout", "no tests", "equivalent", "not checked"]
+    print(f"{'module':<20}" + "".join(f"{c:>12}" for c in cols) + f"{'score':>8}{'time':>9}")
     total: Counter = Counter()
     for m in modules:
         c = counts[m]
         total.update(c)
-        print(_row(m, c, cols))
-    print(_row("all", total, cols))
+        print(_row(m, c, cols, spent[m]))
+    print(_row("all", total, cols, sum(spent[m] for m in modules)))
     return 0
 
 
-def _row(name: str, c: Counter, cols: list[str]) -> str:
+def _row(name: str, c: Counter, cols: list[str], seconds: int) -> str:
     judged = c["killed"] + c["survived"] + c["timeout"] + c["no tests"]
     score = f"{100 * (c['killed'] + c['timeout']) / judged:.1f}%" if judged else "-"
-    return f"{name:<20}" + "".join(f"{c[k]:>12}" for k in cols) + f"{score:>8}"
+    spent = f"{seconds / 3600:.1f} h" if seconds >= 360 else f"{seconds / 60:.0f} min" if seconds else "-"
+    return f"{name:<20}" + "".join(f"{c[k]:>12}" for k in cols) + f"{score:>8}{spent:>9}"
 
 
 if __name__ == "__main__":
