@@ -74,6 +74,19 @@ def test_info_nce_ignores_invalid_anchors_and_all_invalid_is_zero():
     assert float(none.loss) == 0.0 and float(none.estimate) == 0.0
 
 
+def test_info_nce_weights_are_a_self_normalised_mean_even_when_they_sum_below_one():
+    """Weights 0.1 and 0.3 (sum 0.4, below the 1 a count would reach): the loss is the weighted mean
+    (0.1 CE_0 + 0.3 CE_1) / 0.4, an invalid anchor's weight counts for nothing."""
+    za = torch.tensor([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    zp = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    zn = torch.zeros(3, 1, 2)
+    ce = [math.log(math.exp(x) + 1) - x for x in (1.0, 2.0, 3.0)]  # positive logit x, one negative at 0
+    out = info_nce(za, zp, zn, torch.eye(2), torch.tensor([True, True, False]), torch.tensor([0.1, 0.3, 5.0]))
+    assert math.isclose(float(out.loss), (0.1 * ce[0] + 0.3 * ce[1]) / 0.4, rel_tol=1e-6)
+    assert math.isclose(float(out.estimate), math.log(2) - float(out.loss), rel_tol=1e-6)
+    assert float(out.accuracy) == 1.0  # over the valid anchors, unweighted
+
+
 def test_sample_pairs_respects_labels():
     torch.manual_seed(0)
     labels = torch.tensor([0, 0, 1, 1, 2, 2, 3, 4])

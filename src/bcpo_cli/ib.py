@@ -121,7 +121,6 @@ class NCE(NamedTuple):
     """I_NCE = log K - L_InfoNCE, K = 1 + negatives."""
     accuracy: torch.Tensor
     """Fraction of valid anchors whose positive has the largest logit."""
-    logits: torch.Tensor
 
 
 def bilinear_logits(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.Tensor,
@@ -151,7 +150,7 @@ def info_nce(z_anchor: torch.Tensor, z_pos: torch.Tensor, z_negs: torch.Tensor, 
     else:
         wv = w * weights
         loss = (ce * wv).sum() / wv.sum().clamp_min(1e-12)
-    return NCE(loss, has * (math.log(k) - loss), (hit * w).sum() / n.clamp_min(1.0), logits)
+    return NCE(loss, has * (math.log(k) - loss), (hit * w).sum() / n.clamp_min(1.0))
 
 
 class IBTerms(NamedTuple):
