@@ -138,19 +138,21 @@ def summary(url: str) -> str:
     ahead = C.bcpo_ahead_of_dr(test[test.arm.isin(["B", "DR"])], [ENV])[0]
     out.append(f"- P(BCPO > DR), arm B against DR: {C._fmt(ahead['value'], ahead['lo'], ahead['hi'])} "
                f"(n {ahead['n']}): {ahead['verdict']}")
-    use = C.latent_use(store, runs[runs.arm.isin(["A", "B", "C"])], [ENV])[0]
-    out += ["", "## Rule D: does the policy use its code? (arms A-C, each run's final policy)", "",
-            f"- {use['statistic']}: {C._fmt(use['value'], use['lo'], use['hi'])}, n {use['n']}: "
-            f"**{use['verdict']}**" if use["statistic"] else f"- {use['detail']}",
-            f"- {use['detail']}" if use["statistic"] else ""]
-    drops = C.latent_drops(store, runs[runs.arm.isin(["A", "B", "C"])])
+    coded = runs[runs.arm.isin(["A", "B", "C"])]
+    use = C.latent_use(store, coded, [ENV])[0]
+    out += ["", "## Rule D: does the policy use its code? (arms A-C, each run's final policy)", ""]
+    if use["statistic"]:
+        out.append(f"- {use['statistic']}: {C._fmt(use['value'], use['lo'], use['hi'])}, n {use['n']}: "
+                   f"**{use['verdict']}**")
+    out.append(f"- {use['detail']}")
+    drops = C.latent_drops(store, coded)
     sh = drops[drops["mode"] == "shuffle"].merge(runs[["run_id", "arm"]], on="run_id")
     if len(sh):
         out += ["", "| run | arm | seed | own return | shuffled | drop |", "|---|---|---|---|---|---|"]
         out += [f"| {r.run_id} | {r.arm} | {r.seed} | {r.own:.1f} | {r.replaced:.1f} | {r.drop:+.3f} |"
                 for r in sh.sort_values(["arm", "seed"]).itertuples()]
     store.close()
-    return "\n".join(line for line in out if line is not None) + "\n"
+    return "\n".join(out) + "\n"
 
 
 def main() -> None:
