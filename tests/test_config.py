@@ -45,6 +45,15 @@ def test_bad_toml_and_unknown_section(tmp_path):
         load_overrides(p)
 
 
+def test_an_unknown_section_in_the_python_api_is_an_error_naming_the_valid_ones():
+    """``make_run_config`` checks its overrides as a config file's sections are checked: a misspelt
+    section (``[bcpo]`` for ``[algo]``) would otherwise run the defaults silently."""
+    with pytest.raises(ConfigError, match=r"unknown section.*'bcpo'.*valid: sac, eval, env, algo, run"):
+        make_run_config("bcpo", "hopper", 0, 60_000, {"bcpo": {"negatives": 2}})
+    cfg = make_run_config("bcpo", "hopper", 0, 60_000, {"algo": {"negatives": 2}})
+    assert cfg.algo_params.negatives == 2
+
+
 @pytest.mark.parametrize("algo", sorted(ALGOS))
 def test_baselines_file_equals_builtin_defaults(algo):
     """baselines/<algo>.toml documents the defaults; loading it must not change the run."""

@@ -212,6 +212,41 @@ def test_fast_ib_step_equals_autograd_reference(dtype, weighted):
         torch.set_default_dtype(old)
 
 
+def test_fast_ib_step_equals_the_reference_when_the_top_cell_is_absent_from_the_batch(float64):
+    """The cell count BCPO passes to the pair sampler (``n_classes``) is not the batch's
+    ``labels.max() + 1`` when the top cell is missing.  At Table 5's 3 negatives every Hopper batch of 128
+    holds all four cells, so the two coincide; with 2 negatives and cell 3 absent the grouped sampler
+    (``ib.sample_pairs``) draws its label keys over one column per cell, so a step that dropped
+    ``n_classes`` (in ``FastIB.step`` or in ``ib.ib_loss``) would draw other pairs than its twin."""
+    task = TASKS["hopper"]
+    cfg = make_run_config("bcpo", "hopper", 0, 100_000, {"algo": {"negatives": 2}})
+    agents = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        agents.append(ALGOS["bcpo"].build(cfg, task, torch.device("cpu")))
+    fast, ref = agents
+    assert (fast.n_neg, fast.cells.n) == (2, 4)
+    buf = ReplayBuffer(3000, task.obs_dim, task.act_dim, task.context_dim, "cpu")
+    buf.data = buf.data.to(torch.float64)
+    rng = np.random.default_rng(0)
+    for i in range(1500):  # three of Hopper's four training masses (0.5 to 2.0): cell 3 never appears
+        kappa = float(rng.choice([0.5, 1.0, 1.5]))
+        buf.add(rng.normal(size=task.obs_dim), rng.uniform(-1, 1, task.act_dim), rng.normal(),
+                rng.normal(size=task.obs_dim), False, np.full(task.context_dim, kappa), (i // 150) * 150)
+    for k in range(3):
+        torch.manual_seed(k)
+        b = buf.sample(128, window=WINDOW)
+        assert set(fast.labels(b.context).tolist()) == {0, 1, 2}
+        torch.manual_seed(50 + k)
+        t1 = fast.ib_step(b, 1000)
+        torch.manual_seed(50 + k)
+        t2 = ref.ib_step_reference(b, 1000)
+        for x, y in zip(t1, t2, strict=True):
+            assert torch.allclose(x, y, rtol=1e-10, atol=1e-12)
+    params = lambda ag: torch.cat([p.detach().reshape(-1) for p in [*ag.encoder.parameters(), ag.W]])  # noqa: E731
+    assert float((params(fast) - params(ref)).abs().max()) < 1e-12
+
+
 @pytest.mark.parametrize("case", ["plain", "weighted", "few-negatives", "one-context", "clamped"])
 def test_ib_head_gradients_equal_autograd_on_ib_loss(case):
     """``fastib.ib_head`` against autograd through the pure ``ib.ib_loss`` (float64): the terms, d loss /

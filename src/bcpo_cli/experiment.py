@@ -55,7 +55,7 @@ def make_run_config(
     builtin = TASKS.get(task.name) == task
     if not 0 < steps <= MAX_STEPS:
         raise ConfigError(f"steps must be a positive integer <= {MAX_STEPS:,}, got {steps}")
-    ov = dict(overrides or {})
+    ov = check_sections(overrides or {}, "overrides")  # an unknown section is an error, as in a file
     sac = build(SACConfig, ov.get("sac"), "sac")
     if not sac.hidden:
         sac = dataclasses.replace(sac, hidden=task.hidden)
