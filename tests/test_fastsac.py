@@ -247,11 +247,14 @@ def test_fast_ib_step_equals_the_reference_when_the_top_cell_is_absent_from_the_
     assert float((params(fast) - params(ref)).abs().max()) < 1e-12
 
 
-@pytest.mark.parametrize("case", ["plain", "weighted", "few-negatives", "one-context", "clamped"])
+@pytest.mark.parametrize("case", ["plain", "weighted", "light-weights", "few-negatives", "one-context",
+                                  "clamped", "on-the-bounds"])
 def test_ib_head_gradients_equal_autograd_on_ib_loss(case):
     """``fastib.ib_head`` against autograd through the pure ``ib.ib_loss`` (float64): the terms, d loss /
     d backbone output and d loss / d W, including anchors without enough negatives (only some valid), a
-    batch of one context (none valid: only the KL acts) and log sigma outside its clamp."""
+    batch of one context (none valid: only the KL acts), log sigma outside its clamp and exactly on its
+    bounds (where autograd's clamp still passes the gradient), and importance weights whose valid sum is
+    below 1 (the self-normalised mean divides by that sum, floored at 1e-12, not at 1)."""
     from bcpo_cli.encoders import LOG_STD_MAX, LOG_STD_MIN, Gaussian
     from bcpo_cli.fastib import ib_head
     from bcpo_cli.ib import ib_loss
@@ -264,12 +267,17 @@ def test_ib_head_gradients_equal_autograd_on_ib_loss(case):
     weights = None
     if case == "weighted":
         weights = torch.rand(b, generator=g, dtype=torch.float64) + 0.5
+    elif case == "light-weights":  # sum ~ 0.064
+        weights = 1e-3 * (torch.rand(b, generator=g, dtype=torch.float64) + 0.5)
     elif case == "few-negatives":  # context 0's 60 anchors have 4 negatives (< 5); context 1's 4 are valid
         labels = torch.cat([torch.zeros(60, dtype=torch.long), torch.ones(4, dtype=torch.long)])
     elif case == "one-context":
         labels = torch.zeros(b, dtype=torch.long)
     elif case == "clamped":
         out[:, d:] *= 8.0
+    elif case == "on-the-bounds":
+        out[::2, d] = LOG_STD_MIN
+        out[1::2, d] = LOG_STD_MAX
     torch.manual_seed(11)
     terms, d_out, d_w = ib_head(out, W, labels, 0.7, n_neg, 5, weights)
     o, w_ = out.clone().requires_grad_(True), W.clone().requires_grad_(True)
@@ -284,7 +292,9 @@ def test_ib_head_gradients_equal_autograd_on_ib_loss(case):
     assert torch.allclose(d_w, r_w, rtol=1e-10, atol=1e-12)
     valid = float(ref.valid)
     assert {"plain": valid == 1.0, "weighted": valid == 1.0, "few-negatives": 0 < valid < 1,
-            "one-context": valid == 0.0, "clamped": bool((out[:, d:].abs() > 10).any())}[case]
+            "one-context": valid == 0.0, "clamped": bool((out[:, d:].abs() > 10).any()),
+            "light-weights": valid == 1.0 and weights is not None and float(weights.sum()) < 1.0,
+            "on-the-bounds": bool((d_out[:, d].abs() > 0).all())}[case]
     assert float(d_w.abs().max()) > 0 or case == "one-context"
 
 
