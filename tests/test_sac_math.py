@@ -109,6 +109,23 @@ def test_window_encoder_shapes_follow_table5():
     assert q.mean.shape == (5, 2) and q.rsample().shape == (5, 2)
 
 
+def test_window_encoder_clamps_log_sigma_to_its_bounds():
+    """log sigma is clamped to [LOG_STD_MIN, LOG_STD_MAX] = [-10, 2]; the mean is not (known answer: the
+    output layer's bias alone sets the raw outputs past both bounds and inside them)."""
+    from bcpo_cli.buffer import Window
+    from bcpo_cli.encoders import LOG_STD_MAX, LOG_STD_MIN, WindowEncoder
+
+    enc = WindowEncoder(4, 3, (8,), 3)
+    out = enc.net[-1]
+    with torch.no_grad():
+        out.weight.zero_()
+        out.bias.copy_(torch.tensor([-30.0, 0.5, 9.0, -20.0, -1.5, 5.0]))  # [mu | raw log sigma]
+    q = enc(Window(torch.randn(2, 4, 3), torch.ones(2, 4, dtype=torch.bool)))
+    assert (LOG_STD_MIN, LOG_STD_MAX) == (-10.0, 2.0)
+    assert torch.equal(q.mean, torch.tensor([[-30.0, 0.5, 9.0]] * 2))
+    assert torch.equal(q.log_std, torch.tensor([[-10.0, -1.5, 2.0]] * 2))
+
+
 def test_actor_loss_known_value():
     """``E[alpha log pi(a|s) - min_i Q_i(s, a)]`` on scripted actor and critics (default run: a flipped
     sign or a max instead of the min changes the number)."""
