@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from bcpo_cli.buffer import ReplayBuffer, WindowTracker
@@ -26,6 +27,11 @@ def test_get_returns_fields():
     assert b.obs.squeeze(-1).tolist() == [2, 4] and b.next_obs.squeeze(-1).tolist() == [3, 5]
     assert b.rew.tolist() == [2, 4] and b.terminated.tolist() == [0, 1]
     assert b.context.squeeze(-1).tolist() == [1.5, 1.5]
+    assert b.log_prob.tolist() == [0.0, 0.0]  # add() without a behaviour log-density stores 0
+    assert b.window is None and b.next_window is None  # no windows unless asked for
+    b1 = buf.get(torch.tensor([2, 4]), window=1)  # a window of one step is the step itself
+    assert b1.window.sar[:, 0, 0].tolist() == [1, 3] and b1.next_window.sar[:, 0, 0].tolist() == [2, 4]
+    assert b1.window.mask.tolist() == [[True], [True]]
 
 
 def test_windows_stop_at_episode_start():
@@ -80,9 +86,26 @@ def test_window_tracker_rolls_and_resets():
     assert w.mask[1].all()
 
 
+def test_window_tracker_of_one_step_keeps_the_last_step():
+    tr = WindowTracker(2, 1, 2, "cpu")
+    assert not tr.get().mask.any()
+    tr.push(torch.tensor([[1.0, 2.0], [3.0, 4.0]]))
+    tr.push(torch.tensor([[5.0, 6.0], [7.0, 8.0]]))
+    w = tr.get()
+    assert w.mask.dtype == torch.bool
+    assert w.mask.tolist() == [[True], [True]] and w.sar.tolist() == [[[5.0, 6.0]], [[7.0, 8.0]]]
+
+
+def test_window_tracker_of_no_steps_keeps_nothing():
+    tr = WindowTracker(2, 0, 2, "cpu")
+    tr.push(torch.tensor([[1.0, 2.0], [3.0, 4.0]]))
+    w = tr.get()
+    assert w.mask.dtype == torch.bool and not w.mask.any() and not w.sar.any()
+
+
 def test_log_prob_column_round_trips_and_old_chunks_import_with_zero():
     buf = ReplayBuffer(50, 1, 1, 1, "cpu")
-    for t in range(6):
+    for t in range(7):  # 7 rows of 7 columns: an old chunk is [7, 6], not square
         buf.add(np.array([t], float), np.array([0.1]), 1.0, np.array([t + 1], float), False, np.array([1.5]),
                 0, log_prob=-0.25 * t)
     b = buf.get(torch.tensor([0, 5]), window=3)
@@ -90,13 +113,38 @@ def test_log_prob_column_round_trips_and_old_chunks_import_with_zero():
     assert b.window.sar.shape[-1] == 3  # the window features stay the first obs+act+1 columns
     other = ReplayBuffer(50, 1, 1, 1, "cpu")
     other.import_rows(buf.export_rows(0))
-    assert torch.equal(other.get(torch.arange(6)).log_prob, buf.get(torch.arange(6)).log_prob)
+    assert torch.equal(other.get(torch.arange(7)).log_prob, buf.get(torch.arange(7)).log_prob)
     old = buf.export_rows(0)
     old["data"] = old["data"][:, :-1]  # a chunk saved before the column existed
+    assert old["data"].shape == (7, buf.row_dim - 1)
     legacy = ReplayBuffer(50, 1, 1, 1, "cpu")
     legacy.import_rows(old)
-    assert legacy.get(torch.arange(6)).log_prob.tolist() == [0.0] * 6
-    assert torch.equal(legacy.get(torch.arange(6)).obs, buf.get(torch.arange(6)).obs)
+    assert legacy.get(torch.arange(7)).log_prob.tolist() == [0.0] * 7
+    assert torch.equal(legacy.get(torch.arange(7)).obs, buf.get(torch.arange(7)).obs)
+
+
+def test_chunks_out_of_order_are_refused():
+    buf = ReplayBuffer(50, 1, 1, 1, "cpu")
+    _fill(buf, [6])
+    other = ReplayBuffer(50, 1, 1, 1, "cpu")
+    with pytest.raises(AssertionError, match=r"^chunks must be imported in order$"):
+        other.import_rows(buf.export_rows(2))  # rows 2..5 into an empty buffer
+    assert other.t == 0
+
+
+def test_sampling_from_the_newest_rows_and_without_windows_by_default():
+    """``newest`` draws from the last ``newest`` rows (at least one, at most all); ``sample`` without
+    ``window`` gives no windows (the SAC baselines' batches)."""
+    buf = ReplayBuffer(50, 1, 1, 1, "cpu")
+    _fill(buf, [10])
+    torch.manual_seed(0)
+    assert buf.sample_index(64, newest=1).tolist() == [9] * 64
+    assert buf.sample_index(64, newest=0).tolist() == [9] * 64
+    assert set(buf.sample_index(256, newest=3).tolist()) == {7, 8, 9}
+    assert set(buf.sample_index(512, newest=100).tolist()) == set(range(10))
+    assert set(buf.sample_index(512).tolist()) == set(range(10))
+    b = buf.sample(8)
+    assert b.window is None and b.next_window is None and b.obs.shape == (8, 1)
 
 
 def test_history_rows_match_the_windows():
