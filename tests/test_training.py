@@ -14,6 +14,7 @@ import torch
 from bcpo_cli import training
 from bcpo_cli.envs import PAPER_TASKS
 from bcpo_cli.experiment import make_run_config
+from bcpo_cli.seeding import derive_seed
 from bcpo_cli.store import ResultStore
 from conftest import tiny_overrides
 
@@ -891,11 +892,15 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
     cfg = make_run_config("dr", "cartpole", 0, steps, over)
     updates: list[int] = []
     acts: list[int] = []
+    windows: list = []
     env_steps: list[tuple[float, bool, bool]] = []
+    contexts: list[np.ndarray] = []
     resets: list[np.ndarray] = []
+    reset_seeds: list[int] = []
     infos: list = []
     saves: list[int] = []
     reported: list[int] = []
+    first_sps: list = []
     hold: dict = {}
     real_init, real_make = training.Trainer.__init__, training.make_env
     real_save, real_finish = training.Trainer._save_checkpoint, training.Trainer._finish_completed
@@ -909,11 +914,15 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
 
         def update(buf, step):
             updates.append(step)
-            return {"loss/probe": torch.tensor(float(step)), "loss/count": torch.tensor(1.0)}
+            probe, count = torch.tensor(float(step)), torch.tensor(1.0)
+            if 1200 <= step < 1300:  # keys in another order: the sums are kept by name (the slow path)
+                return {"loss/count": count, "loss/probe": probe}
+            return {"loss/probe": probe, "loss/count": count}
 
         def spy_act(o, w, deterministic):
             if not deterministic:
                 acts.append(self.step)
+                windows.append(w)
             return act(o, w, deterministic)
 
         def spy_end(info, buf):
@@ -929,11 +938,13 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
         def recorded(action):
             out = step(action)
             env_steps.append((float(out[1]), bool(out[2]), bool(out[3])))
+            contexts.append(np.array(env.context, dtype=np.float64))
             return out
 
         def recorded_reset(**kw):
             out = reset(**kw)
             resets.append(out[0].copy())
+            reset_seeds.append(kw["seed"])
             return out
 
         env.step, env.reset = recorded, recorded_reset
@@ -947,6 +958,7 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
         b = self.buffer
         hold["action"] = b.data[: len(b), b.column("act")].clone()
         hold["log_prob"] = b.data[: len(b), b.column("log_prob")].squeeze(-1).clone()
+        hold["context"] = b.data[: len(b), b.column("context")].clone()
         real_finish(self)
 
     monkeypatch.setattr(training.Trainer, "__init__", init)
@@ -964,19 +976,30 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
     if timed:
         monkeypatch.setattr(training, "CHECKPOINT_SECONDS", 0.0)
         monkeypatch.setattr(training, "FLUSH_SECONDS", -1.0)
-    res = training.run(cfg, db_url, threads=1, progress=lambda info: reported.append(info["step"]))
+    def progress(info):
+        reported.append(info["step"])
+        if info["step"] == warmup + 1:
+            first_sps.append(info["sps"])
+
+    res = training.run(cfg, db_url, threads=1, progress=progress)
     assert res.status == "COMPLETED"
 
     assert updates == [s for s in range(warmup + 1, steps + 1) for _ in range(3)]
     assert acts == list(range(warmup, steps))  # self.step before the step is taken
+    assert all(w is None for w in windows)  # DR keeps no window: act is handed none
     # the warm-up's actions are U[-1, 1] with that density's log-prob; DR's policy keeps none (0)
     a, lp = hold["action"], hold["log_prob"]
     assert len(a) == steps and bool((a[:warmup].abs() <= 1).all()) and float(a[:warmup].abs().max()) > 0.8
     assert float(a[:warmup].min()) < -0.5 < 0.5 < float(a[:warmup].max())
     assert torch.equal(lp[:warmup], torch.full((warmup,), -math.log(2.0)))
     assert not lp[warmup:].any()
+    # each row stores the context the env ran the step under
+    ctx = hold["context"]
+    assert torch.equal(ctx, torch.as_tensor(np.stack(contexts), dtype=ctx.dtype))
+    assert len({float(c[0]) for c in contexts}) > 1  # several training contexts
     # the progress line: the first update, each log step, each evaluation
     assert {warmup + 1, 1000, 2000, 700, 1400, 2100} <= set(reported)
+    assert first_sps[0] == 0.0 and isinstance(first_sps[0], float)  # no rate measured yet: 0, shown "-"
     store = ResultStore(db_url)
     with store.engine.connect() as c:
         from sqlalchemy import select
@@ -1010,6 +1033,8 @@ def test_the_loops_schedule_at_non_default_settings(db_url, monkeypatch, timed):
     # each episode starts from its own reset (seeded by the episode's index), and the info names it
     assert len(resets) >= len(infos) and len({r.tobytes() for r in resets}) == len(resets)
     assert all(np.array_equal(i.first_obs, r) for i, r in zip(infos, resets, strict=False))
+    # seed stream 0, the training episodes' own: the evaluation splits use 1-3 (evaluation.SPLIT_CODES)
+    assert reset_seeds == [derive_seed(cfg.seed, 0, e) for e in range(len(reset_seeds))]
     # a checkpoint at the first episode end after each evaluation but the last
     if timed:
         assert saves == [e for e in ends if e < steps]
@@ -1078,13 +1103,17 @@ def test_the_loop_hands_act_the_current_episodes_window(db_url, monkeypatch):
     each window the loop hands to act() at buffer row t is the buffer's own window of row t, reset at
     each episode's start."""
     seen: list[tuple[int, torch.Tensor, torch.Tensor]] = []
+    densities: dict[int, float] = {}
     hold: dict = {}
 
     def act(trainer, real, o, w, deterministic):
+        out = real(o, w, deterministic)
         if not deterministic:
             hold["buf"] = trainer.buffer
             seen.append((trainer.buffer.t, w.sar.clone(), w.mask.clone()))
-        return real(o, w, deterministic)
+            # the log-density an agent keeps for its action (BCPO's, with iw_clip): the spy's own value
+            trainer.agent.behaviour_log_prob = densities[trainer.buffer.t] = -0.5 - 1e-3 * trainer.buffer.t
+        return out
 
     _spied_agent(monkeypatch, update=lambda buf, step: {"loss/probe": torch.tensor(0.0)},
                  on_end=lambda ep, buf: {}, act=act)
@@ -1096,3 +1125,8 @@ def test_the_loop_hands_act_the_current_episodes_window(db_url, monkeypatch):
     for t, sar, mask in seen:
         w = buf.get(torch.tensor([t]), window=10).window
         assert torch.equal(mask, w.mask) and torch.equal(sar, w.sar), t
+    # each row stores the log-density the agent kept for its action (BCPO's importance weights)
+    rows = torch.tensor(sorted(densities))
+    stored = buf.get(rows).log_prob
+    assert torch.equal(stored, torch.tensor([densities[t] for t in sorted(densities)], dtype=stored.dtype))
+    assert len(set(stored.tolist())) > 100
