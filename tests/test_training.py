@@ -1096,6 +1096,7 @@ def test_the_loop_fails_a_run_whose_losses_or_returns_stop_being_finite(db_url, 
         reason = rec.failure_reason
         assert reason.startswith("NonFiniteLoss: train/episode_return became nan by step "), reason
         assert 1234 <= int(reason.split("by step ")[1].split()[0]) <= 1334  # the end of that episode
+        assert "(the policy diverged)" in reason  # what it means, for the user reading `runs show`
 
 
 def test_the_loop_hands_act_the_current_episodes_window(db_url, monkeypatch):
