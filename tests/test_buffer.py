@@ -123,6 +123,14 @@ def test_log_prob_column_round_trips_and_old_chunks_import_with_zero():
     assert torch.equal(legacy.get(torch.arange(7)).obs, buf.get(torch.arange(7)).obs)
 
 
+def test_episode_starts_are_exact_integers_past_float32s_range():
+    """Absolute step indices pass 2^24 in long runs, where float32 no longer holds every integer."""
+    buf = ReplayBuffer(10, 1, 1, 1, "cpu")
+    start = 2**24 + 1
+    buf.add(np.array([0.0]), np.array([0.0]), 0.0, np.array([1.0]), False, np.array([1.5]), start)
+    assert buf.ep_start.dtype == torch.long and int(buf.ep_start[0]) == start
+
+
 def test_chunks_out_of_order_are_refused():
     buf = ReplayBuffer(50, 1, 1, 1, "cpu")
     _fill(buf, [6])
