@@ -37,6 +37,12 @@ def results() -> list[tuple[str, str]]:
     return rows
 
 
+def stale(rows: list[tuple[str, str]], eq: set[str]) -> list[str]:
+    """Mutants listed in docs/testing.md as equivalent that a test now kills: the listing is out of date
+    (a killed mutant computes something else, so its reason is wrong)."""
+    return sorted(name for name, status in rows if name in eq and status == "killed")
+
+
 def module_of(name: str, modules: list[str]) -> str | None:
     mod = name.split(".x")[0] if ".x" in name else name.rsplit(".", 1)[0]
     for m in sorted(modules, key=len, reverse=True):
@@ -60,7 +66,8 @@ def times() -> Counter:
 def main(modules: list[str]) -> int:
     eq = equivalent()
     counts: dict[str, Counter] = defaultdict(Counter)
-    for name, status in results():
+    rows = [(n, s) for n, s in results() if module_of(n, modules) is not None]
+    for name, status in rows:
         m = module_of(name, modules)
         if m is not None:
             counts[m]["equivalent" if name in eq and status == "survived" else status] += 1
@@ -74,6 +81,8 @@ def main(modules: list[str]) -> int:
         total.update(c)
         print(_row(m, c, cols, spent[m]))
     print(_row("all", total, cols, sum(spent[m] for m in modules)))
+    for name in stale(rows, eq):
+        print(f"listed as equivalent but killed (take it out of docs/testing.md): {name}")
     return 0
 
 

@@ -1,0 +1,47 @@
+"""``scripts/mutation_summary.py`` (docs/testing.md's mutation summary): the score, the module of a
+mutant, the equivalent-mutant table it reads and the stale listings it reports (known answers)."""
+
+from __future__ import annotations
+
+import importlib.util
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("mutation_summary", ROOT / "scripts" / "mutation_summary.py")
+ms = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ms)
+CORE = ["sac", "fastsac", "ib", "fastib", "encoders", "buffer", "training", "algos", "envs.mujoco_mass"]
+
+
+def test_a_mutant_belongs_to_its_module_and_the_longest_name_wins():
+    assert ms.module_of("bcpo_cli.fastsac.x__pairs__mutmut_4", CORE) == "fastsac"
+    assert ms.module_of("bcpo_cli.sac.xǁSACǁupdate__mutmut_15", CORE) == "sac"
+    assert ms.module_of("bcpo_cli.algos.bcpo.xǁBCPOAgentǁact__mutmut_3", CORE) == "algos"
+    assert ms.module_of("bcpo_cli.envs.mujoco_mass.x_f__mutmut_1", CORE) == "envs.mujoco_mass"
+    assert ms.module_of("bcpo_cli.evaluation.x_f__mutmut_1", CORE) is None
+
+
+def test_the_score_counts_timeouts_as_caught_and_untested_mutants_as_missed():
+    c = Counter(killed=80, timeout=5, survived=10, **{"no tests": 5}, equivalent=7, generated=107)
+    row = ms._row("buffer", c, ["generated", "killed", "survived", "timeout", "no tests", "equivalent",
+                                "not checked"], 3600)
+    assert row.split()[-3:] == ["85.0%", "1.0", "h"]  # (80 + 5) / (80 + 10 + 5 + 5); equivalents left out
+
+
+def test_stale_listings_are_the_listed_mutants_a_test_now_kills():
+    rows = [("bcpo_cli.ib.x_a__mutmut_1", "killed"), ("bcpo_cli.ib.x_a__mutmut_2", "survived"),
+            ("bcpo_cli.ib.x_a__mutmut_3", "killed")]
+    eq = {"bcpo_cli.ib.x_a__mutmut_2", "bcpo_cli.ib.x_a__mutmut_3"}
+    assert ms.stale(rows, eq) == ["bcpo_cli.ib.x_a__mutmut_3"]
+
+
+def test_every_listed_equivalent_mutant_is_of_the_core_and_gives_a_reason():
+    text = (ROOT / "docs" / "testing.md").read_text(encoding="utf-8")
+    names = ms.equivalent()
+    rows = [line for line in text.splitlines() if line.startswith("| `bcpo_cli.")]
+    assert len(names) == len(rows) > 100  # each listed once
+    for line in rows:
+        name, reason = line.split("|")[1].strip(" `"), line.split("|")[2].strip()
+        assert ms.module_of(name, CORE) is not None, name
+        assert reason, name
