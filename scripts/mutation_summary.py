@@ -66,10 +66,11 @@ def times() -> Counter:
 def main(modules: list[str]) -> int:
     eq = equivalent()
     counts: dict[str, Counter] = defaultdict(Counter)
-    rows = [(n, s) for n, s in results() if module_of(n, modules) is not None]
-    for name, status in rows:
+    rows: list[tuple[str, str]] = []  # the selected modules' mutants
+    for name, status in results():
         m = module_of(name, modules)
         if m is not None:
+            rows.append((name, status))
             counts[m]["equivalent" if name in eq and status == "survived" else status] += 1
             counts[m]["generated"] += 1
     spent = times()
