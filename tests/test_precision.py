@@ -6,7 +6,7 @@ without changing any stored run's, applied per run, and what each mode promises,
 | resumed run identical to an uninterrupted one | yes | yes |
 | results independent of the torch thread count (CartPole, Table 4 sizes) | yes | yes |
 | a batched evaluation equals one rollout at a time | yes | yes (evaluation runs at fp32) |
-| numbers equal fp32's | — | no, where the CPU has bf16 units |
+| numbers equal fp32's | — | no, where the hardware has reduced-precision units; bitwise, where not |
 """
 
 from __future__ import annotations
@@ -32,11 +32,87 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "results.db.example"
 
 
 def _cpu_has_bf16() -> bool:
+    """The kernel's own word (/proc/cpuinfo), independent of ``precision.units``, which reads torch's."""
     try:
         flags = Path("/proc/cpuinfo").read_text()
     except OSError:
         return False
     return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+@pytest.mark.parametrize("flags, label", [
+    ({"amx_bf16": True, "avx512_bf16": True}, "cpu-amx-bf16"),
+    ({"amx_bf16": False, "avx512_bf16": True}, "cpu-avx512-bf16"),
+    ({"avx2": True}, None),
+])
+def test_units_name_the_cpus_matrix_hardware(monkeypatch, flags, label):
+    monkeypatch.setattr(precision, "cpu_flags", lambda: flags)
+    got = precision.units("cpu")
+    if label is None:  # torch's vector capability, which never names a bf16 unit
+        assert got == "cpu-" + torch.backends.cpu.get_cpu_capability().lower()
+        assert not precision.takes_effect("medium")
+    else:
+        assert got == label and precision.takes_effect("medium")
+    assert precision.takes_effect("fp32")
+
+
+def test_units_agree_with_the_kernels_flags():
+    assert precision.takes_effect("medium", "cpu") == _cpu_has_bf16()
+
+
+def _gemm(mode: str) -> torch.Tensor:
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(256, 512, generator=g), torch.randn(512, 512, generator=g)
+    precision.apply(mode)
+    try:
+        return a @ b
+    finally:
+        precision.apply("fp32")
+
+
+@pytest.mark.skipif(_cpu_has_bf16(), reason="this CPU has bf16 units: medium computes differently")
+def test_without_bf16_units_medium_computes_exactly_as_fp32():
+    """What ``precision_notice`` tells a user on such a machine, checked on the GEMM itself."""
+    assert torch.equal(_gemm("medium"), _gemm("fp32"))
+
+
+@pytest.mark.skipif(not _cpu_has_bf16(), reason="this CPU has no bf16 units: medium computes as fp32")
+def test_with_bf16_units_medium_gemms_differ_from_fp32():
+    assert not torch.equal(_gemm("medium"), _gemm("fp32"))
+
+
+@pytest.mark.parametrize("units, noted", [("cpu-avx2", True), ("cpu-avx512-bf16", False)])
+def test_train_says_when_medium_would_compute_as_fp32(tmp_path, monkeypatch, units, noted):
+    monkeypatch.setattr(precision, "units", lambda device="cpu": units)
+    args = ["train", "--algo", "dr", "--env", "cartpole", "--steps", "100", "--db", str(tmp_path / "r.db")]
+    medium = CliRunner().invoke(app, [*args, "--precision", "medium"])
+    assert medium.exit_code == 0, medium.output
+    assert ("medium computes exactly as fp32 here (cpu-avx2" in medium.output) is noted
+    plain = CliRunner().invoke(app, args)
+    assert plain.exit_code == 0 and "computes exactly as fp32" not in plain.output
+
+
+def test_a_run_records_what_computed_each_stretch_of_its_steps(db_url, monkeypatch):
+    """``gemm_history``: the hardware of each process that trained the run, from the step it resumed at
+    (a run killed on an AVX2 machine and resumed on a bf16 one has two entries)."""
+    monkeypatch.setattr(training, "LOG_INTERVAL", 50)
+    cfg = _cfg("medium", steps=450)
+    monkeypatch.setattr(precision, "units", lambda device="cpu": "cpu-avx2")
+
+    def stop(info):
+        if info["step"] >= 400:
+            raise KeyboardInterrupt
+
+    assert training.run(cfg, db_url, progress=stop).status == "KILLED"
+    store = ResultStore(db_url)
+    rid = store.find_run(cfg.config_hash()).id
+    assert store.tags(rid)[training.GEMM_TAG] == "cpu-avx2@0"
+    at = store.artifact(rid, "checkpoint")[1]
+    monkeypatch.setattr(precision, "units", lambda device="cpu": "cpu-avx512-bf16")
+    assert training.run(cfg, db_url).status == "COMPLETED"
+    assert store.tags(rid)[training.GEMM_TAG] == f"cpu-avx2@0 cpu-avx512-bf16@{at}"
+    assert 0 < at < 400
+    store.close()
 
 
 def _cfg(mode: str, algo: str = "dr", steps: int = 400):

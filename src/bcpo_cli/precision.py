@@ -11,6 +11,13 @@ Evaluation rollouts compute at float32 in every mode (``full``): oneDNN's bf16 k
 differently by batch size, and a rollout's return must not depend on how many rollouts share its batch
 (``evaluation.RowInvariant``; ``tests/test_precision.py``).  The policy forward is a small part of a
 rollout, whose cost is the env steps.
+
+``medium`` only changes anything where the hardware has reduced-precision matrix units (``units``): a CPU
+with AVX512-BF16 or AMX-BF16, or a GPU with TF32 (compute capability 8.0 or newer).  Elsewhere -- an
+AVX2-only CPU, say, where oneDNN has no bf16 kernel -- torch computes ``medium``'s GEMMs exactly as
+``fp32``'s (bitwise; ``tests/test_precision.py``), so a run labelled ``medium`` there trained at fp32.
+``bcpo train`` says so before it starts, and every run records what computed its GEMMs, per stretch of
+steps, in its ``gemm_history`` tag (``training.GEMM_TAG``).
 """
 
 from __future__ import annotations
@@ -22,6 +29,37 @@ import torch
 
 MATMUL = {"fp32": "highest", "medium": "medium"}
 """``torch.set_float32_matmul_precision`` per mode."""
+
+
+REDUCED_UNITS = ("cpu-amx-bf16", "cpu-avx512-bf16", "cuda-tf32")
+"""``units`` labels of hardware on which ``medium`` computes in reduced precision."""
+
+
+def units(device: torch.device | str = "cpu") -> str:
+    """What computes ``device``'s float32 GEMMs, as a short label: ``cuda-tf32`` (compute capability >= 8.0)
+    or ``cuda``; on a CPU its best matrix instructions, ``cpu-amx-bf16``, ``cpu-avx512-bf16``, else torch's
+    vector capability (``cpu-avx512``, ``cpu-avx2``, ...)."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        major, _ = torch.cuda.get_device_capability(dev)
+        return "cuda-tf32" if major >= 8 else "cuda"
+    flags = cpu_flags()
+    if flags.get("amx_bf16"):
+        return "cpu-amx-bf16"
+    if flags.get("avx512_bf16"):
+        return "cpu-avx512-bf16"
+    return "cpu-" + torch.backends.cpu.get_cpu_capability().lower().replace(" ", "-")
+
+
+def cpu_flags() -> dict:
+    """The CPU's instruction-set flags as torch reads them (``{}`` where this torch cannot say)."""
+    probe = getattr(torch._C._cpu, "_get_cpu_capability", None)  # torch >= 2.6
+    return dict(probe()) if probe is not None else {}
+
+
+def takes_effect(mode: str, device: torch.device | str = "cpu") -> bool:
+    """Whether ``mode`` computes differently from fp32 on ``device`` (``REDUCED_UNITS``)."""
+    return mode == "fp32" or units(device) in REDUCED_UNITS
 
 
 def apply(mode: str) -> None:

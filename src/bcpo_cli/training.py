@@ -78,6 +78,11 @@ CODE_TAG = "code_history"
 of code (a run resumed after an upgrade has two).  The row's ``git_commit``/``versions``/``device`` are
 those of the process training it now or last (every claim writes them); rows from an entry's step up to
 the next entry's were made by that entry's code."""
+GEMM_TAG = "gemm_history"
+"""Run tag: what computed the run's matrix products (``precision.units``: ``cpu-avx2``,
+``cpu-avx512-bf16``, ``cuda-tf32``, ...), as ``<units>@<step>`` entries, one per change of hardware (a run
+resumed on another machine has two).  A ``medium`` run whose entries are not in
+``precision.REDUCED_UNITS`` computed at fp32 over those steps."""
 
 
 class RunKilled(BaseException):
@@ -515,11 +520,14 @@ class Trainer:
                     f.unlink(missing_ok=True)
 
     def _record_code(self) -> None:  # pragma: no mutate block
-        """Add this process's code to the run's ``CODE_TAG`` from the step training resumes at."""
+        """Add this process's code to the run's ``CODE_TAG``, and what computes its GEMMs to its
+        ``GEMM_TAG``, from the step training resumes at."""
         if self.code is not None:
-            old = self.store.tags(self.run_id).get(CODE_TAG, "")
-            self.store.set_tags(self.run_id, {CODE_TAG: code_history(old, self.code, self.step)},
-                                attempt=self.attempt)
+            old = self.store.tags(self.run_id)
+            units = precision.units(self.device)
+            self.store.set_tags(self.run_id, {
+                CODE_TAG: code_history(old.get(CODE_TAG, ""), self.code, self.step),
+                GEMM_TAG: code_history(old.get(GEMM_TAG, ""), units, self.step)}, attempt=self.attempt)
 
     def _check_artifacts_writable(self) -> None:  # pragma: no mutate block
         """Fail at once (not at the first checkpoint, minutes later) if checkpoints cannot be written."""

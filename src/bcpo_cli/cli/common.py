@@ -33,7 +33,7 @@ from ..store import (
     scrub,
     validate_url,
 )
-from ..training import ARTIFACTS_ENV, CODE_TAG, resolve_artifacts
+from ..training import ARTIFACTS_ENV, CODE_TAG, GEMM_TAG, resolve_artifacts
 
 DEFAULT_DB = "sqlite:///results.db"
 # Messages are not hard-wrapped when stderr is a pipe or a file (a cron job's log, a test): a line break
@@ -95,7 +95,8 @@ def task_filter(env: str | None, store: ResultStore) -> str | None:
     bad_input(f"invalid --env {env!r}; valid: {', '.join([*TASKS, *stored])}, or a task file (.toml)")
 
 
-RESERVED_TAGS = {CODE_TAG: "training writes it (the code that made the run's rows, its provenance)"}
+RESERVED_TAGS = {CODE_TAG: "training writes it (the code that made the run's rows, its provenance)",
+                 GEMM_TAG: "training writes it (what computed the run's matrix products)"}
 """Tags the trainer owns (``training.CODE_TAG``): no command takes them from a user."""
 
 

@@ -13,7 +13,7 @@ from rich.table import Table
 from rich.text import Text
 from sqlalchemy.engine import make_url
 
-from .. import executor
+from .. import executor, precision
 from ..config import ConfigError, RunConfig
 from ..cost import announce
 from ..footprint import check_run_limits
@@ -141,6 +141,21 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOp
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
 
 
+def precision_notice(cfgs: Sequence[RunConfig], device: str) -> str | None:
+    """A line for runs whose precision would compute exactly as fp32 on this machine's ``device``
+    (``precision.takes_effect``), or None.  Runs on a Ray cluster train on other machines: their
+    ``gemm_history`` tag says what computed them."""
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        return None
+    idle = sorted({c.precision for c in cfgs if not precision.takes_effect(c.precision, device)})
+    if not idle:
+        return None
+    modes = "/".join(idle)
+    return (f"note: {modes} computes exactly as fp32 here ({precision.units(device)}: no reduced-precision "
+            f"matrix units; {modes} needs one of {', '.join(precision.REDUCED_UNITS)}); the runs keep the "
+            f"{modes} label, and each records what computed it in its gemm_history tag")
+
+
 def check_task_identity(cfgs: Sequence[RunConfig], store: ResultStore | None) -> None:
     """A task's identity is its content: raise ``ValueError`` if one name would stand for two different
     task specs in ``store`` (a stored run's, or another of ``cfgs``), which the reports would pool into one
@@ -213,6 +228,8 @@ def launch(
         return
     # "5 runs × 500k steps ≈ N core-hours ..." on stderr, for the runs that will train, from where they resume
     announce(todo, workers, executor_name, start=start, threads=opts.threads)
+    if executor_name != "ray" and (note := precision_notice(todo, device)):
+        console.print(note)
     results: list[RunResult] = []
     try:
         with RunProgress(labels, totals) as ui:
