@@ -13,8 +13,27 @@
 # mutants/summary.txt.  A mutant listed in docs/testing.md as equivalent (it computes the same thing) is
 # counted apart, not as a survivor.  A test changed during a run un-checks the mutants it reaches in the
 # modules already done: run the script again to re-check them.
+#
+#   bash scripts/mutation.sh --save FILE     # every mutant's verdict and the test map, in one small file
+#   bash scripts/mutation.sh --restore FILE  # ... put back in a fresh clone: the run continues from there
+#
+# A saved state keeps each verdict only while the function it mutates (and the tests that reach it) are
+# unchanged: mutmut keys verdicts by each function's content hash and re-tests the rest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+case "${1:-}" in
+  --save)
+    file=$(realpath -m "${2:?usage: mutation.sh --save FILE}")
+    (cd mutants && find . -name '*.meta' -print0 | tar --null -czf "$file" -T - \
+      mutmut-stats.json $( [ -f times.txt ] && echo times.txt ))
+    echo "saved $(tar -tzf "$file" | wc -l) files to $file"
+    exit 0 ;;
+  --restore)
+    file=$(realpath "${2:?usage: mutation.sh --restore FILE}")
+    mkdir -p mutants && tar -xzf "$file" -C mutants
+    echo "restored $(tar -tzf "$file" | wc -l) files from $file"
+    exit 0 ;;
+esac
 command -v mutmut > /dev/null || { echo "mutmut is not installed: pip install 'mutmut>=3.2,<4'" >&2; exit 2; }
 modules=("$@")
 if [ ${#modules[@]} -eq 0 ]; then
