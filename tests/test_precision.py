@@ -217,3 +217,17 @@ def test_a_batched_evaluation_equals_one_rollout_at_a_time_at_medium(algo):
         assert torch.get_float32_matmul_precision() == "medium"  # left as it was
     finally:
         precision.apply("fp32")
+
+
+@pytest.mark.parametrize("units, requested, timed, idle", [
+    ("cpu-avx2", None, ["fp32"], ["medium"]),
+    ("cpu-avx2", ["medium", "fp32", "medium"], ["medium", "fp32"], ["medium"]),
+    ("cpu-avx512-bf16", None, ["fp32", "medium"], []),
+    ("cpu-avx512-bf16", ["medium"], ["medium"], []),
+])
+def test_bench_times_by_default_only_the_modes_that_change_anything_here(monkeypatch, units, requested,
+                                                                          timed, idle):
+    from bcpo_cli.cli import bench as bench_cli
+
+    monkeypatch.setattr(precision, "units", lambda device="cpu": units)
+    assert bench_cli.bench_modes(requested, "cpu") == (timed, idle)

@@ -15,8 +15,19 @@ from .. import bench
 from ..algos import ALGOS
 from ..config import PRECISIONS
 from ..cores import host_cores
+from ..precision import takes_effect, units
 from .common import bad_input, out, require_extra
 from .launch import check_device
+
+
+def bench_modes(requested: list[str] | None, device: str) -> tuple[list[str], list[str]]:
+    """The precision modes to time (``requested`` in order, else every mode that computes differently from
+    fp32 on ``device``, and fp32) and the modes that would compute exactly as fp32 there
+    (``precision.takes_effect``), which ``bench`` names so that no one reads an fp32 figure as theirs."""
+    idle = [m for m in PRECISIONS if not takes_effect(m, device)]
+    if requested:
+        return list(dict.fromkeys(requested)), [m for m in dict.fromkeys(requested) if m in idle]
+    return [m for m in PRECISIONS if m not in idle], idle
 
 
 def bench_cmd(
@@ -30,9 +41,9 @@ def bench_cmd(
     seeds: int = typer.Option(0, "--seeds", help="Also time N seeds as `bcpo train --seeds N` runs "
                               "them, against SB3 training N in turn (0 = skip)."),
     eval_episodes: int = typer.Option(50, "--eval-episodes", help="Rollouts of the evaluation timing."),
-    precision: list[str] = typer.Option(
-        list(PRECISIONS), "--precision", help=f"Our precision modes to time (repeat; default all: "
-        f"{', '.join(PRECISIONS)})."),
+    precision: list[str] | None = typer.Option(
+        None, "--precision", help=f"Our precision modes to time (repeat; default: those of "
+        f"{', '.join(PRECISIONS)} that compute differently from fp32 on this hardware, and fp32)."),
 ) -> None:
     """Env-steps/s of our training loop against SB3's SAC, update GFLOP/s, batched evaluation."""
     if env not in bench.GYM_IDS:
@@ -46,10 +57,10 @@ def bench_cmd(
         bad_input("--repeats and --eval-episodes must be >= 1, --seeds >= 0")
     if threads is not None and threads < 1:
         bad_input(f"--threads must be >= 1, got {threads}")
-    modes = list(dict.fromkeys(precision))
-    for m in modes:
+    for m in precision or ():
         if m not in PRECISIONS:
             bad_input(f"unknown --precision {m!r}; valid: {', '.join(PRECISIONS)}")
+    modes, idle = bench_modes(precision, device)
     require_extra("stable_baselines3", "bench", "bcpo bench (Stable-Baselines3 is its yardstick)")
     t = threads or host_cores()
     torch.set_num_threads(t)
@@ -59,6 +70,9 @@ def bench_cmd(
         f"algo {algo}; Table 4 protocol, warm-up {bench.WARMUP}, timed {steps} steps after a "
         f"{bench.BURN}-step burn-in, evaluation off")
 
+    for m in idle:
+        say(f"{m} computes exactly as fp32 on this hardware ({units(device)}: no reduced-precision matrix "
+            f"units){'' if m in modes else f', so it is not timed (--precision {m} times it anyway)'}")
     say("[bold]update loop[/] (no env; FLOPs counted by torch.utils.flop_counter)")
     mm = bench.matmul_gflops(device)
     say(f"  matmul 256x256x256 float32: {mm:.0f} GFLOP/s")
