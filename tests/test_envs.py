@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -202,3 +204,88 @@ def test_scaled_pendulum_scales_the_mass_and_rejects_a_non_positive_kappa():
         with pytest.raises(ValueError, match="kappa must be > 0"):
             env.set_kappa(bad)
     assert env.kappa == 3.0
+
+
+def test_the_wrappers_default_to_the_nominal_model_and_pendulum_reset_passes_its_seed():
+    """Built without a kappa, each wrapper is the nominal task; ``ScaledPendulum.reset`` seeds the env."""
+    import gymnasium as gym
+
+    from bcpo_cli.envs import MassScaledEnv, ScaledPendulum
+    from bcpo_cli.envs.mujoco_mass import ScaledMujocoEnv, Target
+
+    env = MassScaledEnv(gym.make("Hopper-v5", disable_env_checker=True), ["torso"])
+    nominal = env._nominal["body_mass"].copy()
+    env.reset(seed=0)
+    assert env.kappa == 1.0 and np.array_equal(env.unwrapped.model.body_mass, nominal)
+    damped = ScaledMujocoEnv(gym.make("Hopper-v5", disable_env_checker=True),
+                             (Target("joint_damping", ("rootz",)),))
+    damped.reset(seed=0)
+    assert damped.kappa == 1.0
+    assert np.array_equal(damped.unwrapped.model.dof_damping, damped._nominal["dof_damping"])
+    pend = ScaledPendulum(gym.make("Pendulum-v1"))
+    assert pend.kappa == 1.0 and pend.unwrapped.m == gym.make("Pendulum-v1").unwrapped.m
+    first, _ = pend.reset(seed=7)
+    again, _ = pend.reset(seed=7)
+    assert np.array_equal(first, again)
+
+
+def test_a_dims_env_keeps_float_scales_and_recomputes_the_model_once_per_new_kappa(monkeypatch):
+    """Integer scales are stored as floats (the context the agent sees is float64, as with one scale),
+    and ``mj_setConst`` (the model's derived quantities) runs at the first reset after a new kappa only."""
+    import gymnasium as gym
+
+    from bcpo_cli.envs import mujoco_mass
+    from bcpo_cli.envs.mujoco_mass import ScaledMujocoEnv, Target
+
+    dims = ((Target("body_mass", ("torso",)),), (Target("gravity", ()),))
+    env = ScaledMujocoEnv(gym.make("Hopper-v5", disable_env_checker=True), (), (1, 1), dims=dims)
+    env.set_kappa((2, 3))
+    assert env.context.dtype == np.float64 and all(type(k) is float for k in env.kappa)
+    calls = []
+    real = mujoco_mass.mujoco.mj_setConst
+    monkeypatch.setattr(mujoco_mass.mujoco, "mj_setConst", lambda m, d: (calls.append(1), real(m, d)))
+    env.reset(seed=0)
+    env.reset(seed=0)
+    assert len(calls) == 1 and env.unwrapped.model.opt.gravity[2] == pytest.approx(3 * -9.81)
+    env.reset(seed=0, options={"kappa": (1, 1)})
+    assert len(calls) == 2 and env.unwrapped.model.opt.gravity[2] == pytest.approx(-9.81)
+
+
+def test_targets_by_name_reach_unnamed_actuators_and_undriven_joints():
+    """Hopper's actuators have no names (gymnasium's XML): they are found by the joint they drive, and the
+    error for an unknown one lists exactly those joints; joint damping reaches any joint, one that no
+    actuator drives too (Hopper's ``rootz``, InvertedPendulum's ``hinge``), and every degree of freedom
+    of a joint; an actuator named unlike its joint is found by its own name; a single-scale env refuses
+    kappa <= 0 with its message."""
+    import gymnasium as gym
+
+    from bcpo_cli.envs.mujoco_mass import ScaledMujocoEnv, Target, _rows
+
+    model = gym.make("Hopper-v5", disable_env_checker=True).unwrapped.model
+    with pytest.raises(ValueError) as e:
+        _rows(model, "actuator_gear", ["nope"])
+    assert str(e.value) == ("unknown actuators ['nope']; this model has "
+                            "['thigh_joint', 'leg_joint', 'foot_joint']")
+    assert _rows(model, "actuator_gear", ["leg_joint"]).tolist() == [1]
+    assert _rows(model, "body_mass", []).dtype.kind == "i"  # rows index a field even when none is named
+    rootz = model.jnt_dofadr[model.joint("rootz").id]
+    assert _rows(model, "joint_damping", ["rootz"]).tolist() == [rootz]
+    # InvertedPendulum's one actuator drives its slider: the hinge is a joint, not an actuator's
+    pendulum = gym.make("InvertedPendulum-v5", disable_env_checker=True).unwrapped.model
+    assert _rows(pendulum, "joint_damping", ["hinge"]).tolist() == [1]
+    assert _rows(pendulum, "actuator_gear", ["slide"]).tolist() == [0]  # named, and not as its joint
+    # HalfCheetah's actuators are named as the joints they drive: each name is listed once
+    cheetah = make_env("halfcheetah", 1.0).unwrapped.model
+    with pytest.raises(ValueError, match=re.escape("has ['bthigh', 'bshin', 'bfoot', 'fthigh', 'fshin', "
+                                                   "'ffoot']")):
+        _rows(cheetah, "actuator_gear", ["nope"])
+    # Ant's root is a free joint: damping scales its 6 degrees of freedom, then hip_1's one
+    ant = make_env("ant", 1.0).unwrapped.model
+    assert _rows(ant, "joint_damping", ["root", "hip_1"]).tolist() == [0, 1, 2, 3, 4, 5, 6]
+    env = ScaledMujocoEnv(gym.make("Hopper-v5", disable_env_checker=True),
+                          (Target("joint_damping", ("rootz",)),), 2.0)
+    env.reset(seed=0)
+    assert env.unwrapped.model.dof_damping[rootz] == 2.0 * env._nominal["dof_damping"][rootz]
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match=r"^kappa must be > 0, got "):
+            env.set_kappa(bad)
