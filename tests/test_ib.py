@@ -20,6 +20,7 @@ from bcpo_cli.ib import (
     processing_gap_bound,
     sample_pairs,
     sample_pairs_dense,
+    sample_pairs_grouped,
     split_accuracy,
     window_probe_error,
 )
@@ -222,8 +223,6 @@ def test_both_pair_samplers_draw_the_exact_pair_distribution(sampler):
     """Anchor i's positive is uniform over its label mates; each negative label is a uniform n-subset of
     the other labels and its window uniform within the label: P(j in neg_i) = n / (L - 1) / count(l_j).
     (A sampler uniform over other-label *windows* would give every j the same 2/7 here.)"""
-    from bcpo_cli.ib import sample_pairs_dense, sample_pairs_grouped
-
     labels = torch.tensor([0, 0, 0, 1, 1, 2, 2, 2, 2, 3])
     count = torch.bincount(labels, minlength=6)  # cells 4 and 5 exist but are absent from the batch
     draw = {"dense": lambda: sample_pairs_dense(labels, 2, 6),
@@ -253,13 +252,30 @@ def test_sample_pairs_uses_the_grouped_sampler_only_when_every_anchor_has_enough
 
     used = []
     real_g, real_d = ibm.sample_pairs_grouped, ibm.sample_pairs_dense
-    monkeypatch.setattr(ibm, "sample_pairs_grouped", lambda *a: used.append("grouped") or real_g(*a))
-    monkeypatch.setattr(ibm, "sample_pairs_dense", lambda *a: used.append("dense") or real_d(*a))
+    # each sampler with the number of label values it works over (its random draws depend on it): the
+    # caller's cell count where given (BCPO's; the top cells may be absent), else labels.max() + 1
+    monkeypatch.setattr(ibm, "sample_pairs_grouped",
+                        lambda *a: used.append(("grouped", a[2].shape[0])) or real_g(*a))
+    monkeypatch.setattr(ibm, "sample_pairs_dense", lambda *a: used.append(("dense", a[2])) or real_d(*a))
     ibm.sample_pairs(torch.arange(64) % 8, 7, 8)  # 8 labels present: 7 others each
     ibm.sample_pairs(torch.arange(64) % 7, 7, 8)  # 7 present: 6 others, fill-up needed
     ibm.sample_pairs(torch.arange(64) % 4, 3, 8)
     ibm.sample_pairs(torch.arange(64) % 4, 3)
-    assert used == ["grouped", "dense", "grouped", "grouped"]
+    ibm.sample_pairs(torch.tensor([0, 0, 1, 1, 2, 2, 3]), 3, 4)  # a label with one window is present too
+    assert used == [("grouped", 8), ("dense", 8), ("grouped", 8), ("grouped", 4), ("grouped", 4)]
+
+
+@pytest.mark.parametrize("sampler", ["dense", "grouped"])
+def test_every_anchor_gets_another_window_of_its_label_the_last_one_too(sampler):
+    """The positive is a mate, never the anchor, for every anchor of every label: the window sorted last
+    included (its mate's slot is the batch's last index)."""
+    labels = torch.tensor([0, 0, 1, 1, 2, 2, 3, 3])
+    for seed in range(10):
+        torch.manual_seed(seed)
+        p = (sample_pairs_dense(labels, 3, 4) if sampler == "dense"
+             else sample_pairs_grouped(labels, 3, torch.bincount(labels)))
+        assert p.valid.all()
+        assert (p.pos != torch.arange(8)).all() and (labels[p.pos] == labels).all()
 
 
 def test_nearest_mean_hits_known_answer():
