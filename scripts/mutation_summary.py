@@ -1,7 +1,8 @@
-"""The per-module summary of a mutmut run (``scripts/mutation.sh``): killed, survived, timeout, no tests,
-equivalent (listed in docs/testing.md) and the score, (killed + timeout) / (killed + survived + timeout +
-no tests): a mutant that makes the tests run past mutmut's time limit (an endless loop) is caught too, one
-that no test reaches is missed as a survivor is, and the equivalent ones are left out.  Also: how many
+"""The per-module summary of a mutmut run (``scripts/mutation.sh``): killed, survived, timeout, crashed, no
+tests, equivalent (listed in docs/testing.md) and the score, (killed + timeout + crashed) / (killed +
+survived + timeout + crashed + no tests): a mutant that makes the tests run past mutmut's time limit (an
+endless loop) or kills their process (a segfault, say in MuJoCo's C code) is caught too, one that no test
+reaches is missed as a survivor is, and the equivalent ones are left out.  Also: how many
 mutants each module has (generated), how many are not checked yet, and the wall time its runs took.
 Read from ``mutmut results --all true``.
 
@@ -71,10 +72,11 @@ def main(modules: list[str]) -> int:
         m = module_of(name, modules)
         if m is not None:
             rows.append((name, status))
+            status = "crashed" if status == "segfault" else status  # the tests' process died: caught
             counts[m]["equivalent" if name in eq and status == "survived" else status] += 1
             counts[m]["generated"] += 1
     spent = times()
-    cols = ["generated", "killed", "survived", "timeout", "no tests", "equivalent", "not checked"]
+    cols = ["generated", "killed", "survived", "timeout", "crashed", "no tests", "equivalent", "not checked"]
     print(f"{'module':<20}" + "".join(f"{c:>12}" for c in cols) + f"{'score':>8}{'time':>9}")
     total: Counter = Counter()
     for m in modules:
@@ -88,8 +90,9 @@ def main(modules: list[str]) -> int:
 
 
 def _row(name: str, c: Counter, cols: list[str], seconds: int) -> str:
-    judged = c["killed"] + c["survived"] + c["timeout"] + c["no tests"]
-    score = f"{100 * (c['killed'] + c['timeout']) / judged:.1f}%" if judged else "-"
+    caught = c["killed"] + c["timeout"] + c["crashed"]
+    judged = caught + c["survived"] + c["no tests"]
+    score = f"{100 * caught / judged:.1f}%" if judged else "-"
     spent = f"{seconds / 3600:.1f} h" if seconds >= 360 else f"{seconds / 60:.0f} min" if seconds else "-"
     return f"{name:<20}" + "".join(f"{c[k]:>12}" for k in cols) + f"{score:>8}{spent:>9}"
 

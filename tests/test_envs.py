@@ -289,3 +289,19 @@ def test_targets_by_name_reach_unnamed_actuators_and_undriven_joints():
     for bad in (0.0, -1.0):
         with pytest.raises(ValueError, match=r"^kappa must be > 0, got "):
             env.set_kappa(bad)
+
+
+def test_one_scale_reaches_every_target_after_gravity():
+    """A scale's targets are applied in turn: gravity first does not end the list (the torso after it is
+    scaled too)."""
+    import gymnasium as gym
+
+    from bcpo_cli.envs.mujoco_mass import ScaledMujocoEnv, Target
+
+    env = ScaledMujocoEnv(gym.make("Hopper-v5", disable_env_checker=True),
+                          (Target("gravity", ()), Target("body_mass", ("torso",))), 2.0)
+    env.reset(seed=0)
+    model = env.unwrapped.model
+    torso = model.body("torso").id
+    assert model.opt.gravity[2] == pytest.approx(2.0 * -9.81)
+    assert model.body_mass[torso] == 2.0 * env._nominal["body_mass"][torso]

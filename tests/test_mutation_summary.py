@@ -22,11 +22,22 @@ def test_a_mutant_belongs_to_its_module_and_the_longest_name_wins():
     assert ms.module_of("bcpo_cli.evaluation.x_f__mutmut_1", CORE) is None
 
 
-def test_the_score_counts_timeouts_as_caught_and_untested_mutants_as_missed():
-    c = Counter(killed=80, timeout=5, survived=10, **{"no tests": 5}, equivalent=7, generated=107)
-    row = ms._row("buffer", c, ["generated", "killed", "survived", "timeout", "no tests", "equivalent",
-                                "not checked"], 3600)
-    assert row.split()[-3:] == ["85.0%", "1.0", "h"]  # (80 + 5) / (80 + 10 + 5 + 5); equivalents left out
+def test_the_score_counts_timeouts_and_crashes_as_caught_and_untested_mutants_as_missed():
+    c = Counter(killed=80, timeout=5, crashed=2, survived=10, **{"no tests": 5}, equivalent=7, generated=109)
+    row = ms._row("buffer", c, ["generated", "killed", "survived", "timeout", "crashed", "no tests",
+                                "equivalent", "not checked"], 3600)
+    # (80 + 5 + 2) / (80 + 10 + 5 + 2 + 5); equivalents left out
+    assert row.split()[-3:] == ["85.3%", "1.0", "h"]
+
+
+def test_a_segfaulting_mutant_is_counted_as_crashed(monkeypatch, capsys):
+    monkeypatch.setattr(ms, "results", lambda: [("bcpo_cli.ib.x_a__mutmut_1", "segfault"),
+                                                ("bcpo_cli.ib.x_a__mutmut_2", "survived")])
+    monkeypatch.setattr(ms, "equivalent", lambda: set())
+    monkeypatch.setattr(ms, "times", lambda: Counter())
+    ms.main(["ib"])
+    ib = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("ib "))
+    assert ib.split()[1:7] == ["2", "0", "1", "0", "1", "0"] and "50.0%" in ib
 
 
 def test_stale_listings_are_the_listed_mutants_a_test_now_kills():
