@@ -231,3 +231,10 @@ def test_bench_times_by_default_only_the_modes_that_change_anything_here(monkeyp
 
     monkeypatch.setattr(precision, "units", lambda device="cpu": units)
     assert bench_cli.bench_modes(requested, "cpu") == (timed, idle)
+
+
+def test_gemm_history_is_the_trainers_tag(tmp_path):
+    db = tmp_path / "r.db"
+    r = CliRunner().invoke(app, ["train", "--algo", "dr", "--env", "cartpole", "--steps", "100",
+                                 "--tag", f"{training.GEMM_TAG}=cpu-amx-bf16@0", "--db", str(db)])
+    assert r.exit_code == 2 and "cannot be set or removed by hand" in r.output and not db.exists()
