@@ -56,8 +56,13 @@ def test_units_name_the_cpus_matrix_hardware(monkeypatch, flags, label):
     assert precision.takes_effect("fp32")
 
 
-def test_units_agree_with_the_kernels_flags():
+def test_units_agree_with_the_kernels_flags(monkeypatch):
     assert precision.takes_effect("medium", "cpu") == _cpu_has_bf16()
+    # a torch without the flag probe reads the kernel's flags instead
+    monkeypatch.delattr(torch._C._cpu, "_get_cpu_capability", raising=False)
+    assert precision.takes_effect("medium", "cpu") == _cpu_has_bf16()
+    if Path("/proc/cpuinfo").exists():
+        assert precision.cpu_flags().get("avx2", False) == (" avx2" in Path("/proc/cpuinfo").read_text())
 
 
 def _gemm(mode: str) -> torch.Tensor:

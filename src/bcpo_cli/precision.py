@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
 
 import torch
 
@@ -52,9 +53,17 @@ def units(device: torch.device | str = "cpu") -> str:
 
 
 def cpu_flags() -> dict:
-    """The CPU's instruction-set flags as torch reads them (``{}`` where this torch cannot say)."""
-    probe = getattr(torch._C._cpu, "_get_cpu_capability", None)  # torch >= 2.6
-    return dict(probe()) if probe is not None else {}
+    """The CPU's instruction-set flags as torch reads them; with an older torch, the Linux kernel's
+    (``/proc/cpuinfo``, the same names: ``avx512_bf16``, ``amx_bf16``); ``{}`` where neither can say."""
+    probe = getattr(torch._C._cpu, "_get_cpu_capability", None)
+    if probe is not None:
+        return dict(probe())
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return {}
+    line = next((x for x in text.splitlines() if x.startswith("flags")), "")
+    return dict.fromkeys(line.partition(":")[2].split(), True)
 
 
 def takes_effect(mode: str, device: torch.device | str = "cpu") -> bool:
