@@ -71,6 +71,11 @@ def takes_effect(mode: str, device: torch.device | str = "cpu") -> bool:
     return mode == "fp32" or units(device) in REDUCED_UNITS
 
 
+def as_fp32_note(mode: str, device: torch.device | str = "cpu") -> str:
+    """What ``bcpo train`` and ``bcpo bench`` tell a user whose ``mode`` would not take effect here."""
+    return f"{mode} computes exactly as fp32 here ({units(device)}: no reduced-precision matrix units)"
+
+
 def apply(mode: str) -> None:
     """Set the process's float32 matmul precision for ``mode``."""
     torch.set_float32_matmul_precision(MATMUL[mode])

@@ -15,7 +15,7 @@ from .. import bench
 from ..algos import ALGOS
 from ..config import PRECISIONS
 from ..cores import host_cores
-from ..precision import takes_effect, units
+from ..precision import as_fp32_note, takes_effect
 from .common import bad_input, out, require_extra
 from .launch import check_device
 
@@ -71,8 +71,8 @@ def bench_cmd(
         f"{bench.BURN}-step burn-in, evaluation off")
 
     for m in idle:
-        say(f"{m} computes exactly as fp32 on this hardware ({units(device)}: no reduced-precision matrix "
-            f"units){'' if m in modes else f', so it is not timed (--precision {m} times it anyway)'}")
+        say(as_fp32_note(m, device)
+            + ("" if m in modes else f", so it is not timed (--precision {m} times it anyway)"))
     say("[bold]update loop[/] (no env; FLOPs counted by torch.utils.flop_counter)")
     mm = bench.matmul_gflops(device)
     say(f"  matmul 256x256x256 float32: {mm:.0f} GFLOP/s")

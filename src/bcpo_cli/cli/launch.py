@@ -151,9 +151,9 @@ def precision_notice(cfgs: Sequence[RunConfig], device: str) -> str | None:
     if not idle:
         return None
     modes = "/".join(idle)
-    return (f"note: {modes} computes exactly as fp32 here ({precision.units(device)}: no reduced-precision "
-            f"matrix units; {modes} needs one of {', '.join(precision.REDUCED_UNITS)}); the runs keep the "
-            f"{modes} label, and each records what computed it in its gemm_history tag")
+    return (f"note: {precision.as_fp32_note(modes, device)}; {modes} needs one of "
+            f"{', '.join(precision.REDUCED_UNITS)}; the runs keep the {modes} label, and each records "
+            "what computed it in its gemm_history tag")
 
 
 def check_task_identity(cfgs: Sequence[RunConfig], store: ResultStore | None) -> None:
