@@ -13,6 +13,13 @@ BACKENDS = ("sqlite", "postgres")
 
 
 def pytest_configure(config):
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # `-n auto`: one worker per core, so one torch thread per worker.  torch's default (a thread per
+        # core in every worker) oversubscribed 2 cores 2x and made the suite only 1.4x faster than one
+        # process.  Runs inside tests still pick their own threads (cores.CoreShare, --threads).
+        import torch
+
+        torch.set_num_threads(1)
     config.addinivalue_line(
         "markers", "both_databases: run the test's `db_url` on SQLite and on PostgreSQL ($BCPO_TEST_PG_URL)"
     )
