@@ -4,7 +4,10 @@ committed before the first run tagged ``study=<name>`` was created."""
 from __future__ import annotations
 
 import math
+import shutil
+import sqlite3
 import subprocess
+import tarfile
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -86,3 +89,45 @@ def test_the_hopper_ratio_beta_rules_known_answers():
     assert m.arm_of("bcpo", {"arm": "beta-over-run"}) == "C" and m.arm_of("bcpo", {"arm": "other"}) is None
     assert m.arm_of("dr", {}) == "DR" and m.arm_of("sac", {}) == "SAC"
     assert m.arm_of("dr", {"arm": "x"}) is None
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_a_carry_round_trips_the_database_and_every_artifact_file_by_file(tmp_path):
+    """``studies/carry.sh``: save copies the working database and the artifact tree into the study's
+    ``carry/`` (a tree, so that git stores an unchanged checkpoint or policy once), restore puts both
+    back; a carry saved as one ``artifacts.tar`` (before) still restores."""
+    study, work, back = tmp_path / "study", tmp_path / "work", tmp_path / "back"
+    study.mkdir()
+    (work / "working.artifacts" / "run-a").mkdir(parents=True)
+    (work / "working.artifacts" / "run-a" / "state-1.pt").write_bytes(b"\x00checkpoint")
+    (work / "working.artifacts" / "run-b").mkdir()
+    (work / "working.artifacts" / "run-b" / "policy.pt").write_bytes(b"policy")
+    con = sqlite3.connect(work / "working.db")
+    con.execute("create table runs (id integer)")
+    con.execute("insert into runs values (7)")
+    con.commit()
+    con.close()
+    script = str(ROOT / "studies" / "carry.sh")
+
+    def carry(w: Path, what: str) -> None:
+        subprocess.run(["bash", script, str(study), str(w), what], check=True, capture_output=True)
+
+    carry(work, "save")
+    assert _tree(study / "carry" / "working.artifacts") == _tree(work / "working.artifacts")
+    assert not (study / "carry" / "artifacts.tar").exists()
+    (work / "working.artifacts" / "run-a" / "state-1.pt").unlink()  # a later save drops what is gone
+    carry(work, "save")
+    assert "run-a/state-1.pt" not in _tree(study / "carry" / "working.artifacts")
+    carry(back, "restore")
+    assert _tree(back / "working.artifacts") == _tree(work / "working.artifacts")
+    assert sqlite3.connect(back / "working.db").execute("select id from runs").fetchall() == [(7,)]
+
+    old = tmp_path / "old"  # the archive form
+    shutil.rmtree(study / "carry" / "working.artifacts")
+    with tarfile.open(study / "carry" / "artifacts.tar", "w") as t:
+        t.add(work / "working.artifacts", arcname="working.artifacts")
+    carry(old, "restore")
+    assert _tree(old / "working.artifacts") == _tree(work / "working.artifacts")
