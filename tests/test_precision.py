@@ -89,12 +89,15 @@ def test_with_bf16_units_medium_gemms_differ_from_fp32():
 @pytest.mark.parametrize("units, noted", [("cpu-avx2", True), ("cpu-avx512-bf16", False)])
 def test_train_says_when_medium_would_compute_as_fp32(tmp_path, monkeypatch, units, noted):
     monkeypatch.setattr(precision, "units", lambda device="cpu": units)
-    args = ["train", "--algo", "dr", "--env", "cartpole", "--steps", "100", "--db", str(tmp_path / "r.db")]
+    base = ["train", "--algo", "dr", "--env", "cartpole", "--steps", "100", "--db"]
+    args = [*base, str(tmp_path / "r.db")]
     medium = CliRunner().invoke(app, [*args, "--precision", "medium"])
     assert medium.exit_code == 0, medium.output
     assert ("medium computes exactly as fp32 here (cpu-avx2" in medium.output) is noted
     plain = CliRunner().invoke(app, args)
     assert plain.exit_code == 0 and "computes exactly as fp32" not in plain.output
+    dry = CliRunner().invoke(app, [*base, str(tmp_path / "d.db"), "--precision", "medium", "--dry-run"])
+    assert dry.exit_code == 0 and ("medium computes exactly as fp32 here" in dry.output) is noted
 
 
 def test_a_run_records_what_computed_each_stretch_of_its_steps(db_url, monkeypatch):

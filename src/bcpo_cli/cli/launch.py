@@ -136,6 +136,8 @@ def dry_run(cfgs: Sequence[RunConfig], url: str, artifacts: Path, opts: LaunchOp
     n = len(todo)
     if opts is not None:
         announce(todo, opts.workers, opts.executor, start=start, threads=opts.threads)
+        if opts.executor != "ray" and (note := precision_notice(todo, opts.device)):
+            console.print(note)  # what the real launch would say before training
     out.print(t)
     console.print(f"artifacts directory: {artifacts}")
     console.print(f"{n} of {len(cfgs)} runs would run; nothing was written")
