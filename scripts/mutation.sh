@@ -5,9 +5,12 @@
 #   bash scripts/mutation.sh                 # every module of the core, one after another
 #   bash scripts/mutation.sh buffer sac      # only these (names under bcpo_cli, e.g. algos.dr)
 #   JOBS=2 bash scripts/mutation.sh          # mutants tested in parallel (default 1: one core)
+#   AGAIN=1 bash scripts/mutation.sh sac     # every mutant tested again, those with a verdict too
 #
-# Resumable: mutmut keeps each mutant's result under mutants/, so an interrupted run (Ctrl-C, a closed
-# session) continues where it stopped; a module whose source changed is re-tested.  Run it in the
+# Resumable: mutmut keeps each mutant's result under mutants/, and each module's run tests only its
+# mutants without one (scripts/mutmut_unchecked.py; `mutmut run PATTERN` alone re-tests them all), so an
+# interrupted run (Ctrl-C, a closed session) continues where it stopped.  mutmut un-checks what a change
+# makes stale: the mutants of a function whose code changed, and of the functions a changed test reaches.  Run it in the
 # background with `nohup bash scripts/mutation.sh > mutation.log 2>&1 &`.  Ends with a summary per module:
 # generated / killed / survived / timeout / no tests / not checked / score / time, and writes it to
 # mutants/summary.txt.  A mutant listed in docs/testing.md as equivalent (it computes the same thing) is
@@ -44,7 +47,9 @@ for m in "${modules[@]}"; do
   echo "== bcpo_cli.$m: $(date -u +%H:%M:%S)"
   # mutmut's progress line goes to mutants/run-MODULE.log (`tail -c 200` it to watch); results are read below
   t0=$(date +%s)
-  mutmut run --max-children "${JOBS:-1}" "bcpo_cli.$m*" > "mutants/run-$m.log" 2>&1 || true
+  if [ -n "${AGAIN:-}" ]; then run=(mutmut run); else run=(python scripts/mutmut_unchecked.py); fi
+  "${run[@]}" --max-children "${JOBS:-1}" "bcpo_cli.$m*" > "mutants/run-$m.log" 2>&1 || true
+  grep -a 'have no verdict yet' "mutants/run-$m.log" || true
   echo "$m $(( $(date +%s) - t0 ))" >> mutants/times.txt  # the summary's time column
   tr '\r' '\n' < "mutants/run-$m.log" | grep -E '[0-9]+/[0-9]+ ' | tail -n 1 || true
 done

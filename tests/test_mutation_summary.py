@@ -7,6 +7,8 @@ import importlib.util
 from collections import Counter
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("mutation_summary", ROOT / "scripts" / "mutation_summary.py")
 ms = importlib.util.module_from_spec(_spec)
@@ -56,3 +58,31 @@ def test_every_listed_equivalent_mutant_is_of_the_core_and_gives_a_reason():
         name, reason = line.split("|")[1].strip(" `"), line.split("|")[2].strip()
         assert ms.module_of(name, CORE) is not None, name
         assert reason, name
+
+
+def test_a_module_run_tests_only_the_mutants_without_a_verdict(monkeypatch):
+    """``scripts/mutmut_unchecked.py``: ``mutmut run PATTERN`` gets the pattern's mutants less those with
+    a verdict (mutmut alone re-tests them all), and stops when none is left."""
+    mm = pytest.importorskip("mutmut.__main__", reason="mutmut is not installed")
+    spec = importlib.util.spec_from_file_location("unchecked", ROOT / "scripts" / "mutmut_unchecked.py")
+    mu = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mu)
+    mutants = [("m", "bcpo_cli.buffer.x_a__mutmut_1", 1), ("m", "bcpo_cli.buffer.x_a__mutmut_2", None),
+               ("m", "bcpo_cli.buffer.x_a__mutmut_3", 0), ("m", "bcpo_cli.buffer.x_b__mutmut_1", None)]
+    seen = {}
+
+    def cli(args, standalone_mode):
+        seen["args"] = args
+        seen["left"] = mm.collect_source_file_mutation_data(mutant_names=("bcpo_cli.buffer*",))[0]
+
+    monkeypatch.setattr(mm, "cli", cli)
+    monkeypatch.setattr(mm, "collect_source_file_mutation_data", lambda *, mutant_names: (mutants, {}))
+    assert mu.main(["--max-children", "1", "bcpo_cli.buffer*"]) == 0
+    assert seen["args"] == ["run", "--max-children", "1", "bcpo_cli.buffer*"]
+    assert [name for _, name, _ in seen["left"]] == ["bcpo_cli.buffer.x_a__mutmut_2",
+                                                       "bcpo_cli.buffer.x_b__mutmut_1"]
+    decided = [(m, n, 1) for m, n, _ in mutants]
+    monkeypatch.setattr(mm, "collect_source_file_mutation_data", lambda *, mutant_names: (decided, {}))
+    with pytest.raises(SystemExit) as stop:
+        mu.main(["bcpo_cli.buffer*"])
+    assert stop.value.code == 0
