@@ -2,7 +2,7 @@
 # Carry a study's working database and its runs' checkpoints between machines (a session's machine is
 # not always kept): `carry.sh STUDY_FOLDER WORK_DIR save|restore`.  `save` (after stopping the study's
 # run.sh with `kill -TERM -- -PGID`, so every run in flight is KILLED with a checkpoint) writes
-# carry/working.db.gz and a copy of the artifact tree, carry/working.artifacts/, into the study's folder;
+# carry/working.db.gz and a copy of the artifact tree, carry/artifacts/, into the study's folder;
 # `restore` puts them back at the paths the database records, and run.sh resumes.  The tree is copied file
 # by file, not as one archive, so a commit of the carry adds only what changed since the last one (the
 # latest checkpoint, new replay chunks, new final policies): git keeps each unchanged file once, where a
@@ -19,15 +19,15 @@ case "${3:-}" in
     gzip -f "$here/carry/working.db"
     # every artifact directory of a run that is not COMPLETED (its checkpoint and replay chunks), and the
     # final policy of every run (for the stress and latent-use evaluations still to come)
-    rm -rf "$here/carry/working.artifacts" "$here/carry/artifacts.tar"
-    cp -a "$work/working.artifacts" "$here/carry/working.artifacts"
+    rm -rf "$here/carry/artifacts" "$here/carry/artifacts.tar"
+    cp -a "$work/working.artifacts" "$here/carry/artifacts"
     ls -la "$here/carry"
     ;;
   restore)
     mkdir -p "$work"
     gunzip -c "$here/carry/working.db.gz" > "$db"
-    if [ -d "$here/carry/working.artifacts" ]; then
-      rm -rf "$work/working.artifacts" && cp -a "$here/carry/working.artifacts" "$work/working.artifacts"
+    if [ -d "$here/carry/artifacts" ]; then
+      rm -rf "$work/working.artifacts" && cp -a "$here/carry/artifacts" "$work/working.artifacts"
     else  # a carry saved before the tree was copied file by file
       tar -xf "$here/carry/artifacts.tar" -C "$work"
     fi

@@ -97,8 +97,9 @@ def _tree(root: Path) -> dict[str, bytes]:
 
 def test_a_carry_round_trips_the_database_and_every_artifact_file_by_file(tmp_path):
     """``studies/carry.sh``: save copies the working database and the artifact tree into the study's
-    ``carry/`` (a tree, so that git stores an unchanged checkpoint or policy once), restore puts both
-    back; a carry saved as one ``artifacts.tar`` (before) still restores."""
+    ``carry/artifacts/`` (a tree, which git must not ignore, so that git stores an unchanged checkpoint or
+    policy once), restore puts both back; a carry saved as one ``artifacts.tar`` (before) still
+    restores."""
     study, work, back = tmp_path / "study", tmp_path / "work", tmp_path / "back"
     study.mkdir()
     (work / "working.artifacts" / "run-a").mkdir(parents=True)
@@ -116,17 +117,19 @@ def test_a_carry_round_trips_the_database_and_every_artifact_file_by_file(tmp_pa
         subprocess.run(["bash", script, str(study), str(w), what], check=True, capture_output=True)
 
     carry(work, "save")
-    assert _tree(study / "carry" / "working.artifacts") == _tree(work / "working.artifacts")
+    assert _tree(study / "carry" / "artifacts") == _tree(work / "working.artifacts")
     assert not (study / "carry" / "artifacts.tar").exists()
     (work / "working.artifacts" / "run-a" / "state-1.pt").unlink()  # a later save drops what is gone
     carry(work, "save")
-    assert "run-a/state-1.pt" not in _tree(study / "carry" / "working.artifacts")
+    assert "run-a/state-1.pt" not in _tree(study / "carry" / "artifacts")
+    kept = subprocess.run(["git", "check-ignore", "-q", "studies/x/carry/artifacts/run/policy.pt"], cwd=ROOT)
+    assert kept.returncode == 1, "git ignores a carried artifact tree: a commit would leave it behind"
     carry(back, "restore")
     assert _tree(back / "working.artifacts") == _tree(work / "working.artifacts")
     assert sqlite3.connect(back / "working.db").execute("select id from runs").fetchall() == [(7,)]
 
     old = tmp_path / "old"  # the archive form
-    shutil.rmtree(study / "carry" / "working.artifacts")
+    shutil.rmtree(study / "carry" / "artifacts")
     with tarfile.open(study / "carry" / "artifacts.tar", "w") as t:
         t.add(work / "working.artifacts", arcname="working.artifacts")
     carry(old, "restore")
