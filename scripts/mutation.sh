@@ -10,10 +10,10 @@
 # Resumable: mutmut keeps each mutant's result under mutants/, and each module's run tests only its
 # mutants without one (scripts/mutmut_unchecked.py; `mutmut run PATTERN` alone re-tests them all), so an
 # interrupted run (Ctrl-C, a closed session) continues where it stopped.  mutmut un-checks what a change
-# makes stale: the mutants of a function whose code changed, and of the functions a changed test reaches.  Run it in the
-# background with `nohup bash scripts/mutation.sh > mutation.log 2>&1 &`.  Ends with a summary per module:
-# generated / killed / survived / timeout / no tests / not checked / score / time, and writes it to
-# mutants/summary.txt.  A mutant listed in docs/testing.md as equivalent (it computes the same thing) is
+# makes stale: the mutants of a function whose code changed, and of the functions a changed test reaches.
+# Run it in the background with `nohup bash scripts/mutation.sh > mutation.log 2>&1 &`.  Ends with a summary
+# per module: generated / killed / survived / timeout / no tests / not checked / score / time, and writes it
+# to mutants/summary.txt.  A mutant listed in docs/testing.md as equivalent (it computes the same thing) is
 # counted apart, not as a survivor.  A test changed during a run un-checks the mutants it reaches in the
 # modules already done: run the script again to re-check them.
 #
